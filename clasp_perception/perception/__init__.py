@@ -1,0 +1,1 @@
+"""Perception front end: RGBD frames → objects → per-object known-occupied / known-free grids."""

@@ -1,0 +1,259 @@
+"""Data types shared by every stage: camera intrinsics, rigid transforms, voxel grids, RGBD
+frames and joint samples.
+
+Conventions (see DESIGN.md): metres, seconds, radians. A transform ``T_a_b`` is a (4, 4) float64
+homogeneous matrix mapping points in frame b into frame a (``p_a = T_a_b @ p_b``). Frames:
+``world`` (= robot base), ``camera`` (OpenCV optical frame: x right, y down, z forward), ``grid``
+(an object's voxel grid, origin at the corner of voxel (0, 0, 0)). Voxel ``(i, j, k)`` indexes the
+grid's x, y, z; its centre is at ``(index + 0.5) * voxel_size`` in the grid frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from clasp_perception.errors import ClaspError
+
+# --------------------------------------------------------------------------------------------
+# Rigid transforms
+# --------------------------------------------------------------------------------------------
+
+
+def as_transform(value, name: str = "transform") -> np.ndarray:
+    """Check and return ``value`` as a (4, 4) float64 rigid transform.
+
+    Raises ClaspError naming ``name`` if the shape is wrong, an entry is not finite, the last row
+    is not (0, 0, 0, 1) or the rotation part is not orthonormal with determinant +1.
+    """
+    try:
+        T = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ClaspError(f"{name} is not a numeric 4x4 matrix ({exc})") from None
+    if T.shape != (4, 4):
+        raise ClaspError(f"{name} must be 4x4, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ClaspError(f"{name} has non-finite entries")
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise ClaspError(f"{name} last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
+        raise ClaspError(f"{name} rotation part is not a proper rotation matrix")
+    return T
+
+
+def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(4, 4) transform from a (3, 3) rotation and a (3,) translation."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def invert_transform(T: np.ndarray) -> np.ndarray:
+    """Inverse of a (4, 4) rigid transform: ``T_b_a`` from ``T_a_b``."""
+    R, t = T[:3, :3], T[:3, 3]
+    return make_transform(R.T, -R.T @ t)
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply ``T_a_b`` (4, 4) to points (..., 3) in frame b; returns (..., 3) in frame a."""
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def quaternion_to_matrix(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
+    """(3, 3) rotation from a unit quaternion in TUM / ROS order (x, y, z, w)."""
+    q = np.array([qx, qy, qz, qw], dtype=np.float64)
+    n = np.linalg.norm(q)
+    if not np.isfinite(n) or abs(n - 1.0) > 1e-3:
+        raise ClaspError(f"quaternion {q.tolist()} is not a unit quaternion (norm {n:.6g})")
+    x, y, z, w = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a (3, 3) rotation, with w >= 0."""
+    m = R
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def transform_from_tum(tx, ty, tz, qx, qy, qz, qw) -> np.ndarray:
+    """(4, 4) transform from a translation and quaternion in TUM order."""
+    return make_transform(quaternion_to_matrix(qx, qy, qz, qw), [tx, ty, tz])
+
+
+def tum_from_transform(T: np.ndarray) -> list[float]:
+    """[tx, ty, tz, qx, qy, qz, qw] of a (4, 4) transform."""
+    return [*T[:3, 3].tolist(), *matrix_to_quaternion(T[:3, :3]).tolist()]
+
+
+# --------------------------------------------------------------------------------------------
+# Camera
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole model of a depth camera, OpenCV optical frame.
+
+    A pixel (u, v) (u along the width, v down the height, pixel centres at integers) sees the ray
+    ``((u - cx) / fx, (v - cy) / fy, 1)`` in the camera frame. ``depth_scale`` converts the
+    16-bit depth PNG values to metres: ``metres = value / depth_scale``.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    depth_scale: float = 1000.0
+
+    def __post_init__(self):
+        for name in ("width", "height", "fx", "fy", "cx", "cy", "depth_scale"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise ClaspError(f"camera {name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ClaspError(f"camera {name} is {value} (must be finite)")
+            if name not in ("cx", "cy") and value <= 0:
+                raise ClaspError(f"camera {name} must be positive, got {value}")
+        if int(self.width) != self.width or int(self.height) != self.height:
+            raise ClaspError(f"camera width/height must be integers, got {self.width}x{self.height}")
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) camera matrix."""
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in ("width", "height", "fx", "fy", "cx", "cy", "depth_scale")}
+
+
+# --------------------------------------------------------------------------------------------
+# Frames and joint samples
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RGBDFrame:
+    """One camera frame.
+
+    depth: (H, W) float32 metres along the optical axis (z), 0 = no reading.
+    rgb: (H, W, 3) uint8 or None. mask: (H, W) uint16 instance labels (0 = background) or None.
+    T_world_camera: (4, 4) float64 pose of the camera for this frame.
+    """
+
+    t: float
+    depth: np.ndarray
+    intrinsics: CameraIntrinsics
+    T_world_camera: np.ndarray
+    rgb: np.ndarray | None = None
+    mask: np.ndarray | None = None
+    index: int = 0
+
+    def points_camera(self) -> tuple[np.ndarray, np.ndarray]:
+        """Back-project valid depth pixels: (M, 3) float32 points in the camera frame and the (M, 2)
+        int pixel coordinates (v, u) they came from."""
+        v, u = np.nonzero(self.depth > 0)
+        z = self.depth[v, u]
+        cam = self.intrinsics
+        x = (u - cam.cx) / cam.fx * z
+        y = (v - cam.cy) / cam.fy * z
+        return np.stack([x, y, z], axis=1).astype(np.float32), np.stack([v, u], axis=1)
+
+    def points_world(self) -> tuple[np.ndarray, np.ndarray]:
+        """Like :meth:`points_camera` but in the world frame."""
+        pts, pix = self.points_camera()
+        return transform_points(self.T_world_camera, pts.astype(np.float64)).astype(np.float32), pix
+
+    @property
+    def camera_position(self) -> np.ndarray:
+        """(3,) camera centre in the world frame."""
+        return self.T_world_camera[:3, 3].copy()
+
+
+@dataclass
+class JointSample:
+    """Joint state at time t, in the order of the log's ``robot.joints``.
+
+    positions: (n,) radians. tau_ext: (n,) estimated external torques in N·m, or None when the log
+    has none. contact: the robot's own contact flag, or None when the log has none.
+    """
+
+    t: float
+    positions: np.ndarray
+    tau_ext: np.ndarray | None = None
+    contact: bool | None = None
+
+
+# --------------------------------------------------------------------------------------------
+# Voxel grids
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class VoxelGrid:
+    """A dense voxel grid placed in the world.
+
+    values: (X, Y, Z) tensor (bool for known-occupied / known-free, float32 probabilities for
+    occupancy), index (i, j, k) along the grid's x, y, z. voxel_size: edge length in metres.
+    T_world_grid: (4, 4) float64, maps grid-frame points (origin at the corner of voxel (0,0,0))
+    into the world.
+    """
+
+    values: torch.Tensor
+    voxel_size: float
+    T_world_grid: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.values.shape)
+
+    def centers_grid(self, indices: np.ndarray | None = None) -> np.ndarray:
+        """Voxel centres in the grid frame: (X*Y*Z, 3) for every voxel in C order, or (K, 3) for
+        the given (K, 3) integer indices."""
+        if indices is None:
+            indices = np.indices(self.shape).reshape(3, -1).T
+        return (np.asarray(indices, dtype=np.float64) + 0.5) * self.voxel_size
+
+    def centers_world(self, indices: np.ndarray | None = None) -> np.ndarray:
+        """Voxel centres in the world frame, as :meth:`centers_grid`."""
+        return transform_points(self.T_world_grid, self.centers_grid(indices))
+
+    def occupied_indices(self, threshold: float = 0.5) -> np.ndarray:
+        """(K, 3) int indices of voxels that are True (bool) or above ``threshold`` (float)."""
+        v = self.values
+        mask = v if v.dtype == torch.bool else v > threshold
+        return torch.nonzero(mask).cpu().numpy()
+
+    def world_to_index(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Voxel indices (K, 3) int64 of world points (K, 3) and a (K,) bool mask of those inside."""
+        g = transform_points(invert_transform(self.T_world_grid), points_world)
+        idx = np.floor(g / self.voxel_size).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < np.asarray(self.shape)), axis=1)
+        return idx, inside

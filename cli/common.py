@@ -1,0 +1,25 @@
+"""Options and helpers shared by the CLI commands."""
+
+from __future__ import annotations
+
+from typing import Iterable, Iterator, TypeVar
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+T = TypeVar("T")
+
+QuietOption = typer.Option(False, "--quiet", "-q", help="No progress bars or summaries.")
+
+
+def progress(items: Iterable[T], description: str, total: int | None = None, quiet: bool = False) -> Iterator[T]:
+    """Iterate ``items`` behind a rich progress bar on stderr (nothing when ``quiet``)."""
+    if quiet:
+        yield from items
+        return
+    columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+    with Progress(*columns, transient=True) as bar:
+        task = bar.add_task(description, total=total)
+        for item in items:
+            yield item
+            bar.advance(task)
