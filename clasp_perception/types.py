@@ -176,19 +176,20 @@ class RGBDFrame:
     mask: np.ndarray | None = None
     index: int = 0
 
-    def points_camera(self) -> tuple[np.ndarray, np.ndarray]:
-        """Back-project valid depth pixels: (M, 3) float32 points in the camera frame and the (M, 2)
-        int pixel coordinates (v, u) they came from."""
-        v, u = np.nonzero(self.depth > 0)
+    def points_camera(self, pixel_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Back-project pixels with a reading (and in the optional (H, W) bool ``pixel_mask``):
+        (M, 3) float32 points in the camera frame and the (M, 2) int pixel coordinates (v, u)."""
+        valid = self.depth > 0
+        v, u = np.nonzero(valid if pixel_mask is None else valid & pixel_mask)
         z = self.depth[v, u]
         cam = self.intrinsics
         x = (u - cam.cx) / cam.fx * z
         y = (v - cam.cy) / cam.fy * z
         return np.stack([x, y, z], axis=1).astype(np.float32), np.stack([v, u], axis=1)
 
-    def points_world(self) -> tuple[np.ndarray, np.ndarray]:
+    def points_world(self, pixel_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`points_camera` but in the world frame."""
-        pts, pix = self.points_camera()
+        pts, pix = self.points_camera(pixel_mask)
         return transform_points(self.T_world_camera, pts.astype(np.float64)).astype(np.float32), pix
 
     @property
@@ -257,3 +258,25 @@ class VoxelGrid:
         idx = np.floor(g / self.voxel_size).astype(np.int64)
         inside = np.all((idx >= 0) & (idx < np.asarray(self.shape)), axis=1)
         return idx, inside
+
+
+@dataclass
+class ObjectObservation:
+    """What the cameras saw of one object: the input of a shape prior.
+
+    known_occupied, known_free: bool grids on the same (N, N, N) voxels, sharing voxel_size and
+    T_world_grid. points_world: (M, 3) float32 measured surface points of the object, world frame.
+    """
+
+    object_id: int
+    known_occupied: VoxelGrid
+    known_free: VoxelGrid
+    points_world: np.ndarray
+
+    @property
+    def voxel_size(self) -> float:
+        return self.known_occupied.voxel_size
+
+    @property
+    def T_world_grid(self) -> np.ndarray:
+        return self.known_occupied.T_world_grid

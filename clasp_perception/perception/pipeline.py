@@ -1,0 +1,91 @@
+"""The perception front end as one object: frames in, per-object observations out."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.perception.segmentation import Segmentation, Segmenter
+from clasp_perception.perception.voxelize import GridConfig, ObjectVolume, conservative_depth, place_object_grid
+from clasp_perception.types import ObjectObservation, RGBDFrame
+
+
+@dataclass
+class PerceptionConfig:
+    """Settings of the front end; saved beside every result.
+
+    grid: object grid placement and carving. min_object_points: objects seen with fewer valid
+    pixels in their first frame get no grid. device: where grids are carved (cpu or cuda).
+    """
+
+    grid: GridConfig = field(default_factory=GridConfig)
+    min_object_points: int = 50
+    device: str = "cpu"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class FrameResult:
+    """What one frame contributed: its segmentation and the (M, 3) world points of each object."""
+
+    frame: RGBDFrame
+    segmentation: Segmentation
+    object_points: dict[int, np.ndarray]
+
+
+class Perception:
+    """Streams frames of a static scene into per-object known-occupied / known-free grids.
+
+    Call :meth:`add_frame` per frame, then :meth:`observations` for the fused grids.
+    """
+
+    def __init__(self, segmenter: Segmenter, config: PerceptionConfig | None = None):
+        self.segmenter = segmenter
+        self.config = config or PerceptionConfig()
+        self.volumes: dict[int, ObjectVolume] = {}
+
+    def add_frame(self, frame: RGBDFrame) -> FrameResult:
+        segmentation = self.segmenter.segment(frame)
+        labels = segmentation.labels
+        pts_world, pixels = frame.points_world(labels > 0)
+        object_of_pixel = labels[pixels[:, 0], pixels[:, 1]]
+        order = np.argsort(object_of_pixel, kind="stable")
+        ids, starts = np.unique(object_of_pixel[order], return_index=True)
+        groups = np.split(pts_world[order], starts[1:]) if len(ids) else []
+        object_points = {int(i): g for i, g in zip(ids, groups)}
+
+        depth_min = conservative_depth(frame.depth).to(self.config.device)
+        for oid, pts in object_points.items():
+            volume = self.volumes.get(oid)
+            if volume is None:
+                if len(pts) < self.config.min_object_points:
+                    continue
+                T_world_grid = place_object_grid(pts.astype(np.float64), frame.camera_position, self.config.grid, segmentation.support_height)
+                volume = self.volumes[oid] = ObjectVolume(oid, T_world_grid, self.config.grid, self.config.device)
+            volume.integrate(depth_min, frame.intrinsics, frame.T_world_camera, pts)
+        return FrameResult(frame, segmentation, object_points)
+
+    def observations(self) -> list[ObjectObservation]:
+        """The fused grids of every object seen so far, by id."""
+        return [
+            ObjectObservation(oid, vol.known_occupied, vol.known_free, vol.points_world)
+            for oid, vol in sorted(self.volumes.items())
+        ]
+
+
+def perceive_frames(frames, segmenter: Segmenter, config: PerceptionConfig | None = None) -> list[ObjectObservation]:
+    """Run the front end over an iterable of frames; ClaspError if no object was found."""
+    perception = Perception(segmenter, config)
+    for frame in frames:
+        perception.add_frame(frame)
+    observations = perception.observations()
+    if not observations:
+        raise ClaspError("no objects found in the scene")
+    return observations
+
+
+__all__ = ["FrameResult", "Perception", "PerceptionConfig", "perceive_frames"]

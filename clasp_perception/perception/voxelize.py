@@ -1,0 +1,166 @@
+"""Per-object voxel grids of known-occupied and known-free space.
+
+Each object gets a cubic grid (default 64³ at 7 mm) oriented the way shape priors expect: grid +x
+is the viewing direction projected to the horizontal, grid +z is world up, and the object rests
+on the grid's xy-plane. The grid covers the visible points and extends ``behind`` metres past
+them, away from the camera, into the occluded space a prior has to complete.
+
+Known-occupied: voxels holding measured surface points of the object. Known-free: voxels whose
+centre, projected into a depth image, lies nearer than the measured depth there minus a margin
+(a projective update; pixels without a reading carve nothing; the depth is min-filtered over 3×3
+pixels so that no voxel is carved through a silhouette edge). Everything else is unknown. Frames
+of a static scene fuse by union; a voxel seen occupied in any frame is never free.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import cv2
+import numpy as np
+import torch
+
+from clasp_perception.types import CameraIntrinsics, VoxelGrid, invert_transform, transform_points
+
+
+@dataclass
+class GridConfig:
+    """Placement and carving settings of object grids.
+
+    resolution: voxels along each side. voxel_size: metres. behind: metres of grid left behind the
+    farthest visible point (the original implementation left 0.1–0.2 m). front_margin: voxels kept
+    in front of the nearest visible point at least. free_margin: metres a voxel centre must lie in
+    front of the measured depth to be free (default: one voxel).
+    """
+
+    resolution: int = 64
+    voxel_size: float = 0.007
+    behind: float = 0.15
+    front_margin: int = 2
+    free_margin: float | None = None
+
+    @property
+    def side(self) -> float:
+        return self.resolution * self.voxel_size
+
+    @property
+    def carve_margin(self) -> float:
+        return self.voxel_size if self.free_margin is None else self.free_margin
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def place_object_grid(
+    points_world: np.ndarray, camera_position: np.ndarray, config: GridConfig, floor_z: float | None = None
+) -> np.ndarray:
+    """T_world_grid (4, 4) of an object grid for the visible points (M, 3, world frame).
+
+    x: horizontal direction from the camera to the points' centroid; z: world up; the grid floor at
+    ``floor_z`` (the supporting surface) or at the lowest visible point.
+    """
+    centroid = points_world.mean(axis=0)
+    view = centroid - camera_position
+    view[2] = 0.0
+    if np.linalg.norm(view) < 1e-6:  # camera straight above: any horizontal x will do
+        view = np.array([1.0, 0.0, 0.0])
+    x = view / np.linalg.norm(view)
+    z = np.array([0.0, 0.0, 1.0])
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=1)
+    local = points_world @ R  # points in the rotated (not yet translated) frame
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    side = config.side
+    front = max(config.front_margin * config.voxel_size, side - (hi[0] - lo[0]) - config.behind)
+    origin_local = np.array([lo[0] - front, 0.5 * (lo[1] + hi[1]) - 0.5 * side, lo[2] if floor_z is None else floor_z])
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = R @ origin_local
+    return T
+
+
+def known_occupied_from_points(points_world: np.ndarray, T_world_grid: np.ndarray, resolution: int, voxel_size: float) -> torch.Tensor:
+    """(N, N, N) bool: voxels holding at least one of the points (M, 3, world frame)."""
+    g = transform_points(invert_transform(T_world_grid), points_world.astype(np.float64))
+    idx = np.floor(g / voxel_size).astype(np.int64)
+    inside = np.all((idx >= 0) & (idx < resolution), axis=1)
+    idx = idx[inside]
+    occupied = np.zeros(resolution**3, dtype=bool)
+    occupied[(idx[:, 0] * resolution + idx[:, 1]) * resolution + idx[:, 2]] = True
+    return torch.from_numpy(occupied.reshape(resolution, resolution, resolution))
+
+
+def conservative_depth(depth: np.ndarray) -> torch.Tensor:
+    """(H, W) float32 tensor: the 3×3 minimum of the depth, counting pixels without a reading as 0
+    (so they carve nothing around them either)."""
+    return torch.from_numpy(cv2.erode(depth.astype(np.float32), np.ones((3, 3), np.uint8)))
+
+
+def known_free_from_depth(
+    depth_min: torch.Tensor,
+    intrinsics: CameraIntrinsics,
+    T_camera_grid: np.ndarray,
+    resolution: int,
+    voxel_size: float,
+    margin: float,
+) -> torch.Tensor:
+    """(N, N, N) bool: voxels whose centre lies in front of the measured surface.
+
+    depth_min: (H, W) float32 metres from :func:`conservative_depth` (0 = no reading).
+    T_camera_grid: (4, 4) pose of the grid in the camera frame.
+    The camera coordinates of voxel centres are affine in (i, j, k), so they are built from three
+    broadcast sums instead of a (N³, 3) matrix product.
+    """
+    device = depth_min.device
+    R = torch.as_tensor(T_camera_grid[:3, :3] * voxel_size, dtype=torch.float32, device=device)
+    o = torch.as_tensor(T_camera_grid[:3, 3] + T_camera_grid[:3, :3].sum(axis=1) * 0.5 * voxel_size, dtype=torch.float32, device=device)
+    n = torch.arange(resolution, dtype=torch.float32, device=device)
+    ci, cj, ck = (R[:, a, None] * n for a in range(3))  # (3, N): contribution of each axis
+    xyz = [o[c] + ci[c][:, None, None] + cj[c][None, :, None] + ck[c][None, None, :] for c in range(3)]
+    X, Y, Z = xyz
+    H, W = depth_min.shape
+    inv_z = 1.0 / Z
+    u = torch.round(X * inv_z * intrinsics.fx + intrinsics.cx)
+    v = torch.round(Y * inv_z * intrinsics.fy + intrinsics.cy)
+    visible = (Z > 0) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+    pixel = torch.where(visible, v * W + u, torch.zeros((), device=device)).long()
+    measured = depth_min.reshape(-1)[pixel]
+    return visible & (Z < measured - margin)
+
+
+class ObjectVolume:
+    """Known-occupied and known-free grids of one object, fused over the frames it is seen in.
+
+    The grid is placed from the first frame that sees the object and stays fixed afterwards.
+    """
+
+    def __init__(self, object_id: int, T_world_grid: np.ndarray, config: GridConfig, device: str | torch.device = "cpu"):
+        n = config.resolution
+        self.object_id = object_id
+        self.config = config
+        self.T_world_grid = T_world_grid
+        self.occupied = torch.zeros((n, n, n), dtype=torch.bool, device=device)
+        self.free = torch.zeros((n, n, n), dtype=torch.bool, device=device)
+        self.points: list[np.ndarray] = []
+        self.frames_seen = 0
+
+    def integrate(self, depth_min: torch.Tensor, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, points_world: np.ndarray) -> None:
+        """Fuse one frame: depth_min (H, W) from :func:`conservative_depth`, this object's points (M, 3, world)."""
+        cfg = self.config
+        T_camera_grid = invert_transform(T_world_camera) @ self.T_world_grid
+        self.free |= known_free_from_depth(depth_min, intrinsics, T_camera_grid, cfg.resolution, cfg.voxel_size, cfg.carve_margin)
+        self.occupied |= known_occupied_from_points(points_world, self.T_world_grid, cfg.resolution, cfg.voxel_size).to(self.occupied.device)
+        self.points.append(points_world)
+        self.frames_seen += 1
+
+    @property
+    def known_occupied(self) -> VoxelGrid:
+        return VoxelGrid(self.occupied.clone(), self.config.voxel_size, self.T_world_grid.copy())
+
+    @property
+    def known_free(self) -> VoxelGrid:
+        return VoxelGrid(self.free & ~self.occupied, self.config.voxel_size, self.T_world_grid.copy())
+
+    @property
+    def points_world(self) -> np.ndarray:
+        return np.concatenate(self.points, axis=0) if self.points else np.zeros((0, 3), np.float32)
