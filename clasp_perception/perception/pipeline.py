@@ -8,7 +8,7 @@ import numpy as np
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.perception.segmentation import Segmentation, Segmenter
-from clasp_perception.perception.voxelize import GridConfig, ObjectVolume, conservative_depth, place_object_grid
+from clasp_perception.perception.voxelize import GridConfig, ObjectVolume, carve_limits, place_object_grid
 from clasp_perception.types import ObjectObservation, RGBDFrame
 
 
@@ -58,7 +58,7 @@ class Perception:
         groups = np.split(pts_world[order], starts[1:]) if len(ids) else []
         object_points = {int(i): g for i, g in zip(ids, groups)}
 
-        depth_min = conservative_depth(frame.depth).to(self.config.device)
+        limits = carve_limits(frame.depth, self.config.grid.carve_margin).to(self.config.device)
         for oid, pts in object_points.items():
             volume = self.volumes.get(oid)
             if volume is None:
@@ -66,7 +66,7 @@ class Perception:
                     continue
                 T_world_grid = place_object_grid(pts.astype(np.float64), frame.camera_position, self.config.grid, segmentation.support_height)
                 volume = self.volumes[oid] = ObjectVolume(oid, T_world_grid, self.config.grid, self.config.device)
-            volume.integrate(depth_min, frame.intrinsics, frame.T_world_camera, pts)
+            volume.integrate(limits, frame.intrinsics, frame.T_world_camera, pts)
         return FrameResult(frame, segmentation, object_points)
 
     def observations(self) -> list[ObjectObservation]:

@@ -90,42 +90,46 @@ def known_occupied_from_points(points_world: np.ndarray, T_world_grid: np.ndarra
     return torch.from_numpy(occupied.reshape(resolution, resolution, resolution))
 
 
-def conservative_depth(depth: np.ndarray) -> torch.Tensor:
-    """(H, W) float32 tensor: the 3×3 minimum of the depth, counting pixels without a reading as 0
-    (so they carve nothing around them either)."""
-    return torch.from_numpy(cv2.erode(depth.astype(np.float32), np.ones((3, 3), np.uint8)))
+def carve_limits(depth: np.ndarray, margin: float) -> torch.Tensor:
+    """(H + 2, W + 2) float32: the depth (m) a voxel centre must lie in front of to be free.
+
+    The depth is min-filtered over 3×3 pixels (pixels without a reading count as 0, so they carve
+    nothing around them either), reduced by ``margin``, and -inf where nothing may be carved; a
+    one-pixel -inf border catches every projection that falls outside the image.
+    """
+    eroded = cv2.erode(depth.astype(np.float32), np.ones((3, 3), np.uint8))
+    limits = np.full((depth.shape[0] + 2, depth.shape[1] + 2), -np.inf, dtype=np.float32)
+    limits[1:-1, 1:-1] = np.where(eroded > 0, eroded - margin, -np.inf)
+    return torch.from_numpy(limits)
 
 
 def known_free_from_depth(
-    depth_min: torch.Tensor,
-    intrinsics: CameraIntrinsics,
-    T_camera_grid: np.ndarray,
-    resolution: int,
-    voxel_size: float,
-    margin: float,
+    limits: torch.Tensor, intrinsics: CameraIntrinsics, T_camera_grid: np.ndarray, resolution: int, voxel_size: float
 ) -> torch.Tensor:
     """(N, N, N) bool: voxels whose centre lies in front of the measured surface.
 
-    depth_min: (H, W) float32 metres from :func:`conservative_depth` (0 = no reading).
-    T_camera_grid: (4, 4) pose of the grid in the camera frame.
-    The camera coordinates of voxel centres are affine in (i, j, k), so they are built from three
-    broadcast sums instead of a (N³, 3) matrix product.
+    limits: (H + 2, W + 2) from :func:`carve_limits`. T_camera_grid: (4, 4) pose of the grid in the
+    camera frame. The projective coordinates (fx·x + cx·z, fy·y + cy·z, z) of the voxel centres
+    are affine in (i, j, k), so each is built from three broadcast sums of (N,) vectors instead of
+    a (N³, 3) matrix product; one division per coordinate gives the pixel.
     """
-    device = depth_min.device
-    R = torch.as_tensor(T_camera_grid[:3, :3] * voxel_size, dtype=torch.float32, device=device)
-    o = torch.as_tensor(T_camera_grid[:3, 3] + T_camera_grid[:3, :3].sum(axis=1) * 0.5 * voxel_size, dtype=torch.float32, device=device)
+    device = limits.device
+    P = np.array([[intrinsics.fx, 0, intrinsics.cx], [0, intrinsics.fy, intrinsics.cy], [0, 0, 1.0]]) @ T_camera_grid[:3]
+    steps = torch.as_tensor(P[:, :3] * voxel_size, dtype=torch.float32, device=device)  # (3 rows, 3 axes)
+    origin = P[:, :3].sum(axis=1) * 0.5 * voxel_size + P[:, 3]  # projective coords of voxel (0,0,0)
     n = torch.arange(resolution, dtype=torch.float32, device=device)
-    ci, cj, ck = (R[:, a, None] * n for a in range(3))  # (3, N): contribution of each axis
-    xyz = [o[c] + ci[c][:, None, None] + cj[c][None, :, None] + ck[c][None, None, :] for c in range(3)]
-    X, Y, Z = xyz
-    H, W = depth_min.shape
-    inv_z = 1.0 / Z
-    u = torch.round(X * inv_z * intrinsics.fx + intrinsics.cx)
-    v = torch.round(Y * inv_z * intrinsics.fy + intrinsics.cy)
-    visible = (Z > 0) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
-    pixel = torch.where(visible, v * W + u, torch.zeros((), device=device)).long()
-    measured = depth_min.reshape(-1)[pixel]
-    return visible & (Z < measured - margin)
+
+    def affine(row: int) -> torch.Tensor:
+        return (float(origin[row]) + steps[row, 0] * n)[:, None, None] + (steps[row, 1] * n)[None, :, None] + (steps[row, 2] * n)[None, None, :]
+
+    z = affine(2)
+    inv_z = z.reciprocal()
+    H, W = limits.shape[0] - 2, limits.shape[1] - 2
+    # round(u) + 1 into the padded image; everything outside lands on the -inf border
+    u = affine(0).mul_(inv_z).add_(1.5).clamp_(0, W + 1).to(torch.int32)
+    v = affine(1).mul_(inv_z).add_(1.5).clamp_(0, H + 1).to(torch.int32)
+    pixel = v.mul_(W + 2).add_(u).long()
+    return (z < limits.reshape(-1)[pixel]) & (z > 0)
 
 
 class ObjectVolume:
@@ -144,11 +148,11 @@ class ObjectVolume:
         self.points: list[np.ndarray] = []
         self.frames_seen = 0
 
-    def integrate(self, depth_min: torch.Tensor, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, points_world: np.ndarray) -> None:
-        """Fuse one frame: depth_min (H, W) from :func:`conservative_depth`, this object's points (M, 3, world)."""
+    def integrate(self, limits: torch.Tensor, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, points_world: np.ndarray) -> None:
+        """Fuse one frame: carve limits from :func:`carve_limits`, this object's points (M, 3, world)."""
         cfg = self.config
         T_camera_grid = invert_transform(T_world_camera) @ self.T_world_grid
-        self.free |= known_free_from_depth(depth_min, intrinsics, T_camera_grid, cfg.resolution, cfg.voxel_size, cfg.carve_margin)
+        self.free |= known_free_from_depth(limits, intrinsics, T_camera_grid, cfg.resolution, cfg.voxel_size)
         self.occupied |= known_occupied_from_points(points_world, self.T_world_grid, cfg.resolution, cfg.voxel_size).to(self.occupied.device)
         self.points.append(points_world)
         self.frames_seen += 1

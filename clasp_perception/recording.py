@@ -1,0 +1,109 @@
+"""rerun logging of every stage, under stable entity paths; timeline ``frame_time`` (seconds).
+
+Entity paths (world frame = robot base):
+
+- ``world/camera``: the camera pose (Transform3D) and its pinhole model;
+- ``world/camera/rgb``, ``world/camera/depth`` (metres), ``world/camera/segmentation`` (object id
+  per pixel, with an annotation context naming each ``obj_<id>``);
+- ``world/objects/obj_<id>/points``: the object's measured points of the frame (world frame);
+- ``world/objects/obj_<id>/grid``: the object grid's pose ``T_world_grid``; under it
+  ``known_occupied`` (boxes) and ``known_free`` (points at voxel centres), in the grid frame.
+
+The CLI and the library log through :class:`Recorder`; nothing else imports rerun.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.types import ObjectObservation, RGBDFrame, VoxelGrid
+
+TIMELINE = "frame_time"
+CAMERA = "world/camera"
+OBJECTS = "world/objects"
+
+# Distinct colours for object ids (id 0 = nothing: transparent).
+_PALETTE = np.array(
+    [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
+     [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [170, 110, 40]],
+    dtype=np.uint8,
+)
+
+
+def object_color(object_id: int) -> tuple[int, int, int]:
+    return tuple(int(c) for c in _PALETTE[(object_id - 1) % len(_PALETTE)])
+
+
+def object_path(object_id: int) -> str:
+    return f"{OBJECTS}/obj_{object_id}"
+
+
+class Recorder:
+    """A rerun recording written to a .rrd file and/or streamed to a spawned viewer."""
+
+    def __init__(self, rrd: str | Path | None = None, spawn: bool = False, application_id: str = "clasp_perception"):
+        self.stream = rr.RecordingStream(application_id)
+        self.path = Path(rrd) if rrd is not None else None
+        if self.path is not None:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self.stream.save(str(self.path))
+            except Exception as exc:
+                raise ClaspError(f"cannot write recording ({exc})", self.path) from None
+        if spawn:
+            self.stream.spawn(connect=True)
+        self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._annotated: set[int] = set()
+
+    def set_time(self, t: float) -> None:
+        self.stream.set_time(TIMELINE, duration=float(t))
+
+    def log_frame(self, frame: RGBDFrame) -> None:
+        """Camera pose, pinhole, RGB and depth of one frame, at its time."""
+        self.set_time(frame.t)
+        cam = frame.intrinsics
+        T = frame.T_world_camera
+        self.stream.log(CAMERA, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        self.stream.log(
+            CAMERA,
+            rr.Pinhole(focal_length=[cam.fx, cam.fy], principal_point=[cam.cx, cam.cy], width=cam.width, height=cam.height,
+                       camera_xyz=rr.ViewCoordinates.RDF),
+        )
+        if frame.rgb is not None:
+            self.stream.log(f"{CAMERA}/rgb", rr.Image(frame.rgb))
+        self.stream.log(f"{CAMERA}/depth", rr.DepthImage(frame.depth, meter=1.0))
+
+    def log_segmentation(self, labels: np.ndarray, object_points: dict[int, np.ndarray]) -> None:
+        """Segmentation image (H, W) of object ids and each object's (M, 3) world points."""
+        ids = sorted(set(object_points) | self._annotated)
+        if set(ids) != self._annotated:
+            self._annotated = set(ids)
+            context = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0, 0))]
+            context += [rr.AnnotationInfo(id=i, label=f"obj_{i}", color=object_color(i)) for i in ids]
+            self.stream.log(f"{CAMERA}/segmentation", rr.AnnotationContext(context), static=True)
+        self.stream.log(f"{CAMERA}/segmentation", rr.SegmentationImage(labels.astype(np.uint16)))
+        for oid, pts in object_points.items():
+            self.stream.log(f"{object_path(oid)}/points", rr.Points3D(pts, colors=object_color(oid), radii=0.002))
+
+    def log_observation(self, obs: ObjectObservation) -> None:
+        """Known-occupied voxels as boxes and known-free voxel centres as points, in the grid frame
+        placed by T_world_grid."""
+        base = f"{object_path(obs.object_id)}/grid"
+        T = obs.T_world_grid
+        self.stream.log(base, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        half = obs.voxel_size / 2
+        self.stream.log(f"{base}/known_occupied", rr.Boxes3D(centers=_centres(obs.known_occupied), half_sizes=[half] * 3,
+                                                              colors=object_color(obs.object_id), fill_mode="solid"))
+        self.stream.log(f"{base}/known_free", rr.Points3D(_centres(obs.known_free), radii=half / 3, colors=(120, 180, 255)))
+
+    def close(self) -> None:
+        self.stream.flush()
+        self.stream.disconnect()
+
+
+def _centres(grid: VoxelGrid) -> np.ndarray:
+    return grid.centers_grid(grid.occupied_indices()).astype(np.float32)
