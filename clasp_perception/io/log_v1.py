@@ -1,0 +1,746 @@
+"""Recorded log format, version 1 (see DESIGN.md): a folder with meta.json, frames.csv, rgb/,
+depth/, optional masks/, joints.csv and groundtruth/.
+
+:class:`LogReader` streams frames and joint samples one at a time and refuses bad input with a
+:class:`~clasp_perception.errors.ClaspError` naming the file (and CSV line); :class:`LogWriter`
+writes a log atomically. :func:`open_log` also opens TUM RGB-D folders. The PNG and path helpers
+here are shared with :mod:`clasp_perception.io.tum`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import shutil
+import struct
+import warnings
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.io.atomic import atomic_directory, write_json
+from clasp_perception.types import (
+    CameraIntrinsics,
+    JointSample,
+    RGBDFrame,
+    as_transform,
+    transform_from_tum,
+    tum_from_transform,
+)
+
+LOG_FORMAT = "clasp-log"
+LOG_VERSION = 1
+CALIBRATION_FORMAT = "clasp-calibration"
+CALIBRATION_VERSION = 1
+CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "depth_scale")
+POSE_COLUMNS = ("tx", "ty", "tz", "qx", "qy", "qz", "qw")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+# --------------------------------------------------------------------------------------------
+# Helpers shared with the TUM reader: PNG decoding, frame images, paths, numbers
+# --------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def located(path: Path, line: int | None = None) -> Iterator[None]:
+    """Re-raise a ClaspError that names no file as one located at ``path`` (and ``line``)."""
+    try:
+        yield
+    except ClaspError as exc:
+        if exc.path is not None:
+            raise
+        raise ClaspError(str(exc), path, line) from None
+
+
+def _check_png_stream(data: bytes, path: Path) -> None:
+    """Walk the chunks after the signature: each must be complete with a matching CRC, IEND must
+    come, and the IDAT chunks must hold one complete zlib stream."""
+    pos, chunk_type, image_data = len(PNG_SIGNATURE), b"", bytearray()
+    while chunk_type != b"IEND":
+        if pos + 12 > len(data):
+            raise ClaspError("truncated PNG (file ends before the IEND chunk)", path)
+        (length,) = struct.unpack(">I", data[pos : pos + 4])
+        chunk_type = data[pos + 4 : pos + 8]
+        name = chunk_type.decode("ascii", "backslashreplace")
+        end = pos + 8 + length
+        if end + 4 > len(data):
+            raise ClaspError(f"truncated PNG (file ends inside a {name} chunk)", path)
+        (crc,) = struct.unpack(">I", data[end : end + 4])
+        if zlib.crc32(data[pos + 4 : end]) != crc:
+            raise ClaspError(f"corrupt PNG (CRC mismatch in a {name} chunk)", path)
+        if chunk_type == b"IDAT":
+            image_data += data[pos + 8 : end]
+        pos = end + 4
+    stream = zlib.decompressobj()
+    try:
+        stream.decompress(image_data)
+    except zlib.error as exc:
+        raise ClaspError(f"corrupt PNG (image data: {exc})", path) from None
+    if not stream.eof:
+        raise ClaspError("corrupt PNG (image data ends early)", path)
+
+
+def read_png(path: Path) -> np.ndarray:
+    """Strictly decode the PNG file at ``path``.
+
+    Returns (H, W) grey or (H, W, 3 | 4) RGB(A), uint8 or uint16 as stored. A missing file, a
+    file without the PNG signature and a truncated or corrupt one are refused with a ClaspError
+    naming the file; broken data never reaches libpng (which would print to stderr).
+    """
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ClaspError("image file not found", path) from None
+    except OSError as exc:
+        raise ClaspError(f"cannot read image file ({exc.strerror})", path) from None
+    if not data.startswith(PNG_SIGNATURE):
+        raise ClaspError("not a PNG file (bad 8-byte signature)", path)
+    _check_png_stream(data, path)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ClaspError("corrupt PNG (cannot be decoded)", path)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB if image.shape[2] == 3 else cv2.COLOR_BGRA2RGBA)
+    return image
+
+
+def _describe(image: np.ndarray) -> str:
+    channels = 1 if image.ndim == 2 else image.shape[2]
+    return f"{image.dtype.itemsize * 8}-bit with {channels} channel(s)"
+
+
+def _check_size(image: np.ndarray, intrinsics: CameraIntrinsics, path: Path) -> None:
+    h, w = image.shape[:2]
+    if (w, h) != (intrinsics.width, intrinsics.height):
+        raise ClaspError(
+            f"image is {w}x{h} but the camera is {intrinsics.width}x{intrinsics.height}", path
+        )
+
+
+def read_frame_images(
+    intrinsics: CameraIntrinsics, depth_path: Path, rgb_path: Path, mask_path: Path | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Load one frame's images, checked against ``intrinsics``.
+
+    Returns depth (H, W) float32 metres (value / depth_scale, 0 = no reading), rgb (H, W, 3) uint8
+    RGB and mask (H, W) uint16 labels (None without ``mask_path``). Depth must be 16-bit
+    single-channel with at least one reading, rgb 8-bit colour (an alpha channel is dropped), the
+    mask 8- or 16-bit single-channel; all of the camera's size.
+    """
+    raw = read_png(depth_path)
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise ClaspError(f"depth image must be 16-bit single-channel, got {_describe(raw)}", depth_path)
+    _check_size(raw, intrinsics, depth_path)
+    if not raw.any():
+        raise ClaspError("no valid depth reading (every pixel is 0)", depth_path)
+    depth = (raw / intrinsics.depth_scale).astype(np.float32)
+
+    rgb = read_png(rgb_path)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3:
+        raise ClaspError(f"rgb image must be 8-bit colour, got {_describe(rgb)}", rgb_path)
+    _check_size(rgb, intrinsics, rgb_path)
+    rgb = np.ascontiguousarray(rgb[:, :, :3])
+
+    mask = None
+    if mask_path is not None:
+        mask = read_png(mask_path)
+        if mask.ndim != 2:
+            raise ClaspError(f"mask image must be single-channel labels, got {_describe(mask)}", mask_path)
+        _check_size(mask, intrinsics, mask_path)
+        mask = mask.astype(np.uint16)
+    return depth, rgb, mask
+
+
+def resolve_inside(root: Path, name: str, listed_in: Path, line: int | None) -> Path:
+    """``root / name`` for a file named on ``line`` of ``listed_in``; refuses an empty name, an
+    absolute path and one that leaves ``root`` (through ``..`` or a symlink)."""
+    if not name:
+        raise ClaspError("empty file name", listed_in, line)
+    relative = Path(name)
+    if relative.is_absolute():
+        raise ClaspError(f"absolute path {name!r} (paths must be relative to {root})", listed_in, line)
+    if not (root / relative).resolve().is_relative_to(root.resolve()):
+        raise ClaspError(f"path {name!r} leaves the folder {root}", listed_in, line)
+    return root / relative
+
+
+def parse_number(text: str, what: str, path: Path, line: int) -> float:
+    """``text`` as a finite float; ClaspError naming ``what`` at ``path:line`` otherwise."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise ClaspError(f"{what} {text!r} is not a number", path, line) from None
+    if not math.isfinite(value):
+        raise ClaspError(f"{what} is {text!r} (must be finite)", path, line)
+    return value
+
+
+def check_time_order(t: float, previous: float | None, path: Path, line: int) -> None:
+    """Refuse a timestamp ``t`` earlier than the ``previous`` line's."""
+    if previous is not None and t < previous:
+        raise ClaspError(f"timestamp {t!r} goes backwards (previous line has {previous!r})", path, line)
+
+
+def load_json(path: Path):
+    """Parsed contents of the JSON file at ``path``; ClaspError if it cannot be read or parsed."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ClaspError(f"cannot read file ({exc.strerror})", path) from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ClaspError(f"invalid JSON ({exc})", path) from None
+
+
+# --------------------------------------------------------------------------------------------
+# Metadata
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RobotMeta:
+    """The robot of a log: its URDF (path relative to the log or a name the package ships), the
+    joint names in joints.csv order and the external-torque norm (N·m) that signals contact."""
+
+    urdf: str
+    joints: list[str]
+    contact_torque_threshold: float = 2.0
+
+    def __post_init__(self):
+        if not isinstance(self.urdf, str) or not self.urdf:
+            raise ClaspError(f"robot urdf must be a non-empty string, got {self.urdf!r}")
+        joints = self.joints
+        if not isinstance(joints, list) or not joints or not all(isinstance(j, str) and j for j in joints):
+            raise ClaspError(f"robot joints must be a non-empty list of names, got {joints!r}")
+        if len(set(joints)) != len(joints):
+            raise ClaspError(f"robot joints has duplicate names: {joints}")
+        thr = self.contact_torque_threshold
+        if isinstance(thr, bool) or not isinstance(thr, (int, float)) or not math.isfinite(thr) or thr <= 0:
+            raise ClaspError(f"robot contact_torque_threshold must be a positive number, got {thr!r}")
+
+    def to_dict(self) -> dict:
+        return {
+            "urdf": self.urdf,
+            "joints": list(self.joints),
+            "contact_torque_threshold": self.contact_torque_threshold,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class LogMeta:
+    """What a log holds. ``T_world_camera`` (4, 4) is the static camera pose after any
+    calibration.json override; frames with pose columns (``has_poses``) carry their own."""
+
+    intrinsics: CameraIntrinsics
+    T_world_camera: np.ndarray
+    robot: RobotMeta | None = None
+    has_masks: bool = False
+    has_poses: bool = False
+    has_joints: bool = False
+    has_groundtruth: bool = False
+
+
+def _parse_meta(path: Path) -> tuple[CameraIntrinsics, np.ndarray, RobotMeta | None]:
+    meta = load_json(path)
+    if not isinstance(meta, dict):
+        raise ClaspError("must hold a JSON object", path)
+    if meta.get("format") != LOG_FORMAT:
+        raise ClaspError(f"format is {meta.get('format')!r}, expected {LOG_FORMAT!r}", path)
+    version = meta.get("version")
+    if version != LOG_VERSION or isinstance(version, bool):
+        raise ClaspError(f"unsupported log version {version!r} (this reader supports version {LOG_VERSION})", path)
+    camera = meta.get("camera")
+    if not isinstance(camera, dict):
+        raise ClaspError("missing 'camera' object", path)
+    missing = [k for k in CAMERA_KEYS if k not in camera]
+    if missing:
+        raise ClaspError(f"camera is missing {', '.join(missing)}", path)
+    if "T_world_camera" not in meta:
+        raise ClaspError("missing 'T_world_camera'", path)
+    with located(path):
+        intrinsics = CameraIntrinsics(**{k: camera[k] for k in CAMERA_KEYS})
+        intrinsics = CameraIntrinsics(
+            **{**intrinsics.to_dict(), "width": int(intrinsics.width), "height": int(intrinsics.height)}
+        )
+        T_world_camera = as_transform(meta["T_world_camera"], "T_world_camera")
+        robot = meta.get("robot")
+        if robot is not None:
+            if not isinstance(robot, dict) or not {"urdf", "joints"} <= robot.keys():
+                raise ClaspError("robot must be an object with 'urdf' and 'joints'")
+            keys = ("urdf", "joints", "contact_torque_threshold")
+            robot = RobotMeta(**{k: robot[k] for k in keys if k in robot})
+    return intrinsics, T_world_camera, robot
+
+
+def _parse_calibration(path: Path) -> np.ndarray | None:
+    """T_world_camera (4, 4) of an eye-to-hand calibration.json; None (with a warning) for an
+    eye-in-hand one, which needs forward kinematics to apply."""
+    calib = load_json(path)
+    if not isinstance(calib, dict) or calib.get("format") != CALIBRATION_FORMAT:
+        raise ClaspError(f"not a calibration file (format must be {CALIBRATION_FORMAT!r})", path)
+    version = calib.get("version")
+    if version != CALIBRATION_VERSION or isinstance(version, bool):
+        raise ClaspError(
+            f"unsupported calibration version {version!r} (this reader supports version {CALIBRATION_VERSION})",
+            path,
+        )
+    mode = calib.get("mode")
+    if mode == "eye_in_hand":
+        warnings.warn(
+            f"{path}: eye_in_hand calibration ignored (applying it needs forward kinematics); "
+            "using meta.json's T_world_camera",
+            stacklevel=3,
+        )
+        return None
+    if mode != "eye_to_hand":
+        raise ClaspError(f"mode is {mode!r}, expected 'eye_to_hand' or 'eye_in_hand'", path)
+    with located(path):
+        return as_transform(calib.get("T_world_camera"), "T_world_camera")
+
+
+def _parse_objects(raw, groundtruth_dir: Path, path: Path) -> list[dict]:
+    """Checked copy of an objects.json list: "mesh" as an absolute Path (the file must exist),
+    "T_world_object" as (4, 4) float64, optional "scale" as (3,) float64."""
+    if not isinstance(raw, list):
+        raise ClaspError("must hold a JSON list of objects", path)
+    objects = []
+    for i, obj in enumerate(raw):
+        where = f"object {i}"
+        if not isinstance(obj, dict):
+            raise ClaspError(f"{where} is not a JSON object", path)
+        missing = [k for k in ("id", "name", "class", "mesh", "T_world_object") if k not in obj]
+        if missing:
+            raise ClaspError(f"{where} is missing {', '.join(missing)}", path)
+        if not isinstance(obj["id"], int) or isinstance(obj["id"], bool) or not 0 < obj["id"] <= 65535:
+            raise ClaspError(f"{where} id must be a mask label in 1..65535, got {obj['id']!r}", path)
+        if not isinstance(obj["mesh"], str):
+            raise ClaspError(f"{where} mesh must be a path, got {obj['mesh']!r}", path)
+        mesh = resolve_inside(groundtruth_dir, obj["mesh"], path, None).absolute()
+        if not mesh.is_file():
+            raise ClaspError(f"{where} mesh file {obj['mesh']!r} not found", path)
+        parsed = {**obj, "mesh": mesh}
+        with located(path):
+            parsed["T_world_object"] = as_transform(obj["T_world_object"], f"{where} T_world_object")
+        if "scale" in obj:
+            scale = np.asarray(obj["scale"], dtype=np.float64) if _is_numeric_list(obj["scale"]) else None
+            if scale is None or scale.shape != (3,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+                raise ClaspError(f"{where} scale must be 3 positive numbers, got {obj['scale']!r}", path)
+            parsed["scale"] = scale
+        objects.append(parsed)
+    return objects
+
+
+def _is_numeric_list(value) -> bool:
+    return isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+
+
+# --------------------------------------------------------------------------------------------
+# Reader
+# --------------------------------------------------------------------------------------------
+
+
+def _csv_rows(path: Path) -> Iterator[tuple[int, list[str]]]:
+    """(line number, cells) of each non-blank line of a CSV file, the header included."""
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.reader(f)
+            for cells in reader:
+                if cells and any(c.strip() for c in cells):
+                    yield reader.line_num, [c.strip() for c in cells]
+    except FileNotFoundError:
+        raise ClaspError("file not found", path) from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ClaspError(f"cannot read CSV ({exc})", path) from None
+
+
+def _open_csv(path: Path) -> tuple[tuple[int, list[str]], Iterator[tuple[int, list[str]]]]:
+    """(line number, cells) of a CSV file's header and an iterator over the remaining lines'."""
+    rows = _csv_rows(path)
+    header = next(rows, None)
+    if header is None:
+        raise ClaspError("empty file (expected a header line)", path)
+    return header, rows
+
+
+def _check_columns(cells: list[str], header: list[str], path: Path, line: int) -> None:
+    if len(cells) != len(header):
+        raise ClaspError(f"expected {len(header)} columns ({','.join(header)}), got {len(cells)}", path, line)
+
+
+def _frames_layout(header: list[str], path: Path, line: int) -> tuple[bool, bool]:
+    """(has mask column, has pose columns) of a frames.csv header; ClaspError if it is invalid."""
+    expected = "t,rgb,depth[,mask][,tx,ty,tz,qx,qy,qz,qw]"
+    names = set(header)
+    unknown = names - {"t", "rgb", "depth", "mask", *POSE_COLUMNS}
+    pose = names & set(POSE_COLUMNS)
+    if (
+        len(names) != len(header)
+        or unknown
+        or not {"t", "rgb", "depth"} <= names
+        or pose not in (set(), set(POSE_COLUMNS))
+    ):
+        raise ClaspError(f"bad header {','.join(header)!r}, expected {expected}", path, line)
+    return "mask" in names, bool(pose)
+
+
+def _joints_layout(header: list[str], joints: list[str], path: Path, line: int) -> tuple[bool, bool]:
+    """(has tau_ext columns, has contact column) of a joints.csv header; ClaspError if invalid."""
+    tau = [f"tau_ext_{j}" for j in joints]
+    names = set(header)
+    has_tau = bool(names & set(tau))
+    allowed = {"t", *joints, *tau, "contact"}
+    if (
+        len(names) != len(header)
+        or not names <= allowed
+        or not {"t", *joints} <= names
+        or (has_tau and not set(tau) <= names)
+    ):
+        raise ClaspError(
+            f"bad header {','.join(header)!r}, expected t,{','.join(joints)}[,tau_ext_<joint>...][,contact] "
+            "with the joints of meta.json",
+            path,
+            line,
+        )
+    return has_tau, "contact" in names
+
+
+class LogReader:
+    """Reader of a version-1 log folder.
+
+    Opening validates meta.json (and calibration.json, frames.csv's header) at once; frames and
+    joint samples are validated as they are streamed, so an error surfaces at the bad line.
+    ``T_world_camera`` precedence: frames.csv pose columns, then an eye-to-hand calibration.json,
+    then meta.json.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        meta_path = self.path / "meta.json"
+        if not meta_path.is_file():
+            raise _missing_meta(self.path)
+        intrinsics, T_world_camera, robot = _parse_meta(meta_path)
+        calibration = self.path / "calibration.json"
+        if calibration.is_file():
+            T = _parse_calibration(calibration)
+            T_world_camera = T_world_camera if T is None else T
+        (line, header), rows = _open_csv(self._frames_csv)
+        rows.close()
+        has_masks, has_poses = _frames_layout(header, self._frames_csv, line)
+        joints_csv = self.path / "joints.csv"
+        if joints_csv.exists() and robot is None:
+            raise ClaspError("joints.csv is present but meta.json has no 'robot'", meta_path)
+        self.meta = LogMeta(
+            intrinsics=intrinsics,
+            T_world_camera=T_world_camera,
+            robot=robot,
+            has_masks=has_masks,
+            has_poses=has_poses,
+            has_joints=joints_csv.exists(),
+            has_groundtruth=(self.path / "groundtruth" / "objects.json").exists(),
+        )
+
+    @property
+    def _frames_csv(self) -> Path:
+        return self.path / "frames.csv"
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        return self.meta.intrinsics
+
+    @property
+    def T_world_camera(self) -> np.ndarray:
+        """(4, 4) static camera pose (before any per-frame pose)."""
+        return self.meta.T_world_camera
+
+    def num_frames(self) -> int:
+        """Number of frames in frames.csv, counted without reading any image."""
+        _, rows = _open_csv(self._frames_csv)
+        return sum(1 for _ in rows)
+
+    __len__ = num_frames
+
+    def frames(self) -> Iterator[RGBDFrame]:
+        """Stream the frames in frames.csv order, one image set at a time."""
+        path = self._frames_csv
+        (line, header), rows = _open_csv(path)
+        _, has_pose = _frames_layout(header, path, line)
+        col = {name: i for i, name in enumerate(header)}
+        previous = None
+        for index, (line, cells) in enumerate(rows):
+            _check_columns(cells, header, path, line)
+            t = parse_number(cells[col["t"]], "t", path, line)
+            check_time_order(t, previous, path, line)
+            previous = t
+            T_world_camera = self.meta.T_world_camera
+            if has_pose:
+                pose = [parse_number(cells[col[c]], c, path, line) for c in POSE_COLUMNS]
+                with located(path, line):
+                    T_world_camera = transform_from_tum(*pose)
+            files = {
+                name: resolve_inside(self.path, cells[col[name]], path, line)
+                for name in ("depth", "rgb", "mask")
+                if name in col
+            }
+            depth, rgb, mask = read_frame_images(self.intrinsics, files["depth"], files["rgb"], files.get("mask"))
+            yield RGBDFrame(
+                t=t,
+                depth=depth,
+                intrinsics=self.intrinsics,
+                T_world_camera=T_world_camera.copy(),
+                rgb=rgb,
+                mask=mask,
+                index=index,
+            )
+
+    def joints(self) -> Iterator[JointSample]:
+        """Stream joints.csv as JointSamples, positions (n,) in meta.json's joint order."""
+        path = self.path / "joints.csv"
+        if not self.meta.has_joints:
+            raise ClaspError("log has no joints.csv", path)
+        names = self.meta.robot.joints
+        (line, header), rows = _open_csv(path)
+        has_tau, has_contact = _joints_layout(header, names, path, line)
+        col = {name: i for i, name in enumerate(header)}
+        previous = None
+        for line, cells in rows:
+            _check_columns(cells, header, path, line)
+            t = parse_number(cells[col["t"]], "t", path, line)
+            check_time_order(t, previous, path, line)
+            previous = t
+            positions = np.array([parse_number(cells[col[j]], j, path, line) for j in names])
+            tau = None
+            if has_tau:
+                tau = np.array([parse_number(cells[col[f"tau_ext_{j}"]], f"tau_ext_{j}", path, line) for j in names])
+            contact = None
+            if has_contact:
+                flag = parse_number(cells[col["contact"]], "contact", path, line)
+                if flag not in (0.0, 1.0):
+                    raise ClaspError(f"contact must be 0 or 1, got {cells[col['contact']]!r}", path, line)
+                contact = flag == 1.0
+            yield JointSample(t=t, positions=positions, tau_ext=tau, contact=contact)
+
+    def groundtruth(self) -> list[dict] | None:
+        """groundtruth/objects.json as a list of dicts (see :func:`_parse_objects`), or None."""
+        path = self.path / "groundtruth" / "objects.json"
+        if not path.exists():
+            return None
+        return _parse_objects(load_json(path), path.parent, path)
+
+
+def _missing_meta(path: Path) -> ClaspError:
+    if not path.is_dir():
+        return ClaspError("not a folder" if path.exists() else "no such log folder", path)
+    return ClaspError(
+        "not found (not a clasp log; a TUM RGB-D folder would have rgb.txt and depth.txt instead)",
+        path / "meta.json",
+    )
+
+
+def open_log(path: str | Path):
+    """A LogReader for a folder with meta.json, a TumReader for a TUM RGB-D folder (rgb.txt and
+    depth.txt, no meta.json); ClaspError otherwise. Both have ``.path``, ``.intrinsics``,
+    ``.frames()`` and ``len()``."""
+    from clasp_perception.io.tum import TumReader
+
+    path = Path(path)
+    if not (path / "meta.json").exists() and (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
+        return TumReader(path)
+    return LogReader(path)
+
+
+# --------------------------------------------------------------------------------------------
+# Writer
+# --------------------------------------------------------------------------------------------
+
+
+def _csv_number(x: float) -> str:
+    return repr(float(x))
+
+
+@dataclass
+class _CsvStream:
+    """A CSV file kept open in the log being written; its header comes with the first line."""
+
+    path: Path
+    header: list[str] = field(default_factory=list)
+    file: object = None
+    last_t: float | None = None
+
+    def append(self, stack: contextlib.ExitStack, header: list[str], cells: list[str], t: float) -> None:
+        if self.file is None:
+            self.header = header
+            self.file = stack.enter_context(open(self.path, "w", newline="", encoding="utf-8"))
+            self.file.write(",".join(header) + "\n")
+        elif header != self.header:
+            raise ClaspError(f"{self.path.name}: columns {header} differ from the earlier lines' {self.header}")
+        if self.last_t is not None and t < self.last_t:
+            raise ClaspError(f"{self.path.name}: timestamp {t!r} goes backwards (previous {self.last_t!r})")
+        self.last_t = t
+        self.file.write(",".join(cells) + "\n")
+        self.file.flush()
+
+
+class LogWriter:
+    """Write a version-1 log atomically: everything goes to a temporary folder beside ``path``
+    that replaces ``path`` on a clean exit of the ``with`` block (nothing is left on an error).
+
+    >>> with LogWriter(out, intrinsics, T_world_camera) as log:   # doctest: +SKIP
+    ...     log.add_frame(frame)
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        intrinsics: CameraIntrinsics,
+        T_world_camera: np.ndarray,
+        robot: RobotMeta | None = None,
+    ):
+        self.path = Path(path)
+        self.intrinsics = intrinsics
+        self.T_world_camera = as_transform(T_world_camera, "T_world_camera")
+        self.robot = robot
+        self._stack: contextlib.ExitStack | None = None
+        self._root: Path | None = None
+        self._count = 0
+        self._groundtruth_written = False
+
+    def __enter__(self) -> LogWriter:
+        with contextlib.ExitStack() as stack:
+            self._root = stack.enter_context(atomic_directory(self.path))
+            meta = {
+                "format": LOG_FORMAT,
+                "version": LOG_VERSION,
+                "camera": self.intrinsics.to_dict(),
+                "T_world_camera": self.T_world_camera.tolist(),
+            }
+            if self.robot is not None:
+                meta["robot"] = self.robot.to_dict()
+            write_json(self._root / "meta.json", meta)
+            for sub in ("rgb", "depth"):
+                (self._root / sub).mkdir()
+            self._stack = stack.pop_all()
+        self._frames = _CsvStream(self._root / "frames.csv")
+        self._joints = _CsvStream(self._root / "joints.csv")
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None and self._frames.file is None:
+            with open(self._frames.path, "w", encoding="utf-8") as f:
+                f.write("t,rgb,depth\n")
+        stack, self._stack = self._stack, None
+        return stack.__exit__(exc_type, exc, tb)
+
+    def _require_open(self) -> Path:
+        if self._stack is None:
+            raise RuntimeError("LogWriter must be used inside a `with` block")
+        return self._root
+
+    def _write_png(self, relative: str, image: np.ndarray) -> None:
+        ok, data = cv2.imencode(".png", image)
+        if not ok:
+            raise RuntimeError(f"PNG encoding failed for {relative}")
+        (self._root / relative).write_bytes(data.tobytes())
+
+    def add_frame(self, frame: RGBDFrame, write_pose: bool = False) -> None:
+        """Append a frame: rgb/, depth/ (uint16, round(depth * depth_scale)) and masks/ PNGs plus a
+        frames.csv line; ``write_pose`` adds the frame's T_world_camera as pose columns (all
+        frames of a log must agree on pose columns and on having a mask)."""
+        root = self._require_open()
+        cam = self.intrinsics
+        name = f"{self._count:06d}.png"
+        where = f"frame {self._count}"
+        shape = (cam.height, cam.width)
+        depth = np.asarray(frame.depth, dtype=np.float64)
+        if not math.isfinite(frame.t):
+            raise ClaspError(f"{where}: t must be finite, got {frame.t}")
+        if depth.shape != shape:
+            raise ClaspError(f"{where}: depth is {depth.shape}, camera is {shape}")
+        if not np.all(np.isfinite(depth)) or np.any(depth < 0):
+            raise ClaspError(f"{where}: depth must be finite and >= 0 (0 = no reading)")
+        raw = np.round(depth * cam.depth_scale)
+        if raw.max() > 65535:
+            raise ClaspError(
+                f"{where}: depth {depth.max():.4g} m exceeds the 16-bit range at depth_scale {cam.depth_scale}"
+            )
+        if not raw.any():
+            raise ClaspError(f"{where}: no valid depth reading (every pixel is 0)")
+        rgb = None if frame.rgb is None else np.asarray(frame.rgb)
+        if rgb is None or rgb.dtype != np.uint8 or rgb.shape != (*shape, 3):
+            got = None if rgb is None else f"{rgb.dtype} {rgb.shape}"
+            raise ClaspError(f"{where}: rgb must be uint8 {(*shape, 3)}, got {got}")
+        header, cells = ["t", "rgb", "depth"], [_csv_number(frame.t), f"rgb/{name}", f"depth/{name}"]
+        images = {f"rgb/{name}": cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), f"depth/{name}": raw.astype(np.uint16)}
+        if frame.mask is not None:
+            mask = np.asarray(frame.mask)
+            if mask.shape != shape or not (np.issubdtype(mask.dtype, np.integer) or mask.dtype == bool):
+                raise ClaspError(
+                    f"{where}: mask must be integer labels of shape {shape}, got {mask.dtype} {mask.shape}"
+                )
+            if mask.size and (mask.min() < 0 or mask.max() > 65535):
+                raise ClaspError(f"{where}: mask labels must be in 0..65535")
+            (root / "masks").mkdir(exist_ok=True)
+            header.append("mask")
+            cells.append(f"masks/{name}")
+            images[f"masks/{name}"] = mask.astype(np.uint16)
+        if write_pose:
+            header += POSE_COLUMNS
+            T = as_transform(frame.T_world_camera, f"{where} T_world_camera")
+            cells += [_csv_number(v) for v in tum_from_transform(T)]
+        self._frames.append(self._stack, header, cells, float(frame.t))
+        for relative, image in images.items():
+            self._write_png(relative, image)
+        self._count += 1
+
+    def add_joint_sample(self, sample: JointSample) -> None:
+        """Append a joints.csv line (positions in the robot's joint order; the first sample decides
+        whether tau_ext and contact columns exist)."""
+        self._require_open()
+        if self.robot is None:
+            raise ClaspError("joint samples need a robot (LogWriter(..., robot=RobotMeta(...)))")
+        joints = self.robot.joints
+        n = len(joints)
+        values = [np.asarray(sample.positions, dtype=np.float64).reshape(-1)]
+        header = ["t", *joints]
+        if sample.tau_ext is not None:
+            values.append(np.asarray(sample.tau_ext, dtype=np.float64).reshape(-1))
+            header += [f"tau_ext_{j}" for j in joints]
+        if any(v.shape != (n,) for v in values):
+            raise ClaspError(f"joint sample at t={sample.t}: expected {n} values per column group ({joints})")
+        if not all(np.all(np.isfinite(v)) for v in values) or not math.isfinite(sample.t):
+            raise ClaspError(f"joint sample at t={sample.t}: values must be finite")
+        cells = [_csv_number(sample.t), *(_csv_number(x) for v in values for x in v)]
+        if sample.contact is not None:
+            header.append("contact")
+            cells.append("1" if sample.contact else "0")
+        self._joints.append(self._stack, header, cells, float(sample.t))
+
+    def add_groundtruth(self, objects: list[dict], files: dict[str, bytes | Path]) -> None:
+        """Write groundtruth/objects.json and its meshes. ``files`` maps names relative to
+        groundtruth/ to their bytes or a file to copy; numpy arrays in ``objects`` are stored as
+        lists. The objects are checked as the reader checks them."""
+        root = self._require_open()
+        if self._groundtruth_written:
+            raise RuntimeError("add_groundtruth may be called once per log")
+        gt = root / "groundtruth"
+        gt.mkdir()
+        objects_json = gt / "objects.json"
+        for name, content in files.items():
+            target = resolve_inside(gt, name, objects_json, None)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if isinstance(content, bytes):
+                target.write_bytes(content)
+                continue
+            try:
+                shutil.copyfile(content, target)
+            except OSError as exc:
+                raise ClaspError(f"cannot copy ground-truth file ({exc.strerror})", content) from None
+        plain = [{k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in obj.items()} for obj in objects]
+        _parse_objects(plain, gt, objects_json)
+        write_json(objects_json, plain)
+        self._groundtruth_written = True
