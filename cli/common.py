@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Iterable, Iterator, TypeVar
 
 import typer
+from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 T = TypeVar("T")
@@ -13,12 +14,12 @@ QuietOption = typer.Option(False, "--quiet", "-q", help="No progress bars or sum
 
 
 def progress(items: Iterable[T], description: str, total: int | None = None, quiet: bool = False) -> Iterator[T]:
-    """Iterate ``items`` behind a rich progress bar on stderr (nothing when ``quiet``)."""
+    """Iterate ``items`` behind a rich progress bar on stderr (none when ``quiet``)."""
     if quiet:
         yield from items
         return
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
-    with Progress(*columns, transient=True) as bar:
+    with Progress(*columns, transient=True, console=Console(stderr=True)) as bar:
         task = bar.add_task(description, total=total)
         for item in items:
             yield item

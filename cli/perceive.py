@@ -1,0 +1,90 @@
+"""``clasp perceive``: a recorded log → per-object known-occupied / known-free voxel grids."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import typer
+
+from clasp_perception.cli.common import QuietOption, progress
+from clasp_perception.errors import ClaspError
+
+# Defaults shown in --help; kept here so that `clasp --help` need not import torch or open3d.
+# tests/cli check that they equal GridConfig's.
+DEFAULT_RESOLUTION, DEFAULT_VOXEL_SIZE, DEFAULT_BEHIND = 64, 0.007, 0.15
+
+
+def command(
+    log: Path = typer.Argument(..., help="Log folder (format v1 with meta.json, or a TUM RGB-D folder)."),
+    out: Path = typer.Option(..., "--out", help="Output folder: objects/obj_<id>.npz and summary.json."),
+    rrd: Path = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
+    spawn: bool = typer.Option(False, "--spawn", help="Stream to a spawned rerun viewer."),
+    voxel_size: float = typer.Option(DEFAULT_VOXEL_SIZE, "--voxel-size", help="Voxel edge (m)."),
+    resolution: int = typer.Option(DEFAULT_RESOLUTION, "--resolution", help="Voxels per grid side."),
+    behind: float = typer.Option(DEFAULT_BEHIND, "--behind", help="Grid left behind the visible points (m)."),
+    segmenter: str = typer.Option("auto", "--segmenter", help="Segmenter plugin name; auto = masks if the log has them, else table_clusters."),
+    device: str = typer.Option("cpu", "--device", help="Torch device for the grids (cpu or cuda)."),
+    quiet: bool = QuietOption,
+) -> None:
+    """Segment every frame of LOG into objects and fuse each object's known-occupied and known-free
+    voxels, in a grid placed in the robot's frame."""
+    from clasp_perception import registry
+    from clasp_perception.io.atomic import atomic_directory, write_json
+    from clasp_perception.io.log_v1 import open_log
+    from clasp_perception.io.objects import write_object
+    from clasp_perception.perception.pipeline import Perception, PerceptionConfig
+    from clasp_perception.perception.voxelize import GridConfig
+    from clasp_perception.recording import Recorder
+
+    if voxel_size <= 0 or not math.isfinite(voxel_size):
+        raise ClaspError(f"--voxel-size must be positive, got {voxel_size}")
+    if resolution < 2:
+        raise ClaspError(f"--resolution must be at least 2, got {resolution}")
+    reader = open_log(log)
+    if segmenter == "auto":
+        segmenter = "masks" if getattr(getattr(reader, "meta", None), "has_masks", False) else "table_clusters"
+    perception = Perception(registry.load("segmenters", segmenter)(), PerceptionConfig(grid=GridConfig(resolution, voxel_size, behind), device=device))
+    recorder = Recorder(rrd, spawn) if (rrd is not None or spawn) else None
+
+    started = time.perf_counter()
+    n_frames = 0
+    for frame in progress(reader.frames(), "perceiving", total=len(reader), quiet=quiet):
+        result = perception.add_frame(frame)
+        n_frames += 1
+        if recorder is not None:
+            recorder.log_frame(frame)
+            recorder.log_segmentation(result.segmentation.labels, result.object_points)
+    elapsed = time.perf_counter() - started
+    observations = perception.observations()
+    if not observations:
+        raise ClaspError(f"no objects found in the scene (segmenter '{segmenter}', {n_frames} frames)", log)
+
+    with atomic_directory(out) as tmp:
+        (tmp / "objects").mkdir()
+        summary_objects = []
+        for obs in observations:
+            write_object(tmp / "objects" / f"obj_{obs.object_id}.npz", obs)
+            summary_objects.append({
+                "id": obs.object_id,
+                "file": f"objects/obj_{obs.object_id}.npz",
+                "known_occupied_voxels": int(obs.known_occupied.values.sum()),
+                "known_free_voxels": int(obs.known_free.values.sum()),
+                "points": int(len(obs.points_world)),
+                "T_world_grid": obs.T_world_grid.tolist(),
+            })
+            if recorder is not None:
+                recorder.log_observation(obs)
+        write_json(tmp / "summary.json", {
+            "log": str(Path(log).resolve()),
+            "frames": n_frames,
+            "segmenter": segmenter,
+            "config": perception.config.to_dict(),
+            "seconds": round(elapsed, 4),
+            "objects": summary_objects,
+        })
+    if recorder is not None:
+        recorder.close()
+    if not quiet:
+        typer.echo(f"{len(observations)} objects from {n_frames} frames in {elapsed:.2f} s -> {out}")

@@ -1,0 +1,152 @@
+"""`clasp perceive` end to end: outputs, the rerun recording, and one-line errors for bad logs."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import logfixtures  # noqa: E402
+
+from clasp_perception.cli import app as cli_app  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+EXAMPLE_LOG = REPO / "examples" / "tabletop_log"
+BIN = Path(sys.executable).parent
+
+
+def run_cli(args, capfd) -> tuple[int, str, str]:
+    """Run the `clasp` entry point in-process; (exit code, stdout, stderr) at the file-descriptor level."""
+    old_argv = sys.argv
+    sys.argv = ["clasp", *map(str, args)]
+    try:
+        cli_app.main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        sys.argv = old_argv
+    out, err = capfd.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def example_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("perceive") / "out"
+    rrd = out.parent / "run.rrd"
+    proc = subprocess.run([BIN / "clasp", "perceive", EXAMPLE_LOG, "--out", out, "--rrd", rrd, "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return out, rrd
+
+
+def test_writes_one_object_file_per_object(example_run):
+    out, _ = example_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 2 and summary["config"]["grid"]["resolution"] == 64
+    assert [o["id"] for o in summary["objects"]] == [1, 2]
+    for obj in summary["objects"]:
+        with np.load(out / obj["file"]) as data:
+            assert data["known_occupied"].shape == data["known_free"].shape == (64, 64, 64)
+            assert data["known_occupied"].dtype == data["known_free"].dtype == np.bool_
+            assert not np.any(data["known_occupied"] & data["known_free"])
+            assert data["T_world_grid"].dtype == np.float64 and data["T_world_grid"].shape == (4, 4)
+            assert float(data["voxel_size"]) == pytest.approx(0.007)
+            assert data["points_world"].shape[1] == 3
+            assert int(data["known_occupied"].sum()) == obj["known_occupied_voxels"] > 100
+    assert not list(out.parent.glob(".out.tmp-*"))
+
+
+def test_recording_verifies_and_holds_the_entity_paths(example_run):
+    _, rrd = example_run
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    verify = subprocess.run([BIN / "rerun", "rrd", "verify", rrd], capture_output=True, text=True, env=env, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+    printed = subprocess.run([BIN / "rerun", "rrd", "print", "-v", rrd], capture_output=True, text=True, env=env, timeout=120)
+    assert printed.returncode == 0
+    # one line per chunk: "... - /entity/path - data columns: [/entity/path@Archetype:component ...]"
+    chunks = re.findall(r" - (/\S+) - data columns: \[(.*)\]", printed.stdout)
+    expected = {
+        "/world/camera": ["Transform3D", "Pinhole"],
+        "/world/camera/rgb": ["Image"],
+        "/world/camera/depth": ["DepthImage"],
+        "/world/camera/segmentation": ["SegmentationImage", "AnnotationContext"],
+        "/world/objects/obj_1/points": ["Points3D"],
+        "/world/objects/obj_2/grid": ["Transform3D"],
+        "/world/objects/obj_1/grid/known_occupied": ["Boxes3D"],
+        "/world/objects/obj_2/grid/known_free": ["Points3D"],
+    }
+    for path, archetypes in expected.items():
+        logged = " ".join(v for k, v in chunks if k == path)
+        for archetype in archetypes:
+            assert f"{path}@{archetype}:" in logged, (path, archetype)
+
+
+def test_help_defaults_match_the_grid_config():
+    from clasp_perception.cli import perceive
+    from clasp_perception.perception.voxelize import GridConfig
+
+    assert (perceive.DEFAULT_RESOLUTION, perceive.DEFAULT_VOXEL_SIZE, perceive.DEFAULT_BEHIND) == (
+        GridConfig.resolution, GridConfig.voxel_size, GridConfig.behind)
+
+
+def test_resolution_and_voxel_size_options(tmp_path, capfd):
+    log = logfixtures.write_valid_log(tmp_path / "log")
+    code, _, err = run_cli(["perceive", log, "--out", tmp_path / "out", "--resolution", 16, "--voxel-size", 0.01, "-q"], capfd)
+    assert code == 0, err
+    with np.load(tmp_path / "out" / "objects" / "obj_1.npz") as data:
+        assert data["known_free"].shape == (16, 16, 16) and float(data["voxel_size"]) == 0.01
+
+
+@pytest.mark.parametrize("case_id, mutate, expected", logfixtures.BAD_LOG_CASES, ids=[c[0] for c in logfixtures.BAD_LOG_CASES])
+def test_bad_log_gives_one_line_error_and_keeps_the_output(tmp_path, capfd, case_id, mutate, expected):
+    log = logfixtures.write_valid_log(tmp_path / "log")
+    mutate(log)
+    out = tmp_path / "out"
+    (out / "objects").mkdir(parents=True)
+    (out / "objects" / "earlier.npz").write_bytes(b"kept")
+    code, _, err = run_cli(["perceive", log, "--out", out, "-q"], capfd)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert expected in lines[0]
+    assert "Traceback" not in err
+    assert sorted(p.name for p in out.rglob("*")) == ["earlier.npz", "objects"]
+    assert (out / "objects" / "earlier.npz").read_bytes() == b"kept"
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out")] == []
+
+
+@pytest.mark.parametrize("segmenter", ["table_clusters", "masks"])
+def test_scene_without_objects_is_refused(tmp_path, capfd, segmenter):
+    from clasp_perception.io import LogWriter
+    from clasp_perception.simulation.tabletop import DEFAULT_CAMERA, TabletopScene, box_and_cylinder_scene, head_camera_pose
+
+    empty = TabletopScene(objects=[], table=box_and_cylinder_scene().table, table_height=0.0)
+    with LogWriter(tmp_path / "log", DEFAULT_CAMERA, head_camera_pose()) as writer:
+        writer.add_frame(empty.render(DEFAULT_CAMERA, head_camera_pose()))
+    code, _, err = run_cli(["perceive", tmp_path / "log", "--out", tmp_path / "out", "--segmenter", segmenter, "-q"], capfd)
+    assert code == 2 and "no objects found" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_subprocess_error_has_no_traceback(tmp_path):
+    proc = subprocess.run([BIN / "clasp", "perceive", tmp_path / "missing", "--out", tmp_path / "out"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == f"error: {tmp_path / 'missing'}: no such log folder"
+
+
+def test_plugins_list_shows_the_builtin_segmenters_and_commands(capfd):
+    code, out, _ = run_cli(["plugins", "list"], capfd)
+    assert code == 0
+    for name in ["masks", "table_clusters", "perceive", "calibrate", "shape priors"]:
+        assert name in out
+    assert "failed to load" not in out
