@@ -180,17 +180,19 @@ class RGBDFrame:
         """Back-project pixels with a reading (and in the optional (H, W) bool ``pixel_mask``):
         (M, 3) float32 points in the camera frame and the (M, 2) int pixel coordinates (v, u)."""
         valid = self.depth > 0
-        v, u = np.nonzero(valid if pixel_mask is None else valid & pixel_mask)
-        z = self.depth[v, u]
+        flat = np.flatnonzero(valid if pixel_mask is None else valid & pixel_mask)
+        v, u = np.divmod(flat, self.depth.shape[1])
+        z = self.depth.reshape(-1)[flat].astype(np.float32, copy=False)
         cam = self.intrinsics
-        x = (u - cam.cx) / cam.fx * z
-        y = (v - cam.cy) / cam.fy * z
-        return np.stack([x, y, z], axis=1).astype(np.float32), np.stack([v, u], axis=1)
+        x = (u.astype(np.float32) - np.float32(cam.cx)) * (z / np.float32(cam.fx))
+        y = (v.astype(np.float32) - np.float32(cam.cy)) * (z / np.float32(cam.fy))
+        return np.stack([x, y, z], axis=1), np.stack([v, u], axis=1)
 
     def points_world(self, pixel_mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`points_camera` but in the world frame."""
         pts, pix = self.points_camera(pixel_mask)
-        return transform_points(self.T_world_camera, pts.astype(np.float64)).astype(np.float32), pix
+        T = self.T_world_camera.astype(np.float32)
+        return pts @ T[:3, :3].T + T[:3, 3], pix
 
     @property
     def camera_position(self) -> np.ndarray:

@@ -53,10 +53,7 @@ class Perception:
         labels = segmentation.labels
         pts_world, pixels = frame.points_world(labels > 0)
         object_of_pixel = labels[pixels[:, 0], pixels[:, 1]]
-        order = np.argsort(object_of_pixel, kind="stable")
-        ids, starts = np.unique(object_of_pixel[order], return_index=True)
-        groups = np.split(pts_world[order], starts[1:]) if len(ids) else []
-        object_points = {int(i): g for i, g in zip(ids, groups)}
+        object_points = {oid: np.compress(object_of_pixel == oid, pts_world, axis=0) for oid in segmentation.object_ids}
 
         limits = carve_limits(frame.depth, self.config.grid.carve_margin).to(self.config.device)
         for oid, pts in object_points.items():
@@ -64,7 +61,7 @@ class Perception:
             if volume is None:
                 if len(pts) < self.config.min_object_points:
                     continue
-                T_world_grid = place_object_grid(pts.astype(np.float64), frame.camera_position, self.config.grid, segmentation.support_height)
+                T_world_grid = place_object_grid(pts, frame.camera_position, self.config.grid, segmentation.support_height)
                 volume = self.volumes[oid] = ObjectVolume(oid, T_world_grid, self.config.grid, self.config.device)
             volume.integrate(limits, frame.intrinsics, frame.T_world_camera, pts)
         return FrameResult(frame, segmentation, object_points)

@@ -28,16 +28,13 @@ class Segmentation:
     """The objects found in one frame.
 
     labels: (H, W) int32, the object id seen at each pixel (0 = table, background or no reading).
+    object_ids: the ids present in ``labels``, ascending.
     support_height: world z (m) of the supporting surface under the objects when known, else None.
     """
 
     labels: np.ndarray
+    object_ids: list[int]
     support_height: float | None = None
-
-    @property
-    def object_ids(self) -> list[int]:
-        ids = np.unique(self.labels)
-        return [int(i) for i in ids if i != 0]
 
 
 @runtime_checkable
@@ -59,12 +56,13 @@ class MaskSegmenter:
     def segment(self, frame: RGBDFrame) -> Segmentation:
         if frame.mask is None:
             raise ClaspError(f"frame {frame.index} (t={frame.t}) has no instance mask; use a segmenter that needs none")
-        labels = np.where(frame.depth > 0, frame.mask, 0).astype(np.int32)
-        counts = np.bincount(labels.ravel())
-        small = np.nonzero(counts < self.min_pixels)[0]
-        if len(small):
-            labels[np.isin(labels, small)] = 0
-        return Segmentation(labels=labels)
+        flat = np.flatnonzero((frame.depth > 0) & (frame.mask > 0))
+        seen = frame.mask.reshape(-1)[flat].astype(np.int32)
+        keep = np.bincount(seen, minlength=1) >= self.min_pixels  # indexed by label
+        keep[0] = False
+        labels = np.zeros(frame.mask.size, dtype=np.int32)
+        labels[flat] = np.where(keep[seen], seen, 0)
+        return Segmentation(labels=labels.reshape(frame.mask.shape), object_ids=np.flatnonzero(keep).tolist())
 
 
 @dataclass
@@ -92,17 +90,18 @@ class TablePlaneClusterSegmenter:
         points, pixels = frame.points_world()
         labels = np.zeros(frame.depth.shape, dtype=np.int32)
         if len(points) < 3:
-            return Segmentation(labels=labels)
+            return Segmentation(labels=labels, object_ids=[])
         normal, offset = self._fit_plane(points)
         height = points @ normal + offset
         above = height > self.above_plane
         cluster_of_point = self._euclidean_clusters(points[above])
         ids = self._stable_ids(points[above], cluster_of_point)
         labels[pixels[above, 0], pixels[above, 1]] = ids
+        object_ids = sorted(set(np.unique(ids).tolist()) - {0})
         support = None
         if abs(normal[2]) > 0.9:  # a horizontal table: its height under the objects
             support = float(-offset / normal[2])
-        return Segmentation(labels=labels, support_height=support)
+        return Segmentation(labels=labels, object_ids=object_ids, support_height=support)
 
     def _fit_plane(self, points: np.ndarray) -> tuple[np.ndarray, float]:
         """Dominant plane as (unit normal pointing towards the camera side, offset): n·p + d = 0."""

@@ -59,8 +59,8 @@ def place_object_grid(
     x: horizontal direction from the camera to the points' centroid; z: world up; the grid floor at
     ``floor_z`` (the supporting surface) or at the lowest visible point.
     """
-    centroid = points_world.mean(axis=0)
-    view = centroid - camera_position
+    by_axis = np.ascontiguousarray(points_world.T, dtype=np.float64)  # (3, M): contiguous reductions
+    view = by_axis.mean(axis=1) - camera_position
     view[2] = 0.0
     if np.linalg.norm(view) < 1e-6:  # camera straight above: any horizontal x will do
         view = np.array([1.0, 0.0, 0.0])
@@ -68,8 +68,8 @@ def place_object_grid(
     z = np.array([0.0, 0.0, 1.0])
     y = np.cross(z, x)
     R = np.stack([x, y, z], axis=1)
-    local = points_world @ R  # points in the rotated (not yet translated) frame
-    lo, hi = local.min(axis=0), local.max(axis=0)
+    local = R.T @ by_axis  # (3, M) points in the rotated (not yet translated) frame
+    lo, hi = local.min(axis=1), local.max(axis=1)
     side = config.side
     front = max(config.front_margin * config.voxel_size, side - (hi[0] - lo[0]) - config.behind)
     origin_local = np.array([lo[0] - front, 0.5 * (lo[1] + hi[1]) - 0.5 * side, lo[2] if floor_z is None else floor_z])
@@ -81,12 +81,14 @@ def place_object_grid(
 
 def known_occupied_from_points(points_world: np.ndarray, T_world_grid: np.ndarray, resolution: int, voxel_size: float) -> torch.Tensor:
     """(N, N, N) bool: voxels holding at least one of the points (M, 3, world frame)."""
-    g = transform_points(invert_transform(T_world_grid), points_world.astype(np.float64))
-    idx = np.floor(g / voxel_size).astype(np.int64)
-    inside = np.all((idx >= 0) & (idx < resolution), axis=1)
-    idx = idx[inside]
+    T_grid_world = invert_transform(T_world_grid)
+    scaled = (T_grid_world[:3] / voxel_size).astype(np.float32)  # world point -> grid index units
+    # (3, M) layout keeps every per-axis operation contiguous
+    i, j, k = np.floor(scaled[:, :3] @ points_world.T.astype(np.float32) + scaled[:, 3:]).astype(np.int64)
+    # unsigned comparisons reject both negative and too-large indices
+    inside = (i.astype(np.uint64) < resolution) & (j.astype(np.uint64) < resolution) & (k.astype(np.uint64) < resolution)
     occupied = np.zeros(resolution**3, dtype=bool)
-    occupied[(idx[:, 0] * resolution + idx[:, 1]) * resolution + idx[:, 2]] = True
+    occupied[((i * resolution + j) * resolution + k)[inside]] = True
     return torch.from_numpy(occupied.reshape(resolution, resolution, resolution))
 
 
@@ -97,9 +99,11 @@ def carve_limits(depth: np.ndarray, margin: float) -> torch.Tensor:
     nothing around them either), reduced by ``margin``, and -inf where nothing may be carved; a
     one-pixel -inf border catches every projection that falls outside the image.
     """
-    eroded = cv2.erode(depth.astype(np.float32), np.ones((3, 3), np.uint8))
+    eroded = cv2.erode(depth.astype(np.float32, copy=False), np.ones((3, 3), np.uint8))
     limits = np.full((depth.shape[0] + 2, depth.shape[1] + 2), -np.inf, dtype=np.float32)
-    limits[1:-1, 1:-1] = np.where(eroded > 0, eroded - margin, -np.inf)
+    inner = limits[1:-1, 1:-1]
+    np.subtract(eroded, np.float32(margin), out=inner)
+    inner[eroded <= 0] = -np.inf
     return torch.from_numpy(limits)
 
 
@@ -123,13 +127,16 @@ def known_free_from_depth(
         return (float(origin[row]) + steps[row, 0] * n)[:, None, None] + (steps[row, 1] * n)[None, :, None] + (steps[row, 2] * n)[None, None, :]
 
     z = affine(2)
+    # z is affine in (i, j, k): its minimum over the grid is at a corner
+    corner_z = float(origin[2]) + sum(min(0.0, float(steps[2, a]) * (resolution - 1)) for a in range(3))
     inv_z = z.reciprocal()
     H, W = limits.shape[0] - 2, limits.shape[1] - 2
     # round(u) + 1 into the padded image; everything outside lands on the -inf border
     u = affine(0).mul_(inv_z).add_(1.5).clamp_(0, W + 1).to(torch.int32)
     v = affine(1).mul_(inv_z).add_(1.5).clamp_(0, H + 1).to(torch.int32)
     pixel = v.mul_(W + 2).add_(u).long()
-    return (z < limits.reshape(-1)[pixel]) & (z > 0)
+    free = z < limits.view(-1).index_select(0, pixel.view(-1)).view(z.shape)
+    return free if corner_z > 0 else free & (z > 0)
 
 
 class ObjectVolume:
