@@ -31,7 +31,11 @@ import torch
 from clasp_perception.perception.pipeline import Perception
 from clasp_perception.perception.segmentation import MaskSegmenter, TablePlaneClusterSegmenter
 from clasp_perception.simulation.tabletop import (
-    DEFAULT_CAMERA, SceneObject, box_and_cylinder_scene, box_mesh, head_camera_pose,
+    DEFAULT_CAMERA,
+    SceneObject,
+    box_and_cylinder_scene,
+    box_mesh,
+    head_camera_pose,
 )
 from clasp_perception.types import invert_transform
 
@@ -83,10 +87,16 @@ def main() -> None:
         torch.set_num_threads(threads)
         rows += [
             (f"clasp, masks, new grids ({threads} torch threads)", timed_ms(fresh, args.runs)),
-            (f"clasp, masks, fused frame ({threads} torch threads)", timed_ms(lambda: perception.add_frame(frame), args.runs)),
+            (
+                f"clasp, masks, fused frame ({threads} torch threads)",
+                timed_ms(lambda: perception.add_frame(frame), args.runs),
+            ),
         ]
     rows += [
-        ("clasp, table_clusters, new grids (1 thread)", timed_ms(lambda: Perception(TablePlaneClusterSegmenter()).add_frame(frame), few)),
+        (
+            "clasp, table_clusters, new grids (1 thread)",
+            timed_ms(lambda: Perception(TablePlaneClusterSegmenter()).add_frame(frame), few),
+        ),
         ("open3d create_dense + carve_depth_map", timed_ms(lambda: open3d_carve(frame, grids), few)),
     ]
     print(f"640x480 frame -> three 64^3 grids; {os.cpu_count()} cpus; {args.runs} runs ({few} for the slow rows)")
@@ -96,8 +106,11 @@ def main() -> None:
     best_clasp = min(median for name, (median, _) in rows if "new grids" in name and "masks" in name)
     open3d_ms = rows[-1][1][0]
     print(f"  ratio open3d / clasp (medians, best thread count): {open3d_ms / best_clasp:.1f}x")
-    print(f"  goal <= 10 ms per frame: {'met' if best_clasp <= 10 else 'not met'} ({best_clasp:.2f} ms); "
-          f">= 20x open3d: {'met' if open3d_ms / best_clasp >= 20 else 'not met'}")
+    print(
+        f"  goal <= 10 ms per frame: {'met' if best_clasp <= 10 else 'not met'} ({best_clasp:.2f} ms); "
+        f">= 20x open3d: {'met' if open3d_ms / best_clasp >= 20 else 'not met'}"
+    )
+
 
 if __name__ == "__main__":
     main()

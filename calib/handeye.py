@@ -82,7 +82,10 @@ def solve_hand_eye(
     # and board poses off by 1 mm / 0.2°, it had the smallest error of OpenCV's five methods (Tsai
     # and Horaud within 10 %, Daniilidis 35 % and Andreff 5x worse in translation).
     R, t = cv2.calibrateHandEye(
-        list(robot[:, :3, :3]), list(robot[:, :3, 3:]), list(board[:, :3, :3]), list(board[:, :3, 3:]),
+        list(robot[:, :3, :3]),
+        list(robot[:, :3, 3:]),
+        list(board[:, :3, :3]),
+        list(board[:, :3, 3:]),
         method=cv2.CALIB_HAND_EYE_PARK,
     )
     camera_pose = make_transform(R, t)

@@ -28,8 +28,20 @@ OBJECTS = "world/objects"
 
 # Distinct colours for object ids (id 0 = nothing: transparent).
 _PALETTE = np.array(
-    [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
-     [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [170, 110, 40]],
+    [
+        [230, 25, 75],
+        [60, 180, 75],
+        [255, 225, 25],
+        [0, 130, 200],
+        [245, 130, 48],
+        [145, 30, 180],
+        [70, 240, 240],
+        [240, 50, 230],
+        [210, 245, 60],
+        [250, 190, 212],
+        [0, 128, 128],
+        [170, 110, 40],
+    ],
     dtype=np.uint8,
 )
 
@@ -70,8 +82,13 @@ class Recorder:
         self.stream.log(CAMERA, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         self.stream.log(
             CAMERA,
-            rr.Pinhole(focal_length=[cam.fx, cam.fy], principal_point=[cam.cx, cam.cy], width=cam.width, height=cam.height,
-                       camera_xyz=rr.ViewCoordinates.RDF),
+            rr.Pinhole(
+                focal_length=[cam.fx, cam.fy],
+                principal_point=[cam.cx, cam.cy],
+                width=cam.width,
+                height=cam.height,
+                camera_xyz=rr.ViewCoordinates.RDF,
+            ),
         )
         if frame.rgb is not None:
             self.stream.log(f"{CAMERA}/rgb", rr.Image(frame.rgb))
@@ -96,9 +113,18 @@ class Recorder:
         T = obs.T_world_grid
         self.stream.log(base, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         half = obs.voxel_size / 2
-        self.stream.log(f"{base}/known_occupied", rr.Boxes3D(centers=_centres(obs.known_occupied), half_sizes=[half] * 3,
-                                                              colors=object_color(obs.object_id), fill_mode="solid"))
-        self.stream.log(f"{base}/known_free", rr.Points3D(_centres(obs.known_free), radii=half / 3, colors=(120, 180, 255)))
+        self.stream.log(
+            f"{base}/known_occupied",
+            rr.Boxes3D(
+                centers=_centres(obs.known_occupied),
+                half_sizes=[half] * 3,
+                colors=object_color(obs.object_id),
+                fill_mode="solid",
+            ),
+        )
+        self.stream.log(
+            f"{base}/known_free", rr.Points3D(_centres(obs.known_free), radii=half / 3, colors=(120, 180, 255))
+        )
 
     def close(self) -> None:
         self.stream.flush()

@@ -9,8 +9,8 @@ from enum import Enum
 from pathlib import Path
 
 import typer
-
 from clasp_perception.cli.common import QuietOption, progress
+
 from clasp_perception.errors import ClaspError
 
 # OpenCV, torch (through clasp_perception.types) and the solvers are imported where used, so that
@@ -43,8 +43,7 @@ def command(
     mode: Mode = typer.Option(
         Mode.eye_to_hand,
         "--mode",
-        help="eye-to-hand: fixed camera, board on the gripper. "
-        "eye-in-hand: camera on the gripper, fixed board.",
+        help="eye-to-hand: fixed camera, board on the gripper. eye-in-hand: camera on the gripper, fixed board.",
     ),
     squares_x: int = typer.Option(..., "--squares-x", help="Board squares along its x (columns)."),
     squares_y: int = typer.Option(..., "--squares-y", help="Board squares along its y (rows)."),
@@ -62,9 +61,9 @@ def command(
     For eye-to-hand, write --out LOG/calibration.json to override the T_world_camera of LOG/meta.json.
     """
     import cv2
-
     from clasp_perception.calib.charuco import MIN_CORNERS, CharucoBoard, detect_board_pose
     from clasp_perception.calib.handeye import MIN_POSES, solve_hand_eye
+
     from clasp_perception.io.atomic import write_json
 
     camera = _read_intrinsics(intrinsics)
@@ -141,7 +140,7 @@ def _read_intrinsics(path: Path):
     data = _read_json(path)
     camera = data.get("camera", data) if isinstance(data, dict) else None
     if not isinstance(camera, dict):
-        raise ClaspError("expected a JSON object with width,height,fx,fy,cx,cy or a \"camera\" object", path)
+        raise ClaspError('expected a JSON object with width,height,fx,fy,cx,cy or a "camera" object', path)
     missing = [k for k in CAMERA_KEYS if k not in camera]
     if missing:
         raise ClaspError(f"camera intrinsics lack {', '.join(missing)}", path)

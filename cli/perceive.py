@@ -7,8 +7,8 @@ import time
 from pathlib import Path
 
 import typer
-
 from clasp_perception.cli.common import QuietOption, progress
+
 from clasp_perception.errors import ClaspError
 
 # Defaults shown in --help; kept here so that `clasp --help` need not import torch or open3d.
@@ -24,7 +24,9 @@ def command(
     voxel_size: float = typer.Option(DEFAULT_VOXEL_SIZE, "--voxel-size", help="Voxel edge (m)."),
     resolution: int = typer.Option(DEFAULT_RESOLUTION, "--resolution", help="Voxels per grid side."),
     behind: float = typer.Option(DEFAULT_BEHIND, "--behind", help="Grid left behind the visible points (m)."),
-    segmenter: str = typer.Option("auto", "--segmenter", help="Segmenter plugin name; auto = masks if the log has them, else table_clusters."),
+    segmenter: str = typer.Option(
+        "auto", "--segmenter", help="Segmenter plugin name; auto = masks if the log has them, else table_clusters."
+    ),
     device: str = typer.Option("cpu", "--device", help="Torch device for the grids (cpu or cuda)."),
     quiet: bool = QuietOption,
 ) -> None:
@@ -45,7 +47,10 @@ def command(
     reader = open_log(log)
     if segmenter == "auto":
         segmenter = "masks" if getattr(getattr(reader, "meta", None), "has_masks", False) else "table_clusters"
-    perception = Perception(registry.load("segmenters", segmenter)(), PerceptionConfig(grid=GridConfig(resolution, voxel_size, behind), device=device))
+    perception = Perception(
+        registry.load("segmenters", segmenter)(),
+        PerceptionConfig(grid=GridConfig(resolution, voxel_size, behind), device=device),
+    )
     recorder = Recorder(rrd, spawn) if (rrd is not None or spawn) else None
 
     started = time.perf_counter()
@@ -66,24 +71,29 @@ def command(
         summary_objects = []
         for obs in observations:
             write_object(tmp / "objects" / f"obj_{obs.object_id}.npz", obs)
-            summary_objects.append({
-                "id": obs.object_id,
-                "file": f"objects/obj_{obs.object_id}.npz",
-                "known_occupied_voxels": int(obs.known_occupied.values.sum()),
-                "known_free_voxels": int(obs.known_free.values.sum()),
-                "points": int(len(obs.points_world)),
-                "T_world_grid": obs.T_world_grid.tolist(),
-            })
+            summary_objects.append(
+                {
+                    "id": obs.object_id,
+                    "file": f"objects/obj_{obs.object_id}.npz",
+                    "known_occupied_voxels": int(obs.known_occupied.values.sum()),
+                    "known_free_voxels": int(obs.known_free.values.sum()),
+                    "points": int(len(obs.points_world)),
+                    "T_world_grid": obs.T_world_grid.tolist(),
+                }
+            )
             if recorder is not None:
                 recorder.log_observation(obs)
-        write_json(tmp / "summary.json", {
-            "log": str(Path(log).resolve()),
-            "frames": n_frames,
-            "segmenter": segmenter,
-            "config": perception.config.to_dict(),
-            "seconds": round(elapsed, 4),
-            "objects": summary_objects,
-        })
+        write_json(
+            tmp / "summary.json",
+            {
+                "log": str(Path(log).resolve()),
+                "frames": n_frames,
+                "segmenter": segmenter,
+                "config": perception.config.to_dict(),
+                "seconds": round(elapsed, 4),
+                "objects": summary_objects,
+            },
+        )
     if recorder is not None:
         recorder.close()
     if not quiet:

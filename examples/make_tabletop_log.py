@@ -30,7 +30,15 @@ def main(out: str) -> None:
             o3d.io.write_triangle_mesh(str(mesh_file), obj.mesh)
             files[mesh_file.name] = mesh_file
             identity = [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]
-            objects.append({"id": obj.label, "name": obj.name, "class": obj.object_class, "mesh": mesh_file.name, "T_world_object": identity})
+            objects.append(
+                {
+                    "id": obj.label,
+                    "name": obj.name,
+                    "class": obj.object_class,
+                    "mesh": mesh_file.name,
+                    "T_world_object": identity,
+                }
+            )
         writer.add_groundtruth(objects, files)
 
 

@@ -44,7 +44,12 @@ def synthetic_frame(index: int, with_mask: bool = True) -> RGBDFrame:
         mask = np.zeros((h, w), dtype=np.uint16)
         mask[square] = 1
     return RGBDFrame(
-        t=0.1 * index, depth=depth, intrinsics=INTRINSICS, T_world_camera=T_WORLD_CAMERA, rgb=rgb, mask=mask,
+        t=0.1 * index,
+        depth=depth,
+        intrinsics=INTRINSICS,
+        T_world_camera=T_WORLD_CAMERA,
+        rgb=rgb,
+        mask=mask,
         index=index,
     )
 
@@ -73,8 +78,16 @@ def write_valid_log(
                 log.add_joint_sample(sample)
         if with_groundtruth:
             T_world_object = make_transform(np.eye(3), [0.0, 0.0, 0.05])
-            objects = [{"id": 1, "name": "box", "class": "box", "mesh": "meshes/box.obj", "scale": [0.1, 0.1, 0.1],
-                        "T_world_object": T_world_object}]
+            objects = [
+                {
+                    "id": 1,
+                    "name": "box",
+                    "class": "box",
+                    "mesh": "meshes/box.obj",
+                    "scale": [0.1, 0.1, 0.1],
+                    "T_world_object": T_world_object,
+                }
+            ]
             log.add_groundtruth(objects, {"meshes/box.obj": CUBE_OBJ})
     return path
 
@@ -165,8 +178,12 @@ def _add_bad_pose(lines: list[str]) -> list[str]:
 
 def _write_calibration(version: int):
     def mutate(log: Path) -> None:
-        calib = {"format": "clasp-calibration", "version": version, "mode": "eye_to_hand",
-                 "T_world_camera": np.eye(4).tolist()}
+        calib = {
+            "format": "clasp-calibration",
+            "version": version,
+            "mode": "eye_to_hand",
+            "T_world_camera": np.eye(4).tolist(),
+        }
         (log / "calibration.json").write_text(json.dumps(calib))
 
     return mutate
@@ -187,13 +204,19 @@ BAD_LOG_CASES = [
     ("nan_intrinsics", _edit_meta(lambda m: m["camera"].update(fx=float("nan"))), "meta.json: camera fx is nan"),
     ("nonpositive_intrinsics", _edit_meta(lambda m: m["camera"].update(fy=0)), "meta.json: camera fy must be positive"),
     ("missing_camera_key", _edit_meta(lambda m: m["camera"].pop("cx")), "meta.json: camera is missing cx"),
-    ("non_rigid_T_world_camera", _edit_meta(lambda m: m["T_world_camera"][0].__setitem__(0, 2.0)),
-     "meta.json: T_world_camera rotation part"),
+    (
+        "non_rigid_T_world_camera",
+        _edit_meta(lambda m: m["T_world_camera"][0].__setitem__(0, 2.0)),
+        "meta.json: T_world_camera rotation part",
+    ),
     ("calibration_unknown_version", _write_calibration(9), "calibration.json: unsupported calibration version 9"),
     ("missing_frames_csv", _unlink("frames.csv"), "frames.csv: file not found"),
     ("bad_frames_header", _replace_frames_csv(lambda ls: ["time,rgb,depth,mask", *ls[1:]]), "frames.csv:1: bad header"),
-    ("wrong_column_count", _replace_frames_csv(lambda ls: [*ls[:2], ls[2].rsplit(",", 1)[0]]),
-     "frames.csv:3: expected 4 columns"),
+    (
+        "wrong_column_count",
+        _replace_frames_csv(lambda ls: [*ls[:2], ls[2].rsplit(",", 1)[0]]),
+        "frames.csv:3: expected 4 columns",
+    ),
     ("non_numeric_t", _edit_frames_csv(3, "t", "abc"), "frames.csv:3: t 'abc' is not a number"),
     ("time_backwards", _edit_frames_csv(3, "t", "-1.0"), "frames.csv:3: timestamp -1.0 goes backwards"),
     ("absolute_path", _absolute_path, "frames.csv:3: absolute path"),
@@ -204,20 +227,44 @@ BAD_LOG_CASES = [
     ("non_png_depth", _edit_bytes("depth/000001.png", _jpeg), "depth/000001.png: not a PNG file"),
     ("truncated_depth", _edit_bytes("depth/000001.png", lambda d: d[: len(d) // 2]), "depth/000001.png: truncated PNG"),
     ("corrupt_depth", _edit_bytes("depth/000001.png", _flip_idat_byte), "depth/000001.png: corrupt PNG"),
-    ("depth_wrong_size", _write_image("depth/000001.png", np.full((24, 32), 800, np.uint16)),
-     "depth/000001.png: image is 32x24 but the camera is 64x48"),
-    ("depth_8bit", _write_image("depth/000001.png", np.full((_H, _W), 80, np.uint8)),
-     "depth/000001.png: depth image must be 16-bit single-channel"),
-    ("depth_3_channels", _write_image("depth/000001.png", np.stack([_DEPTH_OK] * 3, axis=-1)),
-     "depth/000001.png: depth image must be 16-bit single-channel"),
-    ("depth_all_zero", _write_image("depth/000001.png", np.zeros((_H, _W), np.uint16)),
-     "depth/000001.png: no valid depth reading"),
-    ("rgb_wrong_size", _write_image("rgb/000001.png", np.zeros((24, 32, 3), np.uint8)),
-     "rgb/000001.png: image is 32x24 but the camera is 64x48"),
-    ("rgb_16bit", _write_image("rgb/000001.png", np.zeros((_H, _W, 3), np.uint16)),
-     "rgb/000001.png: rgb image must be 8-bit colour"),
-    ("mask_wrong_size", _write_image("masks/000001.png", np.zeros((24, 32), np.uint16)),
-     "masks/000001.png: image is 32x24 but the camera is 64x48"),
-    ("mask_colour", _write_image("masks/000001.png", np.zeros((_H, _W, 3), np.uint8)),
-     "masks/000001.png: mask image must be single-channel"),
+    (
+        "depth_wrong_size",
+        _write_image("depth/000001.png", np.full((24, 32), 800, np.uint16)),
+        "depth/000001.png: image is 32x24 but the camera is 64x48",
+    ),
+    (
+        "depth_8bit",
+        _write_image("depth/000001.png", np.full((_H, _W), 80, np.uint8)),
+        "depth/000001.png: depth image must be 16-bit single-channel",
+    ),
+    (
+        "depth_3_channels",
+        _write_image("depth/000001.png", np.stack([_DEPTH_OK] * 3, axis=-1)),
+        "depth/000001.png: depth image must be 16-bit single-channel",
+    ),
+    (
+        "depth_all_zero",
+        _write_image("depth/000001.png", np.zeros((_H, _W), np.uint16)),
+        "depth/000001.png: no valid depth reading",
+    ),
+    (
+        "rgb_wrong_size",
+        _write_image("rgb/000001.png", np.zeros((24, 32, 3), np.uint8)),
+        "rgb/000001.png: image is 32x24 but the camera is 64x48",
+    ),
+    (
+        "rgb_16bit",
+        _write_image("rgb/000001.png", np.zeros((_H, _W, 3), np.uint16)),
+        "rgb/000001.png: rgb image must be 8-bit colour",
+    ),
+    (
+        "mask_wrong_size",
+        _write_image("masks/000001.png", np.zeros((24, 32), np.uint16)),
+        "masks/000001.png: image is 32x24 but the camera is 64x48",
+    ),
+    (
+        "mask_colour",
+        _write_image("masks/000001.png", np.zeros((_H, _W, 3), np.uint8)),
+        "masks/000001.png: mask image must be single-channel",
+    ),
 ]

@@ -119,9 +119,7 @@ def _describe(image: np.ndarray) -> str:
 def _check_size(image: np.ndarray, intrinsics: CameraIntrinsics, path: Path) -> None:
     h, w = image.shape[:2]
     if (w, h) != (intrinsics.width, intrinsics.height):
-        raise ClaspError(
-            f"image is {w}x{h} but the camera is {intrinsics.width}x{intrinsics.height}", path
-        )
+        raise ClaspError(f"image is {w}x{h} but the camera is {intrinsics.width}x{intrinsics.height}", path)
 
 
 def read_frame_images(

@@ -90,9 +90,7 @@ class TumReader:
     is set to 5000, the benchmark's fixed scale.
     """
 
-    def __init__(
-        self, path: str | Path, intrinsics: CameraIntrinsics | None = None, max_time_difference: float = 0.02
-    ):
+    def __init__(self, path: str | Path, intrinsics: CameraIntrinsics | None = None, max_time_difference: float = 0.02):
         self.path = Path(path)
         if not self.path.is_dir():
             raise ClaspError("no such TUM RGB-D folder", self.path)
@@ -103,17 +101,13 @@ class TumReader:
         self.intrinsics = dataclasses.replace(intrinsics or TUM_INTRINSICS, depth_scale=TUM_DEPTH_SCALE)
         depth = _read_list(self.path / "depth.txt", 1, "filename")
         rgb = _read_list(self.path / "rgb.txt", 1, "filename")
-        pairs = associate(
-            np.array([e.t for e in depth]), np.array([e.t for e in rgb]), max_time_difference
-        )
+        pairs = associate(np.array([e.t for e in depth]), np.array([e.t for e in rgb]), max_time_difference)
         if not pairs:
             raise ClaspError(
                 f"no depth image has an rgb image within {max_time_difference} s (depth.txt, rgb.txt)", self.path
             )
         poses = self._poses([depth[i].t for i, _ in pairs], max_time_difference)
-        self._frames = [
-            _Frame(depth[i], rgb[j], T) for (i, j), T in zip(pairs, poses) if T is not None
-        ]
+        self._frames = [_Frame(depth[i], rgb[j], T) for (i, j), T in zip(pairs, poses) if T is not None]
         skipped = len(pairs) - len(self._frames)
         if skipped:
             warnings.warn(

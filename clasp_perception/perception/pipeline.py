@@ -61,7 +61,9 @@ class Perception:
             if volume is None:
                 if len(pts) < self.config.min_object_points:
                     continue
-                T_world_grid = place_object_grid(pts, frame.camera_position, self.config.grid, segmentation.support_height)
+                T_world_grid = place_object_grid(
+                    pts, frame.camera_position, self.config.grid, segmentation.support_height
+                )
                 volume = self.volumes[oid] = ObjectVolume(oid, T_world_grid, self.config.grid, self.config.device)
             volume.integrate(limits, frame.intrinsics, frame.T_world_camera, pts)
         return FrameResult(frame, segmentation, object_points)

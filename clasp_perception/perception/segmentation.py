@@ -106,7 +106,11 @@ class TablePlaneClusterSegmenter:
     def _fit_plane(self, points: np.ndarray) -> tuple[np.ndarray, float]:
         """Dominant plane as (unit normal pointing towards the camera side, offset): n·p + d = 0."""
         rng = np.random.default_rng(self.seed)
-        sample = points if len(points) <= self.ransac_points else points[rng.choice(len(points), self.ransac_points, replace=False)]
+        sample = (
+            points
+            if len(points) <= self.ransac_points
+            else points[rng.choice(len(points), self.ransac_points, replace=False)]
+        )
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample.astype(np.float64)))
         o3d.utility.random.seed(self.seed)
         (a, b, c, d), _ = cloud.segment_plane(self.plane_distance, ransac_n=3, num_iterations=200)

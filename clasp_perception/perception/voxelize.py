@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import torch
 
-from clasp_perception.types import CameraIntrinsics, VoxelGrid, invert_transform, transform_points
+from clasp_perception.types import CameraIntrinsics, VoxelGrid, invert_transform
 
 
 @dataclass
@@ -79,14 +79,18 @@ def place_object_grid(
     return T
 
 
-def known_occupied_from_points(points_world: np.ndarray, T_world_grid: np.ndarray, resolution: int, voxel_size: float) -> torch.Tensor:
+def known_occupied_from_points(
+    points_world: np.ndarray, T_world_grid: np.ndarray, resolution: int, voxel_size: float
+) -> torch.Tensor:
     """(N, N, N) bool: voxels holding at least one of the points (M, 3, world frame)."""
     T_grid_world = invert_transform(T_world_grid)
     scaled = (T_grid_world[:3] / voxel_size).astype(np.float32)  # world point -> grid index units
     # (3, M) layout keeps every per-axis operation contiguous
     i, j, k = np.floor(scaled[:, :3] @ points_world.T.astype(np.float32) + scaled[:, 3:]).astype(np.int64)
     # unsigned comparisons reject both negative and too-large indices
-    inside = (i.astype(np.uint64) < resolution) & (j.astype(np.uint64) < resolution) & (k.astype(np.uint64) < resolution)
+    inside = (
+        (i.astype(np.uint64) < resolution) & (j.astype(np.uint64) < resolution) & (k.astype(np.uint64) < resolution)
+    )
     occupied = np.zeros(resolution**3, dtype=bool)
     occupied[((i * resolution + j) * resolution + k)[inside]] = True
     return torch.from_numpy(occupied.reshape(resolution, resolution, resolution))
@@ -118,13 +122,20 @@ def known_free_from_depth(
     a (N³, 3) matrix product; one division per coordinate gives the pixel.
     """
     device = limits.device
-    P = np.array([[intrinsics.fx, 0, intrinsics.cx], [0, intrinsics.fy, intrinsics.cy], [0, 0, 1.0]]) @ T_camera_grid[:3]
+    P = (
+        np.array([[intrinsics.fx, 0, intrinsics.cx], [0, intrinsics.fy, intrinsics.cy], [0, 0, 1.0]])
+        @ T_camera_grid[:3]
+    )
     steps = torch.as_tensor(P[:, :3] * voxel_size, dtype=torch.float32, device=device)  # (3 rows, 3 axes)
     origin = P[:, :3].sum(axis=1) * 0.5 * voxel_size + P[:, 3]  # projective coords of voxel (0,0,0)
     n = torch.arange(resolution, dtype=torch.float32, device=device)
 
     def affine(row: int) -> torch.Tensor:
-        return (float(origin[row]) + steps[row, 0] * n)[:, None, None] + (steps[row, 1] * n)[None, :, None] + (steps[row, 2] * n)[None, None, :]
+        return (
+            (float(origin[row]) + steps[row, 0] * n)[:, None, None]
+            + (steps[row, 1] * n)[None, :, None]
+            + (steps[row, 2] * n)[None, None, :]
+        )
 
     z = affine(2)
     # z is affine in (i, j, k): its minimum over the grid is at a corner
@@ -145,7 +156,9 @@ class ObjectVolume:
     The grid is placed from the first frame that sees the object and stays fixed afterwards.
     """
 
-    def __init__(self, object_id: int, T_world_grid: np.ndarray, config: GridConfig, device: str | torch.device = "cpu"):
+    def __init__(
+        self, object_id: int, T_world_grid: np.ndarray, config: GridConfig, device: str | torch.device = "cpu"
+    ):
         n = config.resolution
         self.object_id = object_id
         self.config = config
@@ -155,12 +168,16 @@ class ObjectVolume:
         self.points: list[np.ndarray] = []
         self.frames_seen = 0
 
-    def integrate(self, limits: torch.Tensor, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, points_world: np.ndarray) -> None:
+    def integrate(
+        self, limits: torch.Tensor, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, points_world: np.ndarray
+    ) -> None:
         """Fuse one frame: carve limits from :func:`carve_limits`, this object's points (M, 3, world)."""
         cfg = self.config
         T_camera_grid = invert_transform(T_world_camera) @ self.T_world_grid
         self.free |= known_free_from_depth(limits, intrinsics, T_camera_grid, cfg.resolution, cfg.voxel_size)
-        self.occupied |= known_occupied_from_points(points_world, self.T_world_grid, cfg.resolution, cfg.voxel_size).to(self.occupied.device)
+        self.occupied |= known_occupied_from_points(points_world, self.T_world_grid, cfg.resolution, cfg.voxel_size).to(
+            self.occupied.device
+        )
         self.points.append(points_world)
         self.frames_seen += 1
 

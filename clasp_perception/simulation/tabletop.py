@@ -36,7 +36,9 @@ class TabletopScene:
     table_height: float
     colors: dict[int, tuple[int, int, int]] = field(default_factory=dict)
 
-    def render(self, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, t: float = 0.0, index: int = 0) -> RGBDFrame:
+    def render(
+        self, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, t: float = 0.0, index: int = 0
+    ) -> RGBDFrame:
         """A noise-free frame: z-depth, instance mask and a flat-shaded RGB image."""
         meshes = [(0, self.table)] + [(o.label, o.mesh) for o in self.objects]
         depth, labels = render_depth_and_labels(meshes, intrinsics, T_world_camera)
@@ -44,7 +46,9 @@ class TabletopScene:
         rgb[depth > 0] = (150, 120, 90)
         for obj in self.objects:
             rgb[labels == obj.label] = self.colors.get(obj.label, (60 + 40 * obj.label % 200, 160, 200))
-        return RGBDFrame(t=t, depth=depth, intrinsics=intrinsics, T_world_camera=T_world_camera, rgb=rgb, mask=labels, index=index)
+        return RGBDFrame(
+            t=t, depth=depth, intrinsics=intrinsics, T_world_camera=T_world_camera, rgb=rgb, mask=labels, index=index
+        )
 
 
 def box_mesh(size, center_xy, table_height: float, yaw: float = 0.0) -> o3d.geometry.TriangleMesh:
@@ -57,7 +61,9 @@ def box_mesh(size, center_xy, table_height: float, yaw: float = 0.0) -> o3d.geom
     return mesh
 
 
-def cylinder_mesh(radius: float, height: float, center_xy, table_height: float, resolution: int = 64) -> o3d.geometry.TriangleMesh:
+def cylinder_mesh(
+    radius: float, height: float, center_xy, table_height: float, resolution: int = 64
+) -> o3d.geometry.TriangleMesh:
     """An upright cylinder standing on the table."""
     mesh = o3d.geometry.TriangleMesh.create_cylinder(radius=radius, height=height, resolution=resolution, split=1)
     mesh.translate([center_xy[0], center_xy[1], table_height + height / 2])
@@ -75,7 +81,9 @@ def box_and_cylinder_scene(table_height: float = 0.0) -> TabletopScene:
     return TabletopScene(objects=objects, table=table, table_height=table_height)
 
 
-def head_camera_pose(target=(0.72, 0.0, 0.05), distance: float = 0.75, elevation_deg: float = 45.0, azimuth_deg: float = 0.0) -> np.ndarray:
+def head_camera_pose(
+    target=(0.72, 0.0, 0.05), distance: float = 0.75, elevation_deg: float = 45.0, azimuth_deg: float = 0.0
+) -> np.ndarray:
     """T_world_camera of a camera looking at ``target`` from ``distance`` m, ``elevation_deg`` above
     the horizontal, from the robot side (azimuth 0 = from -x)."""
     el, az = np.radians(elevation_deg), np.radians(azimuth_deg)

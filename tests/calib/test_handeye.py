@@ -12,9 +12,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from clasp_perception.calib.charuco import CharucoBoard, detect_board_pose
 from clasp_perception.calib.handeye import solve_hand_eye
+
 from clasp_perception.errors import ClaspError
 from clasp_perception.types import CameraIntrinsics, invert_transform, make_transform, tum_from_transform
 
@@ -150,10 +150,7 @@ def test_refuses_poses_rotating_about_one_axis():
     with pytest.raises(ClaspError, match="must rotate about at least two non-parallel axes"):
         solve_hand_eye(T_world_gripper, consistent_board_poses(T_world_gripper))
     # Pure translations (rotations of a fraction of a degree) are refused the same way.
-    T_world_gripper = [
-        make_transform(rotation([np.pi, 0.002 * i, 0]), [0.4, 0.03 * i, 0.3])
-        for i in range(8)
-    ]
+    T_world_gripper = [make_transform(rotation([np.pi, 0.002 * i, 0]), [0.4, 0.03 * i, 0.3]) for i in range(8)]
     with pytest.raises(ClaspError, match="never rotate by more than .*two non-parallel axes"):
         solve_hand_eye(T_world_gripper, consistent_board_poses(T_world_gripper), "eye_in_hand")
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +14,6 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import logfixtures  # noqa: E402
-
 from clasp_perception.cli import app as cli_app  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
@@ -42,8 +40,12 @@ def run_cli(args, capfd) -> tuple[int, str, str]:
 def example_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("perceive") / "out"
     rrd = out.parent / "run.rrd"
-    proc = subprocess.run([BIN / "clasp", "perceive", EXAMPLE_LOG, "--out", out, "--rrd", rrd, "--quiet"],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [BIN / "clasp", "perceive", EXAMPLE_LOG, "--out", out, "--rrd", rrd, "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     return out, rrd
 
@@ -70,7 +72,9 @@ def test_recording_verifies_and_holds_the_entity_paths(example_run):
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
     verify = subprocess.run([BIN / "rerun", "rrd", "verify", rrd], capture_output=True, text=True, env=env, timeout=120)
     assert verify.returncode == 0, verify.stderr
-    printed = subprocess.run([BIN / "rerun", "rrd", "print", "-v", rrd], capture_output=True, text=True, env=env, timeout=120)
+    printed = subprocess.run(
+        [BIN / "rerun", "rrd", "print", "-v", rrd], capture_output=True, text=True, env=env, timeout=120
+    )
     assert printed.returncode == 0
     # one line per chunk: "... - /entity/path - data columns: [/entity/path@Archetype:component ...]"
     chunks = re.findall(r" - (/\S+) - data columns: \[(.*)\]", printed.stdout)
@@ -92,21 +96,29 @@ def test_recording_verifies_and_holds_the_entity_paths(example_run):
 
 def test_help_defaults_match_the_grid_config():
     from clasp_perception.cli import perceive
+
     from clasp_perception.perception.voxelize import GridConfig
 
     assert (perceive.DEFAULT_RESOLUTION, perceive.DEFAULT_VOXEL_SIZE, perceive.DEFAULT_BEHIND) == (
-        GridConfig.resolution, GridConfig.voxel_size, GridConfig.behind)
+        GridConfig.resolution,
+        GridConfig.voxel_size,
+        GridConfig.behind,
+    )
 
 
 def test_resolution_and_voxel_size_options(tmp_path, capfd):
     log = logfixtures.write_valid_log(tmp_path / "log")
-    code, _, err = run_cli(["perceive", log, "--out", tmp_path / "out", "--resolution", 16, "--voxel-size", 0.01, "-q"], capfd)
+    code, _, err = run_cli(
+        ["perceive", log, "--out", tmp_path / "out", "--resolution", 16, "--voxel-size", 0.01, "-q"], capfd
+    )
     assert code == 0, err
     with np.load(tmp_path / "out" / "objects" / "obj_1.npz") as data:
         assert data["known_free"].shape == (16, 16, 16) and float(data["voxel_size"]) == 0.01
 
 
-@pytest.mark.parametrize("case_id, mutate, expected", logfixtures.BAD_LOG_CASES, ids=[c[0] for c in logfixtures.BAD_LOG_CASES])
+@pytest.mark.parametrize(
+    "case_id, mutate, expected", logfixtures.BAD_LOG_CASES, ids=[c[0] for c in logfixtures.BAD_LOG_CASES]
+)
 def test_bad_log_gives_one_line_error_and_keeps_the_output(tmp_path, capfd, case_id, mutate, expected):
     log = logfixtures.write_valid_log(tmp_path / "log")
     mutate(log)
@@ -127,19 +139,30 @@ def test_bad_log_gives_one_line_error_and_keeps_the_output(tmp_path, capfd, case
 @pytest.mark.parametrize("segmenter", ["table_clusters", "masks"])
 def test_scene_without_objects_is_refused(tmp_path, capfd, segmenter):
     from clasp_perception.io import LogWriter
-    from clasp_perception.simulation.tabletop import DEFAULT_CAMERA, TabletopScene, box_and_cylinder_scene, head_camera_pose
+    from clasp_perception.simulation.tabletop import (
+        DEFAULT_CAMERA,
+        TabletopScene,
+        box_and_cylinder_scene,
+        head_camera_pose,
+    )
 
     empty = TabletopScene(objects=[], table=box_and_cylinder_scene().table, table_height=0.0)
     with LogWriter(tmp_path / "log", DEFAULT_CAMERA, head_camera_pose()) as writer:
         writer.add_frame(empty.render(DEFAULT_CAMERA, head_camera_pose()))
-    code, _, err = run_cli(["perceive", tmp_path / "log", "--out", tmp_path / "out", "--segmenter", segmenter, "-q"], capfd)
+    code, _, err = run_cli(
+        ["perceive", tmp_path / "log", "--out", tmp_path / "out", "--segmenter", segmenter, "-q"], capfd
+    )
     assert code == 2 and "no objects found" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
 
 
 def test_subprocess_error_has_no_traceback(tmp_path):
-    proc = subprocess.run([BIN / "clasp", "perceive", tmp_path / "missing", "--out", tmp_path / "out"],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [BIN / "clasp", "perceive", tmp_path / "missing", "--out", tmp_path / "out"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert proc.stderr.strip() == f"error: {tmp_path / 'missing'}: no such log folder"
 

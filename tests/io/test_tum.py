@@ -85,9 +85,7 @@ def test_frames_without_a_pose_are_skipped_with_one_warning(tmp_path):
 
 def _reference_associate(first, second, max_difference):
     """TUM's associate.py, verbatim in substance (quadratic)."""
-    candidates = sorted(
-        (abs(a - b), a, b) for a in first for b in second if abs(a - b) < max_difference
-    )
+    candidates = sorted((abs(a - b), a, b) for a in first for b in second if abs(a - b) < max_difference)
     first, second, matches = list(first), list(second), []
     for _, a, b in candidates:
         if a in first and b in second:

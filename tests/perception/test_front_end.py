@@ -89,7 +89,11 @@ def test_known_occupied_voxels_lie_on_the_true_surface(scene, clustered):
     for obs in clustered:
         centres = obs.known_occupied.centers_world(obs.known_occupied.occupied_indices())
         assert len(centres) > 100
-        dist = raycasting(matched[obs.object_id].mesh).compute_distance(o3d.core.Tensor(centres.astype(np.float32))).numpy()
+        dist = (
+            raycasting(matched[obs.object_id].mesh)
+            .compute_distance(o3d.core.Tensor(centres.astype(np.float32)))
+            .numpy()
+        )
         assert dist.max() <= 1.5 * VOXEL
 
 
