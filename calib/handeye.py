@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.types import as_transform, make_transform
+from clasp_perception.types import as_transform, invert_transform, make_transform
 
 MODES = ("eye_to_hand", "eye_in_hand")
 MIN_POSES = 3
@@ -75,7 +75,7 @@ def solve_hand_eye(
     board = np.stack([as_transform(T, f"T_camera_board[{i}]") for i, T in enumerate(T_camera_board)])
     # OpenCV's "gripper2base" input: T_world_gripper for eye-in-hand; for eye-to-hand the inverse,
     # T_gripper_world, which turns its "cam2gripper" output into T_world_camera.
-    robot = gripper if mode == "eye_in_hand" else _invert_batch(gripper)
+    robot = gripper if mode == "eye_in_hand" else invert_transform(gripper)
     _check_rotations(robot[:, :3, :3])
     # Park & Martin: rotation by closed-form least squares on SO(3) over all pose pairs, then
     # translation by linear least squares; deterministic, no initial guess. Simulated with 15 poses
@@ -100,16 +100,6 @@ def solve_hand_eye(
         translation_residuals_mm=1000.0 * np.linalg.norm(implied[:, :3, 3] - board_pose[:3, 3], axis=1),
         rotation_residuals_deg=np.degrees(_rotation_angles(board_pose[:3, :3].T @ implied[:, :3, :3])),
     )
-
-
-def _invert_batch(T: np.ndarray) -> np.ndarray:
-    """Inverse of each (N, 4, 4) rigid transform."""
-    R_inv = T[:, :3, :3].transpose(0, 2, 1)
-    inverse = np.zeros_like(T)
-    inverse[:, :3, :3] = R_inv
-    inverse[:, :3, 3] = -np.einsum("nab,nb->na", R_inv, T[:, :3, 3])
-    inverse[:, 3, 3] = 1.0
-    return inverse
 
 
 def _rotation_angles(R: np.ndarray) -> np.ndarray:

@@ -54,9 +54,13 @@ def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def invert_transform(T: np.ndarray) -> np.ndarray:
-    """Inverse of a (4, 4) rigid transform: ``T_b_a`` from ``T_a_b``."""
-    R, t = T[:3, :3], T[:3, 3]
-    return make_transform(R.T, -R.T @ t)
+    """Inverse of rigid transforms (..., 4, 4): ``T_b_a`` from ``T_a_b``."""
+    R_inv = np.swapaxes(T[..., :3, :3], -1, -2)
+    inverse = np.zeros_like(T, dtype=np.float64)
+    inverse[..., :3, :3] = R_inv
+    inverse[..., :3, 3] = -np.einsum("...ab,...b->...a", R_inv, T[..., :3, 3])
+    inverse[..., 3, 3] = 1.0
+    return inverse
 
 
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -173,3 +173,29 @@ def test_plugins_list_shows_the_builtin_segmenters_and_commands(capfd):
     for name in ["masks", "table_clusters", "perceive", "calibrate", "shape priors"]:
         assert name in out
     assert "failed to load" not in out
+
+
+def test_python_api_example_runs(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, REPO / "examples" / "perceive_api.py", "--rrd", tmp_path / "api.rrd"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "obj_1:" in proc.stdout and "obj_2:" in proc.stdout
+    assert (tmp_path / "api.rrd").stat().st_size > 10_000
+
+
+def test_example_log_is_reproduced_by_its_script(tmp_path):
+    """The bundled log is what examples/make_tabletop_log.py writes (frames and masks bit-identical)."""
+    import cv2
+
+    subprocess.run(
+        [sys.executable, REPO / "examples" / "make_tabletop_log.py", tmp_path / "log"], check=True, timeout=300
+    )
+    assert (tmp_path / "log" / "frames.csv").read_text() == (EXAMPLE_LOG / "frames.csv").read_text()
+    for rel in ["depth/000000.png", "depth/000001.png", "masks/000000.png", "masks/000001.png", "rgb/000001.png"]:
+        made = cv2.imread(str(tmp_path / "log" / rel), cv2.IMREAD_UNCHANGED)
+        shipped = cv2.imread(str(EXAMPLE_LOG / rel), cv2.IMREAD_UNCHANGED)
+        assert np.array_equal(made, shipped), rel
