@@ -130,12 +130,16 @@ class TablePlaneClusterSegmenter:
         if len(points) == 0:
             return np.zeros(0, dtype=np.int64)
         cell = self.cluster_tolerance / 2
-        keys, inverse = np.unique(np.floor(points / cell).astype(np.int64), axis=0, return_inverse=True)
-        inverse = inverse.ravel()
-        centres = (keys + 0.5) * cell
+        coords = np.floor(points / cell).astype(np.int64)
+        coords -= coords.min(axis=0)
+        extent = coords.max(axis=0) + 1
+        keys = (coords[:, 0] * extent[1] + coords[:, 1]) * extent[2] + coords[:, 2]  # one int64 per cell
+        unique_keys, inverse = np.unique(keys, return_inverse=True)
+        cells = np.stack(np.unravel_index(unique_keys, tuple(extent)), axis=1)
+        centres = (cells + 0.5) * cell  # cell centres (offset frame: distances are what matter)
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres))
         cell_cluster = np.asarray(cloud.cluster_dbscan(eps=self.cluster_tolerance, min_points=1))
-        cluster = cell_cluster[inverse]
+        cluster = cell_cluster[inverse.ravel()]
         sizes = np.bincount(cluster, minlength=cell_cluster.max() + 1)
         cluster[sizes[cluster] < self.min_cluster_points] = -1
         return cluster
