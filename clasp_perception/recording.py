@@ -7,7 +7,11 @@ Entity paths (world frame = robot base):
   per pixel, with an annotation context naming each ``obj_<id>``);
 - ``world/objects/obj_<id>/points``: the object's measured points of the frame (world frame);
 - ``world/objects/obj_<id>/grid``: the object grid's pose ``T_world_grid``; under it
-  ``known_occupied`` (boxes) and ``known_free`` (points at voxel centres), in the grid frame.
+  ``known_occupied`` (boxes) and ``known_free`` (points at voxel centres), in the grid frame;
+  ``swept_free`` (points at voxel centres: free space the robot swept so far) and ``chs_<index>``
+  (boxes: the collision hypothesis set of contact event ``index``);
+- ``world/robot/<link>``: each link's pose ``T_world_link`` over time; under it ``collision``, the
+  link's collision geometry (static mesh, link frame).
 
 The CLI and the library log through :class:`Recorder`; nothing else imports rerun.
 """
@@ -18,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
+import torch
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.types import ObjectObservation, RGBDFrame, VoxelGrid
@@ -25,6 +30,7 @@ from clasp_perception.types import ObjectObservation, RGBDFrame, VoxelGrid
 TIMELINE = "frame_time"
 CAMERA = "world/camera"
 OBJECTS = "world/objects"
+ROBOT = "world/robot"
 
 # Distinct colours for object ids (id 0 = nothing: transparent).
 _PALETTE = np.array(
@@ -70,6 +76,7 @@ class Recorder:
             self.stream.spawn(connect=True)
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._annotated: set[int] = set()
+        self._robot_meshes: set[str] = set()
 
     def set_time(self, t: float) -> None:
         self.stream.set_time(TIMELINE, duration=float(t))
@@ -126,6 +133,51 @@ class Recorder:
             f"{base}/known_free", rr.Points3D(_centres(obs.known_free), radii=half / 3, colors=(120, 180, 255))
         )
 
+    def log_robot(self, model, q: np.ndarray, t: np.ndarray) -> None:
+        """Pose every link of ``model`` (a RobotModel) at configurations q (K, n) and times t (K,)
+        s: one Transform3D column per link under ``world/robot/<link>``. The first call for a link
+        also logs its collision meshes, static, in the link frame."""
+        q = np.asarray(q, dtype=np.float64).reshape(-1, model.n_joints)
+        t = np.asarray(t, dtype=np.float64).reshape(-1)
+        if len(q) == 0:
+            return
+        poses = model.forward_kinematics(torch.from_numpy(q))
+        times = [rr.TimeColumn(TIMELINE, duration=t)]
+        for link in model.link_names:
+            path = f"{ROBOT}/{link}"
+            if link not in self._robot_meshes:
+                self._robot_meshes.add(link)
+                mesh = _link_mesh(model.collision[link])
+                if mesh is not None:
+                    self.stream.log(f"{path}/collision", mesh, static=True)
+            T = poses[link].numpy()
+            self.stream.send_columns(
+                path, indexes=times, columns=rr.Transform3D.columns(translation=T[:, :3, 3], mat3x3=T[:, :3, :3])
+            )
+
+    def log_swept_free(self, object_id: int, grid, voxel_size: float, T_world_grid: np.ndarray) -> None:
+        """Swept free space (X, Y, Z) bool (torch or numpy) on an object grid, as points at voxel
+        centres (grid frame), at the current time."""
+        base = self._grid(object_id, T_world_grid)
+        centres = _centres(VoxelGrid(torch.as_tensor(grid), voxel_size, T_world_grid))
+        self.stream.log(f"{base}/swept_free", rr.Points3D(centres, radii=voxel_size / 3, colors=(120, 255, 160)))
+
+    def log_chs(self, object_id: int, index: int, chs, voxel_size: float, T_world_grid: np.ndarray) -> None:
+        """Collision hypothesis set ``index`` (X, Y, Z) bool on an object grid, as boxes (grid
+        frame), at the current time."""
+        base = self._grid(object_id, T_world_grid)
+        centres = _centres(VoxelGrid(torch.as_tensor(chs), voxel_size, T_world_grid))
+        self.stream.log(
+            f"{base}/chs_{index}",
+            rr.Boxes3D(centers=centres, half_sizes=[voxel_size / 2] * 3, colors=(255, 80, 40), fill_mode="solid"),
+        )
+
+    def _grid(self, object_id: int, T_world_grid: np.ndarray) -> str:
+        base = f"{object_path(object_id)}/grid"
+        T = T_world_grid
+        self.stream.log(base, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        return base
+
     def close(self) -> None:
         self.stream.flush()
         self.stream.disconnect()
@@ -133,3 +185,21 @@ class Recorder:
 
 def _centres(grid: VoxelGrid) -> np.ndarray:
     return grid.centers_grid(grid.occupied_indices()).astype(np.float32)
+
+
+def _link_mesh(shapes) -> rr.Mesh3D | None:
+    """One Mesh3D (link frame) of a link's collision shapes (CollisionShape.to_mesh applies each
+    shape's T_link_shape); None for a link without shapes."""
+    if not shapes:
+        return None
+    vertices, triangles, offset = [], [], 0
+    for shape in shapes:
+        mesh = shape.to_mesh()
+        vertices.append(np.asarray(mesh.vertices))
+        triangles.append(np.asarray(mesh.triangles) + offset)
+        offset += len(mesh.vertices)
+    return rr.Mesh3D(
+        vertex_positions=np.concatenate(vertices).astype(np.float32),
+        triangle_indices=np.concatenate(triangles).astype(np.uint32),
+        albedo_factor=(180, 180, 190, 255),
+    )

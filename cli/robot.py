@@ -1,4 +1,5 @@
-"""``clasp robot``: inspect a robot model (URDF or shipped name) and its forward kinematics."""
+"""``clasp robot``: inspect a robot model (URDF or shipped name), its forward kinematics, its
+voxelization R(q), and the free space and collision hypothesis sets of a recorded log."""
 
 from __future__ import annotations
 
@@ -8,11 +9,13 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from clasp_perception.cli.common import QuietOption, progress
 
 from clasp_perception.errors import ClaspError
 
 app = typer.Typer(
-    help="Robot models: links, joints and collision shapes of a URDF; forward kinematics.",
+    help="Robot models: links, joints and collision shapes of a URDF; forward kinematics; voxels, "
+    "swept free space and collision hypothesis sets.",
     no_args_is_help=True,
 )
 
@@ -56,15 +59,51 @@ def inspect(urdf: str = UrdfArgument, search_path: Optional[List[Path]] = Search
         joints.add_row(spec.name, spec.type, f"{spec.parent} → {spec.child}", axis, *limits)
     console.print(joints)
 
-    # One row per link; a column for the link's voxel count at 1 cm ("voxels @1cm") belongs here
-    # once the robot voxelizer exists.
+    voxels = _link_voxel_counts(model, 0.01)
     links = Table(title="links", title_justify="left")
-    for column in ("link", "parent joint", "collision shapes (link frame)"):
-        links.add_column(column)
+    for column in ("link", "parent joint", "collision shapes (link frame)", "voxels @1cm"):
+        links.add_column(column, justify="right" if column == "voxels @1cm" else "left")
     for link in model.link_names:
         shapes = "\n".join(s.describe() for s in model.collision[link]) or "[dim]none[/dim]"
-        links.add_row(link, model.parent_joint_of(link) or "[dim](base)[/dim]", shapes)
+        count = str(voxels[link]) if link in voxels else "[dim]-[/dim]"
+        links.add_row(link, model.parent_joint_of(link) or "[dim](base)[/dim]", shapes, count)
     console.print(links)
+    console.print(f"voxels @1cm: R(q) of each link at q = 0; the whole robot {voxels[None]}")
+
+
+def _link_voxel_counts(model, voxel_size: float) -> dict:
+    """Voxels of R(0) per link with collision geometry, and of the whole robot (key None), on
+    world-axis-aligned grids of ``voxel_size`` covering each."""
+    import numpy as np
+
+    from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
+
+    voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=voxel_size))
+    q = np.zeros((1, model.n_joints))
+    counts = {}
+    for link in [*voxelizer.link_names, None]:
+        links = voxelizer.link_names if link is None else [link]
+        shape, T_world_grid = _covering_grid(voxelizer, q, links)
+        counts[link] = int(voxelizer.occupancy(q, shape, T_world_grid, links=links).sum())
+    return counts
+
+
+def _covering_grid(voxelizer, q, links: list[str]):
+    """(shape, T_world_grid) of a world-axis-aligned grid whose origin is a multiple of the voxel
+    size and that covers ``links`` at configuration q (1, n) with a voxel to spare on each side."""
+    import numpy as np
+    import torch
+
+    size = voxelizer.settings.voxel_size
+    fk = voxelizer.model.forward_kinematics(torch.as_tensor(q, dtype=torch.float64))
+    corners = np.concatenate(
+        [(voxelizer.corners[link].double() @ fk[link][0, :3, :3].T + fk[link][0, :3, 3]).numpy() for link in links]
+    )
+    lo = (np.floor(corners.min(axis=0) / size) - 1) * size
+    shape = tuple(int(n) for n in np.ceil((corners.max(axis=0) - lo) / size) + 1)
+    T_world_grid = np.eye(4)
+    T_world_grid[:3, 3] = lo
+    return shape, T_world_grid
 
 
 @app.command("fk")
@@ -89,6 +128,223 @@ def fk(
         typer.echo(f"T_world_{link} =")
         for row in T:
             typer.echo("  " + " ".join(f"{v:10.6f}" for v in row))
+
+
+@app.command("voxelize")
+def voxelize(
+    urdf: str = UrdfArgument,
+    q: str = typer.Option(..., "--q", help="Joint values in radians (metres for prismatic), comma separated."),
+    voxel_size: float = typer.Option(0.01, "--voxel-size", help="Voxel edge (m)."),
+    out: Path = typer.Option(..., "--out", help="Output .npz: centers (K x 3, world frame) and voxel_size."),
+    search_path: Optional[List[Path]] = SearchPathOption,
+) -> None:
+    """Voxels R(q) of the robot at configuration --q, on a world-axis-aligned grid whose origin is a
+    multiple of the voxel size: their world-frame centres."""
+    import numpy as np
+
+    from clasp_perception.io.atomic import write_npz
+    from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
+
+    if not (voxel_size > 0 and math.isfinite(voxel_size)):
+        raise ClaspError(f"--voxel-size must be positive, got {voxel_size}")
+    model = _load(urdf, search_path)
+    values = np.asarray([_parse_q(q, model.joint_names)])
+    voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=voxel_size))
+    shape, T_world_grid = _covering_grid(voxelizer, values, voxelizer.link_names)
+    occupied = voxelizer.occupancy(values, shape, T_world_grid)[0]
+    centers = (occupied.nonzero().numpy() + 0.5) * voxel_size + T_world_grid[:3, 3]
+    write_npz(out, centers=centers.astype(np.float64), voxel_size=np.float64(voxel_size), q=values[0])
+    typer.echo(f"{len(centers)} voxels of {voxel_size} m -> {out}")
+
+
+@app.command("sweep")
+def sweep(
+    log: Path = typer.Argument(..., help="Log folder (format v1) with a robot in meta.json and joints.csv."),
+    out: Path = typer.Option(..., "--out", help="Output folder: obj_<id>.npz and summary.json."),
+    objects: Optional[Path] = typer.Option(
+        None, "--objects", help="A `clasp perceive` output folder (objects/obj_<id>.npz); default: perceive LOG."
+    ),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
+    no_restrict: bool = typer.Option(
+        False, "--no-restrict", help="CHS from every link, not only those the most distal contact joint moves."
+    ),
+    quiet: bool = QuietOption,
+) -> None:
+    """Per object grid: the free space the robot swept (cumulative over measurements, paper eq. 1)
+    and the collision hypothesis set of each contact (eq. 2)."""
+    import warnings
+
+    import numpy as np
+    import torch
+
+    from clasp_perception.io.atomic import atomic_directory, write_json, write_npz
+    from clasp_perception.io.log_v1 import LogReader
+    from clasp_perception.robot.chs import collision_hypothesis_set
+    from clasp_perception.robot.contact import split_measurements
+    from clasp_perception.robot.model import RobotModel
+    from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
+    from clasp_perception.types import JointSample
+
+    reader = LogReader(log)
+    robot = reader.meta.robot
+    if robot is None:
+        raise ClaspError("has no 'robot' section: no robot to sweep", log / "meta.json")
+    if not reader.meta.has_joints:
+        raise ClaspError("not found: the log has no joint states", log / "joints.csv")
+    model = RobotModel.load(_log_urdf(log, robot.urdf), [log])
+    idx = model.check_joint_names(robot.joints, str(log / "meta.json"))
+    samples = [
+        JointSample(s.t, s.positions[idx], None if s.tau_ext is None else s.tau_ext[idx], s.contact)
+        for s in reader.joints()
+    ]
+    measurements = split_measurements(
+        samples, model.joint_names, robot.contact_torque_threshold, source=str(log / "joints.csv")
+    )
+    observations = _read_objects(objects) if objects is not None else _perceive(reader, quiet)
+    voxel_size = observations[0].voxel_size
+    if any(not math.isclose(o.voxel_size, voxel_size) for o in observations):
+        raise ClaspError(f"object grids have different voxel sizes {sorted({o.voxel_size for o in observations})}")
+    voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=voxel_size))
+    events = [m for m in measurements if m.contact is not None]
+
+    results, notes = {}, []
+    steps = [(obs, m) for obs in observations for m in measurements]
+    for obs, m in progress(steps, "sweeping", total=len(steps), quiet=quiet):
+        shape, T = obs.known_free.shape, obs.T_world_grid
+        swept, chs = results.setdefault(obs.object_id, ([], []))
+        so_far = swept[-1] if swept else torch.zeros(shape, dtype=torch.bool)
+        swept.append(so_far | voxelizer.swept(m.free_q, shape, T) if len(m.free_q) else so_far)
+        if m.contact is not None:
+            name = f"contact of measurement {m.index} (t={m.contact.t:.3f} s), object {obs.object_id}"
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                chs.append(
+                    collision_hypothesis_set(
+                        voxelizer, m.contact, shape, T, swept[-1], restrict=not no_restrict, name=name
+                    )
+                )
+            notes += [str(w.message) for w in caught]
+
+    summary_objects = []
+    with atomic_directory(out) as tmp:
+        for obs in observations:
+            swept, chs = results[obs.object_id]
+            n = obs.known_free.shape
+            write_npz(
+                tmp / f"obj_{obs.object_id}.npz",
+                swept_free=_stack(swept, n),
+                chs=_stack(chs, n),
+                chs_measurement=np.array([m.index for m in events], dtype=np.int64),
+                chs_time=np.array([m.contact.t for m in events], dtype=np.float64),
+                voxel_size=np.float64(voxel_size),
+                T_world_grid=obs.T_world_grid.astype(np.float64),
+            )
+            summary_objects.append(
+                {
+                    "id": obs.object_id,
+                    "file": f"obj_{obs.object_id}.npz",
+                    "swept_free_voxels": [int(s.sum()) for s in swept],
+                    "chs_voxels": [int(c.sum()) for c in chs],
+                }
+            )
+        write_json(
+            tmp / "summary.json",
+            {
+                "log": str(Path(log).resolve()),
+                "robot": model.name,
+                "urdf": str(model.urdf_path),
+                "voxel_size": voxel_size,
+                "restrict": not no_restrict,
+                "measurements": [_describe_measurement(m) for m in measurements],
+                "objects": summary_objects,
+                "warnings": notes,
+            },
+        )
+    if rrd is not None:
+        _record(rrd, model, measurements, observations, results)
+    if not quiet:
+        for note in notes:
+            typer.echo(f"warning: {note}", err=True)
+        typer.echo(f"{len(measurements)} measurements ({len(events)} contacts) on {len(observations)} objects -> {out}")
+
+
+def _log_urdf(log: Path, urdf: str) -> str | Path:
+    """meta.json's robot.urdf: a file relative to the log, else the name of a shipped robot."""
+    candidate = log / urdf
+    looks_like_name = "/" not in urdf and "\\" not in urdf and Path(urdf).suffix == ""
+    return urdf if looks_like_name and not candidate.is_file() else candidate
+
+
+def _read_objects(folder: Path) -> list:
+    """The object grids of a `clasp perceive` output folder, by id."""
+    from clasp_perception.io.objects import read_object
+
+    files = sorted((folder / "objects").glob("obj_*.npz"))
+    if not files:
+        raise ClaspError("no objects/obj_<id>.npz files (not a `clasp perceive` output folder?)", folder)
+    return sorted((read_object(f) for f in files), key=lambda o: o.object_id)
+
+
+def _perceive(reader, quiet: bool) -> list:
+    """Object grids of the log's frames from the perception front end (as `clasp perceive` with its
+    defaults), in memory."""
+    from clasp_perception import registry
+    from clasp_perception.perception.pipeline import Perception
+
+    segmenter = "masks" if reader.meta.has_masks else "table_clusters"
+    perception = Perception(registry.load("segmenters", segmenter)())
+    for frame in progress(reader.frames(), "perceiving", total=len(reader), quiet=quiet):
+        perception.add_frame(frame)
+    observations = perception.observations()
+    if not observations:
+        raise ClaspError(f"no objects found in the frames (segmenter '{segmenter}'); pass --objects", reader.path)
+    return observations
+
+
+def _stack(grids: list, shape: tuple[int, int, int]):
+    """(len(grids), *shape) bool numpy array of (X, Y, Z) bool tensors."""
+    import numpy as np
+    import torch
+
+    return torch.stack(grids).numpy() if grids else np.zeros((0, *shape), dtype=bool)
+
+
+def _describe_measurement(m) -> dict:
+    return {
+        "index": m.index,
+        "free_configurations": len(m.free_q),
+        "t_range": [float(m.free_t[0]), float(m.free_t[-1])] if len(m.free_t) else None,
+        "contact_t": None if m.contact is None else m.contact.t,
+        "distal_joint": None if m.contact is None else m.contact.distal_joint,
+    }
+
+
+def _record(rrd: Path, model, measurements, observations, results, max_poses: int = 50) -> None:
+    """rerun recording: the robot posed along each measurement (at most ``max_poses`` samples),
+    and on each object grid its swept free space and CHS at the measurement's end."""
+    import numpy as np
+
+    from clasp_perception.recording import Recorder
+
+    recorder = Recorder(rrd)
+    recorder.set_time(measurements[0].free_t[0] if len(measurements[0].free_t) else measurements[0].contact.t)
+    for obs in observations:
+        recorder.log_observation(obs)
+    event = 0
+    for k, m in enumerate(measurements):
+        q, t = m.free_q, m.free_t
+        if m.contact is not None:
+            q, t = np.concatenate([q, m.contact.q[None]]), np.append(t, m.contact.t)
+        keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), max_poses)).round().astype(int))
+        recorder.log_robot(model, q[keep], t[keep])
+        recorder.set_time(t[-1])
+        for obs in observations:
+            swept, chs = results[obs.object_id]
+            recorder.log_swept_free(obs.object_id, swept[k], obs.voxel_size, obs.T_world_grid)
+            if m.contact is not None:
+                recorder.log_chs(obs.object_id, event, chs[event], obs.voxel_size, obs.T_world_grid)
+        event += m.contact is not None
+    recorder.close()
 
 
 def _parse_q(text: str, joint_names: list[str]) -> list[float]:
