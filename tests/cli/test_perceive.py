@@ -199,3 +199,26 @@ def test_example_log_is_reproduced_by_its_script(tmp_path):
         made = cv2.imread(str(tmp_path / "log" / rel), cv2.IMREAD_UNCHANGED)
         shipped = cv2.imread(str(EXAMPLE_LOG / rel), cv2.IMREAD_UNCHANGED)
         assert np.array_equal(made, shipped), rel
+
+
+def test_tum_folder_is_perceived_with_table_clustering(tmp_path, capfd):
+    """A TUM RGB-D folder (depth scale 5000, poses from groundtruth.txt) goes through the same CLI."""
+    import cv2
+
+    from clasp_perception.simulation.tabletop import DEFAULT_CAMERA, box_and_cylinder_scene, head_camera_pose
+    from clasp_perception.types import tum_from_transform
+
+    tum = tmp_path / "tum"
+    (tum / "rgb").mkdir(parents=True)
+    (tum / "depth").mkdir()
+    pose = head_camera_pose()
+    frame = box_and_cylinder_scene().render(DEFAULT_CAMERA, pose)  # TUM's default camera model
+    cv2.imwrite(str(tum / "rgb" / "1.000000.png"), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(tum / "depth" / "1.001000.png"), np.round(frame.depth * 5000).astype(np.uint16))
+    (tum / "rgb.txt").write_text("# timestamp filename\n1.000000 rgb/1.000000.png\n")
+    (tum / "depth.txt").write_text("# timestamp filename\n1.001000 depth/1.001000.png\n")
+    (tum / "groundtruth.txt").write_text("1.0005 " + " ".join(f"{v:.9f}" for v in tum_from_transform(pose)) + "\n")
+    code, _, err = run_cli(["perceive", tum, "--out", tmp_path / "out", "-q"], capfd)
+    assert code == 0, err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["segmenter"] == "table_clusters" and len(summary["objects"]) == 2
