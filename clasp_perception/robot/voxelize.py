@@ -70,7 +70,8 @@ class RobotVoxelizer:
         self.settings = settings or RobotVoxelSettings()
         self.device = torch.device(device)
         s = self.settings
-        self.samples: dict[str, torch.Tensor] = {}
+        self.samples: dict[str, torch.Tensor] = {}  # (P, 3) per link, link frame
+        self.samples_h: dict[str, torch.Tensor] = {}  # the same as homogeneous columns (4, P)
         self.corners: dict[str, torch.Tensor] = {}
         for link, shapes in model.collision.items():
             meshes = [shape.to_mesh() for shape in shapes]
@@ -78,6 +79,7 @@ class RobotVoxelizer:
             if len(pts) == 0:
                 continue
             self.samples[link] = torch.from_numpy(pts).to(self.device)
+            self.samples_h[link] = torch.cat([self.samples[link].T, torch.ones(1, len(pts), device=self.device)])
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(8, 3)
             self.corners[link] = torch.from_numpy(corners.astype(np.float32)).to(self.device)
@@ -132,7 +134,9 @@ class RobotVoxelizer:
         # the flat index is accumulated in floating point: exact while it stays below 2^24 (float32)
         dtype = torch.float32 if cells <= 2**24 else torch.float64
         T_index_world = T_index_world.to(dtype)
-        bounds_strides = [(Xp - 1, Yp * Zp), (Yp - 1, Zp), (Zp - 1, 1)]
+        bounds = torch.tensor([[Xp - 1], [Yp - 1], [Zp - 1]], dtype=dtype, device=self.device)
+        strides = torch.tensor([[Yp * Zp, Zp, 1]], dtype=dtype, device=self.device)
+        samples = {link: self.samples_h[link].to(dtype) for link in links}
         moving = [link for link in links if link not in self.static_links]
         static = [link for link in links if link in self.static_links]
         points = sum(len(self.samples[link]) for link in moving)
@@ -143,33 +147,29 @@ class RobotVoxelizer:
             offset = None if union else (start + torch.arange(len(chunk), device=self.device))[:, None] * cells
             for link in moving:
                 T = (T_index_world @ fk[link].to(dtype))[:, :3]  # (b, 3, 4) link frame -> index units
-                flat = self._flat_indices(self.samples[link].to(dtype), T, bounds_strides)
+                flat = self._flat_indices(samples[link], T, bounds, strides)
                 out.index_fill_(0, (flat if offset is None else flat + offset).view(-1), True)
         if static:  # links that no joint moves: voxelized once, added to every configuration
             fk = self.model.forward_kinematics(q[:1])
             base = torch.zeros(cells, dtype=torch.bool, device=self.device)
             for link in static:
                 T = (T_index_world @ fk[link].to(dtype))[:, :3]
-                base.index_fill_(0, self._flat_indices(self.samples[link].to(dtype), T, bounds_strides).view(-1), True)
+                base.index_fill_(0, self._flat_indices(samples[link], T, bounds, strides).view(-1), True)
             out.view(-1, cells).logical_or_(base)
         grid = out.view(-1, Xp, Yp, Zp)[:, 1:-1, 1:-1, 1:-1]
         return grid[0].contiguous() if union else grid.contiguous()
 
     @staticmethod
-    def _flat_indices(samples: torch.Tensor, T: torch.Tensor, bounds_strides) -> torch.Tensor:
-        """(b, P) int64 flat padded-grid index of link samples (P, 3) under poses T (b, 3, 4).
-
-        Per coordinate: fused multiply-adds, floor, clamp into the padded grid, scale by stride.
-        (A (P, 3) x (3, 3) matmul is far slower than this for an inner size of 3.)
-        """
-        x, y, z = samples.unbind(dim=1)
-        flat = None
-        for c, (bound, stride) in enumerate(bounds_strides):
-            v = torch.addcmul(T[:, c, 3, None], T[:, c, 0, None], x)
-            v.addcmul_(T[:, c, 1, None], y).addcmul_(T[:, c, 2, None], z)
-            v.floor_().clamp_(0, bound).mul_(stride)
-            flat = v if flat is None else flat.add_(v)
-        return flat.to(torch.int64)
+    def _flat_indices(
+        samples_h: torch.Tensor, T: torch.Tensor, bounds: torch.Tensor, strides: torch.Tensor
+    ) -> torch.Tensor:
+        """(b, P) int64 flat padded-grid index of homogeneous link samples (4, P) under poses T
+        (b, 3, 4) in index units: one (3b, 4) x (4, P) product, floor, clamp into the padded grid
+        (bounds (3, 1)), and the strides (1, 3) applied by a second product."""
+        b = len(T)
+        v = (T.reshape(3 * b, 4) @ samples_h).view(b, 3, -1)
+        v.floor_().clamp_(min=torch.zeros_like(bounds), max=bounds)
+        return torch.matmul(strides, v).view(b, -1).to(torch.int64)
 
     def densify(self, q: np.ndarray) -> np.ndarray:
         """Insert joint-space samples into the path q (K, n) so that no link point moves more than
