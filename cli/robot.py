@@ -215,7 +215,7 @@ def sweep(
         so_far = swept[-1] if swept else torch.zeros(shape, dtype=torch.bool)
         swept.append(so_far | voxelizer.swept(m.free_q, shape, T) if len(m.free_q) else so_far)
         if m.contact is not None:
-            name = f"contact of measurement {m.index} (t={m.contact.t:.3f} s), object {obs.object_id}"
+            name = f"contact of measurement {m.index}, object {obs.object_id}"
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 chs.append(
