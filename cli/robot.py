@@ -172,63 +172,29 @@ def sweep(
 ) -> None:
     """Per object grid: the free space the robot swept (cumulative over measurements, paper eq. 1)
     and the collision hypothesis set of each contact (eq. 2)."""
-    import warnings
-
     import numpy as np
-    import torch
 
     from clasp_perception.io.atomic import atomic_directory, write_json, write_npz
     from clasp_perception.io.log_v1 import LogReader
-    from clasp_perception.robot.chs import collision_hypothesis_set
-    from clasp_perception.robot.contact import split_measurements
-    from clasp_perception.robot.model import RobotModel
-    from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
-    from clasp_perception.types import JointSample
+    from clasp_perception.robot.sweep import load_log_robot, sweep_objects
 
     reader = LogReader(log)
-    robot = reader.meta.robot
-    if robot is None:
-        raise ClaspError("has no 'robot' section: no robot to sweep", log / "meta.json")
-    if not reader.meta.has_joints:
-        raise ClaspError("not found: the log has no joint states", log / "joints.csv")
-    model = RobotModel.load(_log_urdf(log, robot.urdf), [log])
-    idx = model.check_joint_names(robot.joints, str(log / "meta.json"))
-    samples = [
-        JointSample(s.t, s.positions[idx], None if s.tau_ext is None else s.tau_ext[idx], s.contact)
-        for s in reader.joints()
-    ]
-    measurements = split_measurements(
-        samples, model.joint_names, robot.contact_torque_threshold, source=str(log / "joints.csv")
-    )
+    model, measurements = load_log_robot(reader)
     observations = _read_objects(objects) if objects is not None else _perceive(reader, quiet)
     voxel_size = observations[0].voxel_size
-    if any(not math.isclose(o.voxel_size, voxel_size) for o in observations):
-        raise ClaspError(f"object grids have different voxel sizes {sorted({o.voxel_size for o in observations})}")
-    voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=voxel_size))
+    results, notes = sweep_objects(
+        model,
+        measurements,
+        observations,
+        restrict=not no_restrict,
+        progress=lambda steps: progress(steps, "sweeping", total=len(steps), quiet=quiet),
+    )
     events = [m for m in measurements if m.contact is not None]
-
-    results, notes = {}, []
-    steps = [(obs, m) for obs in observations for m in measurements]
-    for obs, m in progress(steps, "sweeping", total=len(steps), quiet=quiet):
-        shape, T = obs.known_free.shape, obs.T_world_grid
-        swept, chs = results.setdefault(obs.object_id, ([], []))
-        so_far = swept[-1] if swept else torch.zeros(shape, dtype=torch.bool)
-        swept.append(so_far | voxelizer.swept(m.free_q, shape, T) if len(m.free_q) else so_far)
-        if m.contact is not None:
-            name = f"contact of measurement {m.index}, object {obs.object_id}"
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                chs.append(
-                    collision_hypothesis_set(
-                        voxelizer, m.contact, shape, T, swept[-1], restrict=not no_restrict, name=name
-                    )
-                )
-            notes += [str(w.message) for w in caught]
 
     summary_objects = []
     with atomic_directory(out) as tmp:
         for obs in observations:
-            swept, chs = results[obs.object_id]
+            swept, chs = results[obs.object_id].swept_free, results[obs.object_id].chs
             n = obs.known_free.shape
             write_npz(
                 tmp / f"obj_{obs.object_id}.npz",
@@ -266,13 +232,6 @@ def sweep(
         for note in notes:
             typer.echo(f"warning: {note}", err=True)
         typer.echo(f"{len(measurements)} measurements ({len(events)} contacts) on {len(observations)} objects -> {out}")
-
-
-def _log_urdf(log: Path, urdf: str) -> str | Path:
-    """meta.json's robot.urdf: a file relative to the log, else the name of a shipped robot."""
-    candidate = log / urdf
-    looks_like_name = "/" not in urdf and "\\" not in urdf and Path(urdf).suffix == ""
-    return urdf if looks_like_name and not candidate.is_file() else candidate
 
 
 def _read_objects(folder: Path) -> list:
@@ -339,7 +298,7 @@ def _record(rrd: Path, model, measurements, observations, results, max_poses: in
         recorder.log_robot(model, q[keep], t[keep])
         recorder.set_time(t[-1])
         for obs in observations:
-            swept, chs = results[obs.object_id]
+            swept, chs = results[obs.object_id].swept_free, results[obs.object_id].chs
             recorder.log_swept_free(obs.object_id, swept[k], obs.voxel_size, obs.T_world_grid)
             if m.contact is not None:
                 recorder.log_chs(obs.object_id, event, chs[event], obs.voxel_size, obs.T_world_grid)

@@ -72,6 +72,12 @@ class RobotCollider:
             T = poses[link][0].numpy() @ T_link_geometry
             obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
 
+    def posed_shapes(self, q, links: Sequence[str] | None = None) -> list[fcl.CollisionObject]:
+        """fcl objects of the shapes of ``links`` (default all) posed at q ((n,)); they stay valid
+        until the next query re-poses them."""
+        self._place(q)
+        return [obj for link, _, obj in self._shapes if links is None or link in links]
+
     def _pairs(self, q, objects: CollisionObjects):
         self._place(q)
         prepared = [o if isinstance(o, fcl.CollisionObject) else mesh_collision_object(o) for o in objects]

@@ -278,3 +278,20 @@ def test_groundtruth_mesh_must_exist_and_stay_inside(tmp_path):
     objects_json.write_text(json.dumps(objects))
     with pytest.raises(ClaspError, match="objects.json: object 0 mesh file 'meshes/missing.obj' not found"):
         LogReader(log).groundtruth()
+
+
+def test_atomic_outputs_get_ordinary_permissions(tmp_path):
+    """Outputs are written under private temporary names but end with the umask's usual modes."""
+    import os
+    import stat
+
+    from clasp_perception.io.atomic import atomic_directory, write_json
+
+    old = os.umask(0o022)
+    try:
+        with atomic_directory(tmp_path / "out") as tmp:
+            write_json(tmp / "summary.json", {"a": 1})
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "out").stat().st_mode) == 0o755
+    assert stat.S_IMODE((tmp_path / "out" / "summary.json").stat().st_mode) == 0o644

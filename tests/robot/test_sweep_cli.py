@@ -189,14 +189,14 @@ def test_sweep_recording_verifies_and_holds_robot_and_chs(tabletop_sweep):
 
 def test_chs_holds_the_true_contact_point(tmp_path, iiwa, capfd):
     """The arm swings (joint 1) its palm's +y face into a 3 cm box: the first sample in collision
-    (fcl) is the contact; the CHS holds the voxel of a point inside the overlap."""
+    (fcl) is the contact; the CHS holds the voxel of a contact point on the palm's surface."""
     q_c = reach(iiwa, (0.6, 0.0, 0.25))
     T_palm = iiwa.forward_kinematics(torch.from_numpy(q_c[None]))["gripper_palm"][0].numpy()
     R = T_palm[:3, :3]
-    # box overlapping the palm's +y face (palm y = 0.07) by 1 cm; the true point: 5 mm deep
+    # box overlapping the palm's +y face (palm y = 0.07) by 1 cm; the true point: on that face
     box = o3d.geometry.TriangleMesh.create_box(0.03, 0.03, 0.03).translate([-0.015, -0.015, -0.015])
     box.transform(T_palm @ make_transform(np.eye(3), [0.0, 0.07 + 0.015 - 0.01, 0.02]))
-    p = transform_points(T_palm, np.array([[0.0, 0.065, 0.02]]))[0]
+    p = transform_points(T_palm, np.array([[0.0, 0.07, 0.02]]))[0]
 
     radius = np.linalg.norm(p[:2])
     tangent = np.array([-p[1], p[0], 0.0]) / radius  # motion of p as joint 1 increases

@@ -1,0 +1,91 @@
+"""Robot measurements of a log on object grids: swept free space (paper eq. 1) and collision
+hypothesis sets (eq. 2), per object and measurement — what a CLASP update consumes."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.robot.chs import CollisionHypotheses
+from clasp_perception.robot.contact import ContactConfig, Measurement, split_measurements
+from clasp_perception.robot.model import RobotModel
+from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
+from clasp_perception.types import JointSample, ObjectObservation
+
+
+def log_urdf(log: Path, urdf: str) -> str | Path:
+    """meta.json's robot.urdf: a file relative to the log, else the name of a shipped robot."""
+    candidate = Path(log) / urdf
+    looks_like_name = "/" not in urdf and "\\" not in urdf and Path(urdf).suffix == ""
+    return urdf if looks_like_name and not candidate.is_file() else candidate
+
+
+def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotModel, list[Measurement]]:
+    """The robot model of a LogReader's meta.json and its joints.csv split into measurements
+    (joint columns reordered to the model's joint order)."""
+    log = Path(reader.path)
+    robot = reader.meta.robot
+    if robot is None:
+        raise ClaspError("has no 'robot' section: no robot to sweep", log / "meta.json")
+    if not reader.meta.has_joints:
+        raise ClaspError("not found: the log has no joint states", log / "joints.csv")
+    model = RobotModel.load(log_urdf(log, robot.urdf), [log])
+    idx = model.check_joint_names(robot.joints, str(log / "meta.json"))
+    samples = [
+        JointSample(s.t, s.positions[idx], None if s.tau_ext is None else s.tau_ext[idx], s.contact)
+        for s in reader.joints()
+    ]
+    measurements = split_measurements(
+        samples, model.joint_names, robot.contact_torque_threshold, config, source=str(log / "joints.csv")
+    )
+    return model, measurements
+
+
+@dataclass
+class ObjectSweep:
+    """One object grid's robot evidence. swept_free: per measurement the cumulative (X, Y, Z) bool
+    robot-swept free space; chs: per contact its (X, Y, Z) bool CHS (against the swept space up to
+    and including that measurement's free motion); chs_measurement: the measurement of each."""
+
+    object_id: int
+    swept_free: list[torch.Tensor] = field(default_factory=list)
+    chs: list[torch.Tensor] = field(default_factory=list)
+    chs_measurement: list[int] = field(default_factory=list)
+
+
+def sweep_objects(
+    model: RobotModel,
+    measurements: list[Measurement],
+    observations: list[ObjectObservation],
+    restrict: bool = True,
+    progress=lambda items: items,
+) -> tuple[dict[int, ObjectSweep], list[str]]:
+    """Swept free space and CHS of every measurement on every object grid, and the warnings (one
+    per empty CHS). ``progress`` wraps the (object, measurement) iteration, e.g. in a progress bar."""
+    voxel_size = observations[0].voxel_size
+    if any(not math.isclose(o.voxel_size, voxel_size) for o in observations):
+        raise ClaspError(f"object grids have different voxel sizes {sorted({o.voxel_size for o in observations})}")
+    settings = RobotVoxelSettings(voxel_size=voxel_size)
+    voxelizer = RobotVoxelizer(model, settings)
+    hypotheses = CollisionHypotheses(model, settings) if any(m.contact for m in measurements) else None
+    results = {obs.object_id: ObjectSweep(obs.object_id) for obs in observations}
+    notes: list[str] = []
+    for obs, m in progress([(obs, m) for obs in observations for m in measurements]):
+        shape, T = obs.known_free.shape, obs.T_world_grid
+        result = results[obs.object_id]
+        so_far = result.swept_free[-1] if result.swept_free else torch.zeros(shape, dtype=torch.bool)
+        result.swept_free.append(so_far | voxelizer.swept(m.free_q, shape, T) if len(m.free_q) else so_far)
+        if m.contact is None:
+            continue
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            name = f"contact of measurement {m.index}, object {obs.object_id}"
+            result.chs.append(hypotheses.build(m.contact, shape, T, result.swept_free[-1], restrict, name))
+        result.chs_measurement.append(m.index)
+        notes += [str(w.message) for w in caught]
+    return results, notes
