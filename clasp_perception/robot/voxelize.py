@@ -134,7 +134,7 @@ class RobotVoxelizer:
         # the flat index is accumulated in floating point: exact while it stays below 2^24 (float32)
         dtype = torch.float32 if cells <= 2**24 else torch.float64
         T_index_world = T_index_world.to(dtype)
-        bounds = torch.tensor([[Xp - 1], [Yp - 1], [Zp - 1]], dtype=dtype, device=self.device)
+        bounds = (Xp - 1, Yp - 1, Zp - 1)
         strides = torch.tensor([[Yp * Zp, Zp, 1]], dtype=dtype, device=self.device)
         samples = {link: self.samples_h[link].to(dtype) for link in links}
         moving = [link for link in links if link not in self.static_links]
@@ -164,11 +164,14 @@ class RobotVoxelizer:
         samples_h: torch.Tensor, T: torch.Tensor, bounds: torch.Tensor, strides: torch.Tensor
     ) -> torch.Tensor:
         """(b, P) int64 flat padded-grid index of homogeneous link samples (4, P) under poses T
-        (b, 3, 4) in index units: one (3b, 4) x (4, P) product, floor, clamp into the padded grid
-        (bounds (3, 1)), and the strides (1, 3) applied by a second product."""
+        (b, 3, 4) in index units: one (3b, 4) x (4, P) product, floor, clamp each coordinate into
+        the padded grid (bounds: largest index per axis), and the strides (1, 3) applied by a
+        second product."""
         b = len(T)
         v = (T.reshape(3 * b, 4) @ samples_h).view(b, 3, -1)
-        v.floor_().clamp_(min=torch.zeros_like(bounds), max=bounds)
+        v.floor_()
+        for axis, bound in enumerate(bounds):
+            v[:, axis].clamp_(0, bound)
         return torch.matmul(strides, v).view(b, -1).to(torch.int64)
 
     def densify(self, q: np.ndarray) -> np.ndarray:
