@@ -9,31 +9,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import logfixtures
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import logfixtures  # noqa: E402
-from clasp_perception.cli import app as cli_app  # noqa: E402
+from clitools import run_cli
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE_LOG = REPO / "examples" / "tabletop_log"
 BIN = Path(sys.executable).parent
-
-
-def run_cli(args, capfd) -> tuple[int, str, str]:
-    """Run the `clasp` entry point in-process; (exit code, stdout, stderr) at the file-descriptor level."""
-    old_argv = sys.argv
-    sys.argv = ["clasp", *map(str, args)]
-    try:
-        cli_app.main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = old_argv
-    out, err = capfd.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

@@ -2,15 +2,12 @@
 
 import itertools
 import json
-import sys
 from pathlib import Path
 
+import logfixtures
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import logfixtures  # noqa: E402
-from logfixtures import BAD_LOG_CASES, INTRINSICS, JOINTS, ROBOT, T_WORLD_CAMERA  # noqa: E402
+from logfixtures import BAD_LOG_CASES, INTRINSICS, JOINTS, ROBOT, T_WORLD_CAMERA
 
 from clasp_perception.errors import ClaspError  # noqa: E402
 from clasp_perception.io import LogReader, LogWriter, open_log  # noqa: E402

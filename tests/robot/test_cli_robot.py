@@ -9,27 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clasp_perception.cli import app as cli_app
+from clitools import run_cli
 
 DATA = Path(__file__).resolve().parent / "data"
 THREE_LINK = DATA / "three_link" / "urdf" / "three_link.urdf"
 BIN = Path(sys.executable).parent
 ZEROS = "0,0,0,0,0,0,0"
-
-
-def run_cli(args, capfd) -> tuple[int, str, str]:
-    """Run the `clasp` entry point in-process; (exit code, stdout, stderr) at the file-descriptor level."""
-    old_argv = sys.argv
-    sys.argv = ["clasp", *map(str, args)]
-    try:
-        cli_app.main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = old_argv
-    out, err = capfd.readouterr()
-    return code, out, err
 
 
 def test_fk_json_straight_up_arm():

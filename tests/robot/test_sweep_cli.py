@@ -14,7 +14,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 import torch
-from clasp_perception.cli import app as cli_app
+from clitools import run_cli
 
 from clasp_perception.io import LogWriter, RobotMeta
 from clasp_perception.io.objects import write_object
@@ -27,21 +27,6 @@ BIN = Path(sys.executable).parent
 JOINTS = [f"iiwa_joint_{i}" for i in range(1, 8)]
 IIWA = RobotMeta(urdf="iiwa14", joints=JOINTS, contact_torque_threshold=2.0)
 DT = 0.05
-
-
-def run_cli(args, capfd) -> tuple[int, str, str]:
-    """Run the `clasp` entry point in-process; (exit code, stdout, stderr) at the file-descriptor level."""
-    old_argv = sys.argv
-    sys.argv = ["clasp", *map(str, args)]
-    try:
-        cli_app.main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = old_argv
-    out, err = capfd.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")
