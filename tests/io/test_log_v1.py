@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from logfixtures import BAD_LOG_CASES, INTRINSICS, JOINTS, ROBOT, T_WORLD_CAMERA
 
-from clasp_perception.errors import ClaspError  # noqa: E402
-from clasp_perception.io import LogReader, LogWriter, open_log  # noqa: E402
-from clasp_perception.types import JointSample, make_transform, quaternion_to_matrix  # noqa: E402
+from clasp_perception.errors import ClaspError
+from clasp_perception.io import LogReader, LogWriter, open_log
+from clasp_perception.types import JointSample, make_transform, quaternion_to_matrix
 
 
 def test_round_trip_is_exact_up_to_depth_quantisation(tmp_path):
