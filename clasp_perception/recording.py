@@ -10,6 +10,7 @@ Entity paths (world frame = robot base):
   ``known_occupied`` (boxes) and ``known_free`` (points at voxel centres), in the grid frame;
   ``swept_free`` (points at voxel centres: free space the robot swept so far) and ``chs_<index>``
   (boxes: the collision hypothesis set of contact event ``index``);
+- ``world/groundtruth/<name>_<id>``: a simulated object's true mesh (static, world frame);
 - ``world/robot/<link>``: each link's pose ``T_world_link`` over time; under it ``collision``, the
   link's collision geometry (static mesh, link frame).
 
@@ -30,6 +31,7 @@ from clasp_perception.types import ObjectObservation, RGBDFrame, VoxelGrid
 TIMELINE = "frame_time"
 CAMERA = "world/camera"
 OBJECTS = "world/objects"
+GROUNDTRUTH = "world/groundtruth"
 ROBOT = "world/robot"
 
 # Distinct colours for object ids (id 0 = nothing: transparent).
@@ -133,6 +135,13 @@ class Recorder:
             f"{base}/known_free", rr.Points3D(_centres(obs.known_free), radii=half / 3, colors=(120, 180, 255))
         )
 
+    def log_groundtruth(self, objects) -> None:
+        """Ground-truth meshes (static, world frame) of objects with ``label``, ``name`` and a
+        world-frame Open3D ``mesh`` (e.g. simulation SceneObjects)."""
+        for obj in objects:
+            color = (*object_color(obj.label), 255)
+            self.stream.log(f"{GROUNDTRUTH}/{obj.name}_{obj.label}", _mesh3d([obj.mesh], color), static=True)
+
     def log_robot(self, model, q: np.ndarray, t: np.ndarray) -> None:
         """Pose every link of ``model`` (a RobotModel) at configurations q (K, n) and times t (K,)
         s: one Transform3D column per link under ``world/robot/<link>``. The first call for a link
@@ -187,19 +196,23 @@ def _centres(grid: VoxelGrid) -> np.ndarray:
     return grid.centers_grid(grid.occupied_indices()).astype(np.float32)
 
 
-def _link_mesh(shapes) -> rr.Mesh3D | None:
-    """One Mesh3D (link frame) of a link's collision shapes (CollisionShape.to_mesh applies each
-    shape's T_link_shape); None for a link without shapes."""
-    if not shapes:
-        return None
+def _mesh3d(meshes, color) -> rr.Mesh3D:
+    """One Mesh3D of several Open3D triangle meshes (their own frame)."""
     vertices, triangles, offset = [], [], 0
-    for shape in shapes:
-        mesh = shape.to_mesh()
+    for mesh in meshes:
         vertices.append(np.asarray(mesh.vertices))
         triangles.append(np.asarray(mesh.triangles) + offset)
         offset += len(mesh.vertices)
     return rr.Mesh3D(
         vertex_positions=np.concatenate(vertices).astype(np.float32),
         triangle_indices=np.concatenate(triangles).astype(np.uint32),
-        albedo_factor=(180, 180, 190, 255),
+        albedo_factor=color,
     )
+
+
+def _link_mesh(shapes) -> rr.Mesh3D | None:
+    """One Mesh3D (link frame) of a link's collision shapes (CollisionShape.to_mesh applies each
+    shape's T_link_shape); None for a link without shapes."""
+    if not shapes:
+        return None
+    return _mesh3d([shape.to_mesh() for shape in shapes], (180, 180, 190, 255))

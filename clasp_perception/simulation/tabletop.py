@@ -19,12 +19,17 @@ DEFAULT_CAMERA = CameraIntrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=
 
 @dataclass
 class SceneObject:
-    """A world-frame watertight mesh with its mask label (>= 1), name and class."""
+    """A world-frame watertight mesh with its mask label (>= 1), name and class.
+
+    T_world_object: (4, 4) pose of the object's own frame (``mesh`` = that pose applied to the
+    object-frame mesh); identity for meshes built directly in the world frame.
+    """
 
     label: int
     name: str
     mesh: o3d.geometry.TriangleMesh
     object_class: str = ""
+    T_world_object: np.ndarray = field(default_factory=lambda: np.eye(4))
 
 
 @dataclass

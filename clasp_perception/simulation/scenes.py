@@ -1,0 +1,100 @@
+"""The paper's simulated scenes by name (section 5.2), built from the shape library.
+
+The robot's base is the world origin (z up). A 1.2 × 1.2 m table has its top at z = 0.25 m; the
+objects stand on it about 0.6–0.7 m in front of the robot; the camera sits at the robot's head,
+(0, 0, 0.5), at about the objects' height, looking at them, so that it sees their front faces
+(shallow_box and deep_box give nearly the same image). Objects with a handle (shape frame +y)
+are turned so that the handle points away from the camera. Each seed jitters positions (±1 cm)
+and yaw (±5°) and samples the random shapes' dimensions.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+import open3d as o3d
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.simulation import shapes
+from clasp_perception.simulation.render import look_at
+from clasp_perception.simulation.tabletop import SceneObject, TabletopScene
+from clasp_perception.types import make_transform
+
+TABLE_TOP = 0.25
+HEAD_CAMERA = np.array([0.0, 0.0, 0.5])  # about the height of the objects (paper 5.1)
+CHEEZIT = (0.06, 0.16, 0.21)  # depth along the view, width, height (m)
+
+
+def _table() -> o3d.geometry.TriangleMesh:
+    table = o3d.geometry.TriangleMesh.create_box(1.2, 1.2, 0.05)
+    table.translate([0.15, -0.6, TABLE_TOP - 0.05])
+    return table
+
+
+def _place(rng: np.random.Generator, shape: shapes.Shape, label: int, xy, yaw: float | None = None) -> SceneObject:
+    """Stand ``shape`` on the table at xy (jittered); yaw None = handle (+y) away from the camera."""
+    x, y = np.asarray(xy, dtype=np.float64) + rng.uniform(-0.01, 0.01, size=2)
+    if yaw is None:  # object +y along the horizontal direction from the camera to the object
+        yaw = math.atan2(y - HEAD_CAMERA[1], x - HEAD_CAMERA[0]) - math.pi / 2
+    yaw += math.radians(rng.uniform(-5.0, 5.0))
+    c, s = math.cos(yaw), math.sin(yaw)
+    T = make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), [x, y, TABLE_TOP])
+    mesh = o3d.geometry.TriangleMesh(shape.mesh).transform(T)
+    return SceneObject(label, shape.name, mesh, shape.object_class, T)
+
+
+def _facing(xy) -> float:
+    """Yaw that turns an object's -x face (a box's front) towards the camera."""
+    return math.atan2(xy[1] - HEAD_CAMERA[1], xy[0] - HEAD_CAMERA[0])
+
+
+def shallow_box(rng):
+    """One Cheez-It box (6 cm deep, 16 wide, 21 tall) facing the camera."""
+    return [_place(rng, shapes.box(CHEEZIT), 1, (0.62, 0.0), _facing((0.62, 0.0)))]
+
+
+def deep_box(rng):
+    """Three Cheez-It boxes one behind the other: the camera sees what it sees of shallow_box."""
+    stack = shapes.stacked_boxes([CHEEZIT] * 3)
+    return [_place(rng, stack, 1, (0.62 + CHEEZIT[0], 0.0), _facing((0.62, 0.0)))]
+
+
+def mug(rng):
+    """A mug (random dimensions) with its handle turned away from the camera."""
+    return [_place(rng, shapes.mug(rng), 1, (0.62, 0.05))]
+
+
+def pitcher(rng):
+    """A YCB-like pitcher with its handle turned away from the camera."""
+    return [_place(rng, shapes.pitcher(rng), 1, (0.68, 0.0))]
+
+
+def multi_object(rng):
+    """A Cheez-It box and a drill-like object side by side."""
+    box_xy, drill_xy = (0.64, 0.13), (0.62, -0.12)
+    return [_place(rng, shapes.box(CHEEZIT), 1, box_xy, _facing(box_xy)), _place(rng, shapes.drill(rng), 2, drill_xy)]
+
+
+SCENES: dict[str, Callable[[np.random.Generator], list[SceneObject]]] = {
+    "shallow_box": shallow_box,
+    "deep_box": deep_box,
+    "mug": mug,
+    "pitcher": pitcher,
+    "multi_object": multi_object,
+}
+
+
+def build_scene(name: str, seed: int = 0) -> tuple[TabletopScene, np.ndarray]:
+    """The named scene and its camera pose T_world_camera (4, 4) looking at the objects."""
+    if name not in SCENES:
+        raise ClaspError(f"unknown scene '{name}' (valid: {', '.join(SCENES)})")
+    objects = SCENES[name](np.random.default_rng(seed))
+    return TabletopScene(objects=objects, table=_table(), table_height=TABLE_TOP), camera_pose(objects)
+
+
+def camera_pose(objects: list[SceneObject]) -> np.ndarray:
+    """T_world_camera of the head camera looking at the middle of the objects."""
+    centres = np.array([np.asarray(o.mesh.get_axis_aligned_bounding_box().get_center()) for o in objects])
+    return look_at(HEAD_CAMERA, centres.mean(axis=0))
