@@ -1,0 +1,110 @@
+"""Simulated logs: a named scene rendered from the head camera, the robot probing it, written in
+log format v1 exactly as a real robot would record it, plus ground truth.
+
+The log holds one RGBD frame taken before the arm moves (t = 0; the static camera sees the scene
+without the arm in view) and the joint states of every probing motion at the planner's rate,
+with synthetic external torques. ``groundtruth/objects.json`` lists each object's mesh (object
+frame, PLY), ``T_world_object``, name, class and the shape's dimensions.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.io.log_v1 import LogWriter, RobotMeta
+from clasp_perception.simulation.motions import ProbingConfig, motions_to_joint_samples, plan_probing_motions
+from clasp_perception.simulation.noise import add_depth_noise
+from clasp_perception.simulation.scenes import build_scene
+from clasp_perception.simulation.tabletop import DEFAULT_CAMERA
+from clasp_perception.types import invert_transform
+
+ROBOT = "iiwa14"
+MIN_VISIBLE_PIXELS = 100
+
+
+@dataclass
+class SimulationConfig:
+    """seed: scene jitter, shape dimensions, depth noise and motions. noise_sigma: m along the
+    rays (A.1), None for noise-free depth. motions: probing motions to plan."""
+
+    seed: int = 0
+    noise_sigma: float | None = 0.02
+    motions: int = 3
+    probing: ProbingConfig = field(default_factory=ProbingConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def simulate(scene_name: str, out: str | Path, config: SimulationConfig | None = None, recorder=None) -> dict:
+    """Write the log of ``scene_name`` to ``out`` (atomically); returns a summary.
+
+    recorder: an optional :class:`clasp_perception.recording.Recorder` for the frame, the
+    ground-truth meshes and the robot's motions.
+    """
+    from clasp_perception.robot.model import RobotModel
+
+    config = config or SimulationConfig()
+    scene, T_world_camera = build_scene(scene_name, config.seed)
+    frame = scene.render(DEFAULT_CAMERA, T_world_camera, t=0.0)
+    visible = {obj.name: int(np.sum(frame.mask == obj.label)) for obj in scene.objects}
+    hidden = [name for name, pixels in visible.items() if pixels < MIN_VISIBLE_PIXELS]
+    if hidden:
+        raise ClaspError(f"scene '{scene_name}': the camera sees no (or almost no) pixel of {', '.join(hidden)}")
+    if config.noise_sigma:
+        frame.depth = add_depth_noise(
+            frame.depth, DEFAULT_CAMERA, np.random.default_rng([config.seed, 1]), config.noise_sigma
+        )
+
+    model = RobotModel.load(ROBOT)
+    probing = ProbingConfig(**{**asdict(config.probing), "n_motions": config.motions, "seed": config.seed})
+    motions = plan_probing_motions(model, [o.mesh for o in scene.objects], scene.table, T_world_camera[:3, 3], probing)
+    samples = motions_to_joint_samples(motions)
+
+    robot = RobotMeta(urdf=ROBOT, joints=list(model.joint_names), contact_torque_threshold=2.0)
+    with LogWriter(out, DEFAULT_CAMERA, T_world_camera, robot=robot) as writer, tempfile.TemporaryDirectory() as tmp:
+        writer.add_frame(frame)
+        for sample in samples:
+            writer.add_joint_sample(sample)
+        objects, files = [], {}
+        for obj in scene.objects:
+            name = f"{obj.name}_{obj.label}.ply"
+            local = o3d.geometry.TriangleMesh(obj.mesh).transform(invert_transform(obj.T_world_object))
+            o3d.io.write_triangle_mesh(str(Path(tmp) / name), local, write_ascii=False, compressed=False)
+            files[name] = Path(tmp) / name
+            objects.append(
+                {
+                    "id": obj.label,
+                    "name": obj.name,
+                    "class": obj.object_class,
+                    "mesh": name,
+                    "T_world_object": obj.T_world_object.tolist(),
+                }
+            )
+        writer.add_groundtruth(objects, files)
+
+    if recorder is not None:
+        recorder.log_frame(frame)
+        recorder.log_groundtruth(scene.objects)
+        for motion in motions:
+            recorder.log_robot(model, motion.q[::10], motion.t[::10])
+    return {
+        "scene": scene_name,
+        "config": config.to_dict(),
+        "visible_pixels": visible,
+        "motions": [
+            {
+                "kind": m.kind,
+                "samples": len(m.t),
+                "contact_link": m.contact_link,
+                "contact_point": None if m.contact_point is None else np.round(m.contact_point, 4).tolist(),
+            }
+            for m in motions
+        ],
+    }

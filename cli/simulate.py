@@ -1,0 +1,47 @@
+"""``clasp simulate``: a named scene → a recorded log (format v1) with ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from clasp_perception.cli.common import QuietOption
+
+from clasp_perception.errors import ClaspError
+
+
+def command(
+    scene: Optional[str] = typer.Argument(None, help="Scene name (see --list)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Log folder to write."),
+    seed: int = typer.Option(0, "--seed", help="Scene jitter, shapes, depth noise and motions."),
+    no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
+    noise_sigma: float = typer.Option(0.02, "--noise-sigma", help="Depth noise along the rays (m), paper A.1."),
+    motions: int = typer.Option(3, "--motions", help="Probing motions (the first sweeps free space)."),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
+    list_scenes: bool = typer.Option(False, "--list", help="List the scenes and exit."),
+    quiet: bool = QuietOption,
+) -> None:
+    """Render SCENE from the robot's head camera, plan probing motions with exact contact, and write
+    the log (meta.json, frames.csv, rgb/, depth/, masks/, joints.csv, groundtruth/) to --out."""
+    from clasp_perception.simulation.scenes import SCENES
+
+    if list_scenes:
+        for name, build in SCENES.items():
+            typer.echo(f"{name:14s} {build.__doc__.strip().splitlines()[0]}")
+        return
+    if scene is None or out is None:
+        raise ClaspError("give a SCENE and --out LOG (or --list)")
+    if motions < 1:
+        raise ClaspError(f"--motions must be at least 1, got {motions}")
+    from clasp_perception.recording import Recorder
+    from clasp_perception.simulation.simulator import SimulationConfig, simulate
+
+    config = SimulationConfig(seed=seed, noise_sigma=None if no_noise else noise_sigma, motions=motions)
+    recorder = Recorder(rrd) if rrd is not None else None
+    summary = simulate(scene, out, config, recorder)
+    if recorder is not None:
+        recorder.close()
+    if not quiet:
+        contacts = sum(m["kind"] == "contact" for m in summary["motions"])
+        typer.echo(f"{scene} (seed {seed}): {len(summary['motions'])} motions, {contacts} contacts -> {out}")
