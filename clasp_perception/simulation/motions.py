@@ -1,0 +1,673 @@
+"""Probing motions for the scene simulator: the joint trajectories a real robot would have executed
+to probe a tabletop scene (paper A.2, simplified), with the external torques it would have felt.
+
+Motion 0 sweeps free space from a raised home configuration to the paper's goal: the gripper tip
+``behind`` (10 cm) beyond the mean of the objects, horizontally away from the camera, raised
+until collision-free. Each later motion aims the probe (by default the outer face of the left
+finger) at a point of an object's surface that the camera does not see: a collision-free
+pre-contact configuration ``standoff`` outside that point (batched damped-least-squares IK over
+random restarts, probe position + gripper orientation), a path to it checked with python-fcl at
+every logged sample (a joint-space line, else random via-points), then a joint-space line towards
+``overshoot`` through the point that stops at the first sample fcl reports in collision. The arm
+holds that configuration ``contact_hold`` s, retraces its approach back to the pre-contact
+configuration and rests ``rest_time`` s.
+
+Every logged sample moves each joint by at most ``step = min(planning_step, max_joint_speed /
+rate_hz)`` and is the configuration that fcl checked, so a contact penetrates by at most one step
+and the contact flags equal fcl's verdict at every sample: the stopping sample and its hold are in
+collision, everything else (the retraction retraces free samples) is free of objects and table.
+Robot self-collision is not checked.
+
+External torques (N·m): N(0, torque_noise) on every joint; in contact, plus ``J_c(q)^T f`` with
+J_c the (3, n) positional Jacobian of the contact point fixed on the contacting link and f along
+the object's outward surface normal there (the push on the robot), scaled so that the largest
+|tau| is ``contact_torque``. Joints that do not move the contacting link feel only the noise.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Sequence
+
+import fcl
+import numpy as np
+import torch
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.robot.collision import RobotCollider, mesh_collision_object
+from clasp_perception.types import JointSample
+
+if TYPE_CHECKING:
+    import open3d
+
+    from clasp_perception.robot.model import RobotModel
+
+# Raised home configurations of the shipped robots (radians, joint_names order): gripper about
+# 0.45 m in front of the base at 0.75 m, pointing down. Other robots start at q = 0 (clipped).
+HOMES = {"iiwa14": (0.0, 0.15, 0.0, -1.1, 0.0, 1.85, 0.0)}
+
+IK_ITERATIONS = 120
+IK_POSITION_TOL = 2e-3  # m
+IK_ANGLE_TOL = math.radians(2.0)
+IK_DAMPING = 0.05
+IK_STALL_ITERATION, IK_STALL_DISTANCE = 40, 0.05  # rows still this far (m) after this many give up
+IK_ROTATION_WEIGHT = 0.2  # m per rad of axis misalignment
+IK_SEEDS = 8  # restarts per IK target (the current configuration and random ones)
+TARGETS_PER_BATCH = 8  # occluded surface points solved in one batched IK call
+TARGET_BATCHES = 3  # batches tried per object before the next object
+ROLLS = (0.0, 0.5, -0.5)  # rad: gripper turned about the surface normal, tried for each target
+SURFACE_SAMPLES = 600  # candidate points drawn per object
+HIDDEN_MARGIN = 0.01  # m of surface in front of a candidate target along the camera ray
+CONTACT_HIDDEN_MARGIN = 0.005  # m, the same for the contact point actually reached
+TABLE_MARGIN = 0.03  # m: targets at least this far above the table top
+MIN_TARGET_SPACING = 0.03  # m between the contact points of different motions
+CLEARANCE = 0.01  # m: pre-contact and goal configurations keep this far from everything
+LIFT = 0.15  # m: via-points raise the gripper this far
+RANDOM_VIAS = 24  # random via-points tried per blocked connection
+GOAL_RAISES = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)  # m above the goal point, lowest collision-free wins
+
+
+@dataclass
+class ProbingConfig:
+    """How the probing motions are generated.
+
+    rate_hz: joint samples per second. max_joint_speed: rad/s. planning_step: rad, the largest
+    joint change between two fcl-checked (= logged) samples. rest_time: s the arm rests after each
+    motion (≥ 0.3 so a log reader with 0.2 s rest detection splits motions). contact_hold: s the
+    arm stays at the contact configuration. torque_noise: N·m std on every joint. contact_torque:
+    N·m, the largest |tau| a contact produces (well above the 2 N·m threshold). n_motions: motions
+    in all, the first free. seed: all randomness. behind: m from the objects' mean to motion 0's
+    goal, away from the camera. standoff, overshoot: m from the target to the pre-contact probe
+    position outside the surface and to the end of the approach inside it. home: start
+    configuration (rad, joint_names order); None: HOMES[model.name] or q = 0. probe_link: the
+    link whose geometry probes; probe_point: (3,) m, the probing point in that link's frame;
+    probe_axis: (3,) unit link axis turned into the surface; down_axis: (3,) unit link axis
+    turned downwards (the fingers' direction); tip_point: (3,) m, the gripper tip in the link frame.
+    """
+
+    rate_hz: float = 100.0
+    max_joint_speed: float = 0.6
+    planning_step: float = 0.01
+    rest_time: float = 0.5
+    contact_hold: float = 0.1
+    torque_noise: float = 0.1
+    contact_torque: float = 5.0
+    n_motions: int = 3
+    seed: int = 0
+    behind: float = 0.10
+    standoff: float = 0.04
+    overshoot: float = 0.03
+    home: tuple[float, ...] | None = None
+    probe_link: str = "gripper_palm"
+    probe_point: tuple[float, float, float] = (0.0, 0.051, 0.10)
+    probe_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    down_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    tip_point: tuple[float, float, float] = (0.0, 0.0, 0.12)
+
+    def validate(self) -> None:
+        """ClaspError naming the first invalid field."""
+        positive = ("rate_hz", "max_joint_speed", "planning_step", "contact_torque", "standoff", "overshoot")
+        for name in positive:
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0:
+                raise ClaspError(f"probing {name} must be positive, got {value}")
+        for name in ("contact_hold", "torque_noise", "behind"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                raise ClaspError(f"probing {name} must be >= 0, got {value}")
+        if not self.rest_time >= 0.3:
+            raise ClaspError(
+                f"probing rest_time must be >= 0.3 s (log readers need 0.2 s of rest), got {self.rest_time}"
+            )
+        if self.n_motions < 1:
+            raise ClaspError(f"probing n_motions must be at least 1, got {self.n_motions}")
+
+
+@dataclass
+class ProbeMotion:
+    """One probing motion, sampled at the config's rate.
+
+    q: (K, n) joint positions (rad, model.joint_names order). t: (K,) s from the log start.
+    tau_ext: (K, n) N·m. contact: (K,) bool, True at the samples in contact (the stopping sample
+    and its hold). contact_point: (3,) world point on the object's surface where the robot touched,
+    or None. contact_link: the touching link, or None. contact_object: index into the planner's
+    objects, or None. kind: "free" or "contact".
+    """
+
+    q: np.ndarray
+    t: np.ndarray
+    tau_ext: np.ndarray
+    contact: np.ndarray
+    contact_point: np.ndarray | None
+    contact_link: str | None
+    contact_object: int | None
+    kind: str
+
+    @property
+    def contact_time(self) -> float | None:
+        """t of the first sample in contact, None for a free motion."""
+        hits = np.flatnonzero(self.contact)
+        return float(self.t[hits[0]]) if len(hits) else None
+
+
+def plan_probing_motions(
+    model: RobotModel,
+    objects: Sequence[open3d.geometry.TriangleMesh],
+    table: open3d.geometry.TriangleMesh,
+    camera_position,
+    config: ProbingConfig | None = None,
+    object_names: Sequence[str] | None = None,
+) -> list[ProbeMotion]:
+    """``config.n_motions`` probing motions of the robot in a scene (module docstring).
+
+    objects: watertight world-frame meshes with outward normals; table: world-frame mesh (its
+    highest vertex is the table top); camera_position: (3,) world. object_names name the objects
+    in errors (default "object <index>"). Deterministic for a seed. Raises ClaspError when the
+    home configuration collides, no collision-free goal configuration exists, or no occluded point
+    of any object can be touched.
+    """
+    config = config or ProbingConfig()
+    config.validate()
+    if not objects:
+        raise ClaspError("probing motions need at least one object")
+    names = list(object_names) if object_names is not None else [f"object {i}" for i in range(len(objects))]
+    with _one_torch_thread():
+        planner = _Planner(model, objects, table, np.asarray(camera_position, dtype=np.float64), config, names)
+        return planner.plan()
+
+
+@contextlib.contextmanager
+def _one_torch_thread():
+    """Run torch on one thread, restoring the count after: the IK's small batched FK is fastest so
+    (measured: intra-op threads on a busy 2-core CPU made planning 30 times slower)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def motions_to_joint_samples(motions: Sequence[ProbeMotion]) -> list[JointSample]:
+    """Every sample of the motions in order, as joint samples with tau_ext and the contact flag.
+    ClaspError if the times are not strictly increasing (motions not from one plan)."""
+    samples = [
+        JointSample(t=float(t), positions=q.copy(), tau_ext=tau.copy(), contact=bool(c))
+        for m in motions
+        for t, q, tau, c in zip(m.t, m.q, m.tau_ext, m.contact)
+    ]
+    times = np.array([s.t for s in samples])
+    if len(times) > 1 and not np.all(np.diff(times) > 0):
+        bad = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
+        raise ClaspError(f"probing motions are not in time order: sample {bad} at t={times[bad]} s")
+    return samples
+
+
+# --------------------------------------------------------------------------------------------
+# Kinematics: point Jacobians and batched damped-least-squares IK
+# --------------------------------------------------------------------------------------------
+
+
+class _Kinematics:
+    """Batched FK (numpy views of model.forward_kinematics) and geometric point Jacobians."""
+
+    def __init__(self, model: RobotModel):
+        self.model = model
+        joints = [model.joints[name] for name in model.joint_names]
+        self.children = [j.child for j in joints]
+        self.axes = np.stack([j.axis for j in joints])  # (n, 3) in the child link frames
+        self.prismatic = np.array([j.type == "prismatic" for j in joints])
+        self.moves = {
+            link: np.array([link in model.links_from_joint(name) for name in model.joint_names])
+            for link in model.link_names
+        }
+
+    def frames(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """Link name → (B, 4, 4) T_world_link for q (B, n)."""
+        with torch.no_grad():
+            poses = self.model.forward_kinematics(torch.as_tensor(q, dtype=torch.float64))
+        return {link: T.numpy() for link, T in poses.items()}
+
+    def jacobian(self, frames: dict[str, np.ndarray], link: str, points: np.ndarray) -> np.ndarray:
+        """(B, 6, n) Jacobian of world points (B, 3) fixed on ``link``: rows 0-2 d p / d q (m/rad),
+        rows 3-5 the link's angular velocity per joint velocity. Zero for joints not moving it."""
+        R = np.stack([frames[c][:, :3, :3] for c in self.children], axis=1)  # (B, n, 3, 3)
+        origins = np.stack([frames[c][:, :3, 3] for c in self.children], axis=1)  # (B, n, 3)
+        z = np.einsum("bnij,nj->bni", R, self.axes)
+        linear = np.where(self.prismatic[None, :, None], z, np.cross(z, points[:, None, :] - origins))
+        angular = np.where(self.prismatic[None, :, None], 0.0, z)
+        J = np.concatenate([linear, angular], axis=2) * self.moves[link][None, :, None]
+        return J.transpose(0, 2, 1)
+
+    def solve(
+        self,
+        seeds: np.ndarray,
+        link: str,
+        point: np.ndarray,
+        targets: np.ndarray,
+        axes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Damped least squares from seeds (B, n): put ``point`` ((3,), link frame) at targets
+        (B, 3) world and turn each link axis a ((3,), unit) onto its world direction (B, 3).
+        Returns q (B, n) within the limits and converged (B,) bool."""
+        q = np.clip(seeds, self.model.lower, self.model.upper).astype(np.float64)
+        done = np.zeros(len(q), dtype=bool)
+        active = np.arange(len(q))  # rows still iterating
+        for iteration in range(IK_ITERATIONS + 1):
+            frames = self.frames(q[active])
+            T = frames[link]
+            p = T[:, :3, :3] @ point + T[:, :3, 3]
+            error = [targets[active] - p]
+            distance = np.linalg.norm(error[0], axis=1)
+            angle = np.zeros(len(active))
+            turn = np.zeros_like(p)
+            for a_link, a_world in axes:
+                a = T[:, :3, :3] @ a_link
+                turn += np.cross(a, a_world[active])
+                angle = np.maximum(angle, np.arccos(np.clip(np.sum(a * a_world[active], axis=1), -1.0, 1.0)))
+            converged = (distance < IK_POSITION_TOL) & (angle < IK_ANGLE_TOL)
+            done[active[converged]] = True
+            going = ~converged & (iteration < IK_STALL_ITERATION or distance < IK_STALL_DISTANCE)
+            if iteration == IK_ITERATIONS or not going.any():
+                break
+            J = self.jacobian({k: v[going] for k, v in frames.items()}, link, p[going])
+            if axes:
+                error.append(IK_ROTATION_WEIGHT * turn)
+                J[:, 3:] *= IK_ROTATION_WEIGHT
+            else:
+                J = J[:, :3]
+            e = np.concatenate(error, axis=1)[going]
+            JJt = J @ J.transpose(0, 2, 1) + IK_DAMPING**2 * np.eye(J.shape[1])
+            dq = np.einsum("bji,bj->bi", J, np.linalg.solve(JJt, e[..., None])[..., 0])
+            dq *= np.minimum(1.0, 0.3 / np.maximum(np.abs(dq).max(axis=1, keepdims=True), 1e-12))
+            active = active[going]
+            q[active] = np.clip(q[active] + dq, self.model.lower, self.model.upper)
+        return q, done
+
+
+# --------------------------------------------------------------------------------------------
+# Scene queries: fcl collision, visibility from the camera, closest surface points
+# --------------------------------------------------------------------------------------------
+
+
+class _Scene:
+    def __init__(self, model: RobotModel, objects, table, camera: np.ndarray):
+        import open3d as o3d
+
+        self.collider = RobotCollider(model)
+        self.objects = [mesh_collision_object(m) for m in objects]
+        self.table = mesh_collision_object(table)
+        self.everything = [*self.objects, self.table]
+        self.table_top = float(np.asarray(table.vertices)[:, 2].max())
+        self.camera = camera
+        self.rays = o3d.t.geometry.RaycastingScene()
+        for mesh in objects:
+            self.rays.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+        self.meshes = [(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.triangles)) for m in objects]
+        self.tops = [float(v[:, 2].max()) for v, _ in self.meshes]
+
+    def free(self, q: np.ndarray) -> bool:
+        return not self.collider.in_collision(q, self.everything)
+
+    def clear(self, q: np.ndarray) -> bool:
+        """Whether q keeps CLEARANCE from objects and table."""
+        return self.collider.min_distance(q, self.everything) >= CLEARANCE
+
+    def hidden_depth(self, points: np.ndarray) -> np.ndarray:
+        """(N,) m of object surface in front of world points (N, 3) seen from the camera: the
+        distance to the point minus the distance to the first surface its ray meets (≈ 0 visible)."""
+        import open3d as o3d
+
+        offset = points - self.camera
+        dist = np.linalg.norm(offset, axis=1)
+        rays = np.concatenate([np.broadcast_to(self.camera, points.shape), offset / dist[:, None]], axis=1)
+        hit = self.rays.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy()
+        return dist - np.minimum(hit.astype(np.float64), dist)
+
+    def outward(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """normals (N, 3) at surface points (N, 3), flipped where they point into an object."""
+        import open3d as o3d
+
+        probe = (points + 2e-3 * normals).astype(np.float32)
+        inside = self.rays.compute_occupancy(o3d.core.Tensor(probe)).numpy() > 0
+        return np.where(inside[:, None], -normals, normals)
+
+    def closest(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """Closest object surface point (3,), its outward normal (3,) and the object's index."""
+        import open3d as o3d
+
+        found = self.rays.compute_closest_points(o3d.core.Tensor(point[None].astype(np.float32)))
+        p = found["points"].numpy()[0].astype(np.float64)
+        n = found["primitive_normals"].numpy()[0].astype(np.float64)
+        n = self.outward(p[None], n[None] / np.linalg.norm(n))[0]
+        return p, n, int(found["geometry_ids"].numpy()[0])
+
+    def sample_surface(self, index: int, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Area-weighted random points (count, 3) on object ``index`` and their outward normals."""
+        vertices, triangles = self.meshes[index]
+        corners = vertices[triangles]  # (T, 3, 3)
+        cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        area = np.linalg.norm(cross, axis=1)
+        pick = rng.choice(len(triangles), size=count, p=area / area.sum())
+        r1, r2 = np.sqrt(rng.random(count)), rng.random(count)
+        c = corners[pick]
+        points = (1 - r1)[:, None] * c[:, 0] + (r1 * (1 - r2))[:, None] * c[:, 1] + (r1 * r2)[:, None] * c[:, 2]
+        normals = cross[pick] / np.maximum(area[pick], 1e-18)[:, None]
+        return points, self.outward(points, normals)
+
+    def contact(self, q: np.ndarray) -> tuple[str, np.ndarray, np.ndarray, int] | None:
+        """At a configuration in collision: the most proximal link touching an object, the contact
+        point on the object's surface (3,), its outward normal (3,) and the object's index; None
+        when the table is touched or fcl reports no contact position."""
+        if self.collider.in_collision(q, [self.table]):
+            return None
+        link = self.collider.colliding_links(q, self.objects)[0]
+        request = fcl.CollisionRequest(num_max_contacts=32, enable_contact=True)
+        positions = []
+        for shape in self.collider.posed_shapes(q, [link]):
+            for obj in self.objects:
+                result = fcl.CollisionResult()
+                fcl.collide(shape, obj, request, result)
+                positions.extend(c.pos for c in result.contacts)
+        if not positions:
+            return None
+        point, normal, index = self.closest(np.mean(positions, axis=0))
+        return link, point, normal, index
+
+
+# --------------------------------------------------------------------------------------------
+# The planner
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Probe:
+    """A planned contact: samples from the motion's start to the pre-contact configuration (path),
+    the free approach samples (k, n), the stopping configuration and what it touches."""
+
+    path: np.ndarray
+    approach: np.ndarray
+    stop: np.ndarray
+    link: str
+    point: np.ndarray
+    normal: np.ndarray
+    index: int
+
+
+class _Planner:
+    def __init__(self, model, objects, table, camera, config: ProbingConfig, names: list[str]):
+        self.model = model
+        self.config = config
+        self.names = names
+        if config.probe_link not in model.link_names:
+            raise ClaspError(f"probing probe_link '{config.probe_link}' is not a link of {model.name}")
+        self.kin = _Kinematics(model)
+        self.scene = _Scene(model, objects, table, camera)
+        self.rng = np.random.default_rng(config.seed)
+        self.step = min(config.planning_step, config.max_joint_speed / config.rate_hz)
+        self.probe_point = np.asarray(config.probe_point, dtype=np.float64)
+        self.probe_axis = np.asarray(config.probe_axis, dtype=np.float64)
+        self.down_axis = np.asarray(config.down_axis, dtype=np.float64)
+        self.tip_point = np.asarray(config.tip_point, dtype=np.float64)
+        home = HOMES.get(model.name) if config.home is None else config.home
+        home = np.zeros(model.n_joints) if home is None else np.asarray(home, dtype=np.float64)
+        if home.shape != (model.n_joints,):
+            raise ClaspError(f"probing home must have {model.n_joints} joint values, got {home.shape}")
+        self.home = np.clip(home, model.lower, model.upper)
+
+    # ---- the motions ------------------------------------------------------------------------
+
+    def plan(self) -> list[ProbeMotion]:
+        if not self.scene.free(self.home):
+            raise ClaspError(f"the probing home configuration {np.round(self.home, 3).tolist()} is in collision")
+        free_path = self._goal_path(self.home)
+        segments = [("free", np.concatenate([self.home[None], free_path]), None)]
+        q = free_path[-1]
+        touched: list[np.ndarray] = []
+        for motion in range(1, self.config.n_motions):
+            probe = self._probe(q, motion, touched)
+            segments.append(("contact", np.concatenate([q[None], probe.path]), probe))
+            touched.append(probe.point)
+            q = probe.path[-1]
+        return self._sample(segments)
+
+    def _sample(self, segments) -> list[ProbeMotion]:
+        """Timed motions with rests, contact holds and torques from the planned segments."""
+        c = self.config
+        rest = max(1, round(c.rest_time * c.rate_hz))
+        hold = round(c.contact_hold * c.rate_hz)
+        n = self.model.n_joints
+        motions, t0 = [], 0.0
+        for kind, path, probe in segments:
+            if probe is None:
+                q = np.concatenate([path, np.repeat(path[-1:], rest, axis=0)])
+                contact = np.zeros(len(q), dtype=bool)
+            else:
+                retract = np.concatenate([probe.approach[::-1], path[-1:]])
+                stops = np.repeat(probe.stop[None], 1 + hold, axis=0)
+                parts = [path, probe.approach, stops, retract, np.repeat(path[-1:], rest, axis=0)]
+                q = np.concatenate(parts)
+                contact = np.zeros(len(q), dtype=bool)
+                first = len(path) + len(probe.approach)
+                contact[first : first + len(stops)] = True
+            tau = self.rng.normal(0.0, c.torque_noise, size=(len(q), n))
+            if probe is not None:
+                tau[contact] += self._contact_torque(probe)
+            t = t0 + np.arange(len(q)) / c.rate_hz
+            t0 = t[-1] + 1.0 / c.rate_hz
+            motions.append(
+                ProbeMotion(
+                    q=q,
+                    t=t,
+                    tau_ext=tau,
+                    contact=contact,
+                    contact_point=None if probe is None else probe.point,
+                    contact_link=None if probe is None else probe.link,
+                    contact_object=None if probe is None else probe.index,
+                    kind=kind,
+                )
+            )
+        return motions
+
+    def _contact_torque(self, probe: _Probe) -> np.ndarray:
+        """(n,) J_c^T f with |f| such that the largest |tau| is contact_torque."""
+        frames = self.kin.frames(probe.stop[None])
+        J = self.kin.jacobian(frames, probe.link, probe.point[None])[0, :3]
+        tau = J.T @ probe.normal
+        return tau * (self.config.contact_torque / np.abs(tau).max())
+
+    # ---- motion 0: to the goal behind the objects ---------------------------------------------
+
+    def _goal_path(self, start: np.ndarray) -> np.ndarray:
+        """Samples (K, n) from start (exclusive) to a collision-free configuration with the gripper
+        tip ``behind`` beyond the objects' mean, raised as little as needed."""
+        centres = np.array([v.mean(axis=0) for v, _ in self.scene.meshes])
+        goal = centres.mean(axis=0)
+        away = goal - self.scene.camera
+        away[2] = 0.0
+        if np.linalg.norm(away) > 1e-9:
+            goal = goal + self.config.behind * away / np.linalg.norm(away)
+        heights = np.repeat(np.asarray(GOAL_RAISES), IK_SEEDS)
+        targets = goal + np.outer(heights, [0.0, 0.0, 1.0])
+        down = np.tile([0.0, 0.0, -1.0], (len(targets), 1))
+        q, ok = self.kin.solve(
+            self._seeds(start, len(GOAL_RAISES)),
+            self.config.probe_link,
+            self.tip_point,
+            targets,
+            [(self.down_axis, down)],
+        )
+        for row in self._by_distance(q, ok, start):
+            if self.scene.clear(q[row]):
+                path = self._connect(start, q[row])
+                if path is not None:
+                    return path
+        where = ", ".join(f"{v:.3f}" for v in goal)
+        raise ClaspError(
+            f"no collision-free configuration reaches the goal behind {', '.join(self.names)} "
+            f"(gripper tip at ({where}) m, raised up to {GOAL_RAISES[-1]} m)"
+        )
+
+    # ---- contact motions ---------------------------------------------------------------------
+
+    def _probe(self, start: np.ndarray, motion: int, touched: list[np.ndarray]) -> _Probe:
+        """A contact on an occluded point, trying the objects in turn from object (motion - 1)."""
+        count = len(self.names)
+        failures = []
+        for k in range(count):
+            index = (motion - 1 + k) % count
+            probe, reason = self._probe_object(start, index, touched)
+            if probe is not None:
+                return probe
+            failures.append(f"{self.names[index]}: {reason}")
+        raise ClaspError(f"probing motion {motion}: no occluded point can be touched ({'; '.join(failures)})")
+
+    def _targets(self, index: int, touched: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Shuffled occluded surface points (M, 3) of object ``index`` and their outward normals."""
+        points, normals = self.scene.sample_surface(index, SURFACE_SAMPLES, self.rng)
+        keep = (self.scene.hidden_depth(points) > HIDDEN_MARGIN) & (np.abs(normals[:, 2]) < 0.5)
+        keep &= points[:, 2] > self.scene.table_top + TABLE_MARGIN
+        for p in touched:
+            keep &= np.linalg.norm(points - p, axis=1) > MIN_TARGET_SPACING
+        return points[keep], normals[keep]
+
+    def _probe_object(self, start: np.ndarray, index: int, touched) -> tuple[_Probe | None, str]:
+        points, normals = self._targets(index, touched)
+        if not len(points):
+            return None, "no surface point hidden from the camera away from the table"
+        c = self.config
+        per_target = len(ROLLS) * IK_SEEDS
+        reachable = False
+        for batch in range(TARGET_BATCHES):
+            chosen = slice(batch * TARGETS_PER_BATCH, (batch + 1) * TARGETS_PER_BATCH)
+            p, n = points[chosen], normals[chosen]
+            if not len(p):
+                break
+            down = np.array([0.0, 0.0, -1.0]) - n[:, 2:3] * n  # the fingers down, along the surface
+            down /= np.linalg.norm(down, axis=1, keepdims=True)
+            side = np.cross(n, down)
+            rolls = np.repeat(np.asarray(ROLLS), IK_SEEDS)
+            d = np.cos(rolls)[None, :, None] * down[:, None] + np.sin(rolls)[None, :, None] * side[:, None]
+            into = np.repeat(-n, per_target, axis=0)
+            d = d.reshape(-1, 3)
+            axes = [(self.probe_axis, into), (self.down_axis, d)]
+            targets = np.repeat(p + c.standoff * n, per_target, axis=0)
+            seeds = self._seeds(start, len(p) * len(ROLLS))
+            q, ok = self.kin.solve(seeds, c.probe_link, self.probe_point, targets, axes)
+            for i in range(len(p)):
+                rows = slice(i * per_target, (i + 1) * per_target)
+                for row in self._by_distance(q[rows], ok[rows], start)[:3]:
+                    q_pre = q[rows][row]
+                    reachable = True
+                    if not self.scene.clear(q_pre):
+                        continue
+                    probe = self._approach(start, q_pre, p[i] - c.overshoot * n[i], axes, i * per_target + row)
+                    if probe is not None:
+                        return probe, ""
+        reason = "no touch of a hidden point" if reachable else "no IK solution for a hidden point"
+        return None, f"{reason} ({min(len(points), TARGET_BATCHES * TARGETS_PER_BATCH)} tried)"
+
+    def _approach(self, start, q_pre, through, axes, row) -> _Probe | None:
+        """Approach from q_pre towards the probe at ``through``; a _Probe if it first touches an
+        object at a point hidden from the camera and a free path from start to q_pre exists."""
+        axes_row = [(a, w[row : row + 1]) for a, w in axes]
+        q_end, ok = self.kin.solve(q_pre[None], self.config.probe_link, self.probe_point, through[None], axes_row)
+        if not ok[0]:
+            return None
+        line = _line(q_pre, q_end[0], self.step)
+        hit = next((k for k, q in enumerate(line) if not self.scene.free(q)), None)
+        if hit is None:
+            return None
+        found = self.scene.contact(line[hit])
+        if found is None:
+            return None
+        link, point, normal, index = found
+        if self.scene.hidden_depth(point[None])[0] <= CONTACT_HIDDEN_MARGIN:
+            return None
+        J = self.kin.jacobian(self.kin.frames(line[hit][None]), link, point[None])[0, :3]
+        if np.abs(J.T @ normal).max() < 1e-6:
+            return None
+        path = self._connect(start, q_pre)
+        if path is None:
+            return None
+        return _Probe(path, line[:hit], line[hit], link, point, normal, index)
+
+    # ---- paths -------------------------------------------------------------------------------
+
+    def _connect(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray | None:
+        """Collision-free samples (K, n) from q_a (exclusive) to q_b: a joint-space line, else via
+        the gripper lifted above both ends, else random via-points; None if all are blocked."""
+        direct = _line(q_a, q_b, self.step)
+        if self._all_free(direct):
+            return direct
+        for vias in self._lift_vias(q_a, q_b):
+            path = self._through(q_a, vias, q_b)
+            if path is not None:
+                return path
+        mid = 0.5 * (q_a + q_b)
+        for attempt in range(RANDOM_VIAS):
+            sigma = 0.3 + 0.7 * attempt / max(1, RANDOM_VIAS - 1)
+            via = np.clip(mid + self.rng.normal(0.0, sigma, size=mid.shape), self.model.lower, self.model.upper)
+            path = self._through(q_a, [via], q_b)
+            if path is not None:
+                return path
+        return None
+
+    def _through(self, q_a, vias, q_b) -> np.ndarray | None:
+        points = [q_a, *vias, q_b]
+        path = np.concatenate([_line(a, b, self.step) for a, b in zip(points[:-1], points[1:])])
+        return path if self._all_free(path) else None
+
+    def _lift_vias(self, q_a: np.ndarray, q_b: np.ndarray) -> list[list[np.ndarray]]:
+        """Via-point lists: the gripper LIFT above the middle of both ends, and LIFT above each end
+        in turn, pointing down (IK, seeded at the ends)."""
+        frames = self.kin.frames(np.stack([q_a, q_b]))
+        T = frames[self.config.probe_link]
+        tips = T[:, :3, :3] @ self.tip_point + T[:, :3, 3]
+        top = max(tips[:, 2].max(), max(self.scene.tops)) + LIFT
+        targets = np.array([[*tips.mean(axis=0)[:2], top], [*tips[0, :2], top], [*tips[1, :2], top]])
+        seeds = np.stack([0.5 * (q_a + q_b), q_a, q_b])
+        down = np.tile([0.0, 0.0, -1.0], (3, 1))
+        q, ok = self.kin.solve(seeds, self.config.probe_link, self.tip_point, targets, [(self.down_axis, down)])
+        options = []
+        if ok[0]:
+            options.append([q[0]])
+        if ok[1] and ok[2]:
+            options.append([q[1], q[2]])
+        return options
+
+    def _all_free(self, samples: np.ndarray) -> bool:
+        """Whether every sample (K, n) is collision-free; checks coarse to fine to fail early."""
+        checked = np.zeros(len(samples), dtype=bool)
+        for stride in (32, 8, 1):
+            for k in range(len(samples) - 1, -1, -stride):
+                if not checked[k]:
+                    checked[k] = True
+                    if not self.scene.free(samples[k]):
+                        return False
+        return True
+
+    # ---- helpers -----------------------------------------------------------------------------
+
+    def _seeds(self, start: np.ndarray, groups: int) -> np.ndarray:
+        """(groups * IK_SEEDS, n) IK seeds: per group, start and IK_SEEDS - 1 random configurations."""
+        lower, upper = self.model.lower, self.model.upper
+        margin = 0.05 * (upper - lower)
+        random = self.rng.uniform(lower + margin, upper - margin, size=(groups, IK_SEEDS - 1, len(start)))
+        return np.concatenate([np.broadcast_to(start, (groups, 1, len(start))), random], axis=1).reshape(-1, len(start))
+
+    @staticmethod
+    def _by_distance(q: np.ndarray, ok: np.ndarray, start: np.ndarray) -> np.ndarray:
+        """Indices of the converged rows of q (B, n), nearest to start (largest joint change) first."""
+        rows = np.flatnonzero(ok)
+        return rows[np.argsort(np.abs(q[rows] - start).max(axis=1), kind="stable")]
+
+
+def _line(q_a: np.ndarray, q_b: np.ndarray, step: float) -> np.ndarray:
+    """Joint-space line from q_a (exclusive) to q_b (inclusive), (m, n) samples, each joint moving
+    at most ``step`` rad between samples; (1, n) = q_b when q_a == q_b."""
+    count = max(1, math.ceil(np.abs(q_b - q_a).max() / step - 1e-9))
+    fractions = np.arange(1, count + 1) / count
+    return q_a + fractions[:, None] * (q_b - q_a)
