@@ -491,19 +491,15 @@ class _Planner:
             goal = goal + self.config.behind * away / np.linalg.norm(away)
         heights = np.repeat(np.asarray(GOAL_RAISES), IK_SEEDS)
         targets = goal + np.outer(heights, [0.0, 0.0, 1.0])
-        down = np.tile([0.0, 0.0, -1.0], (len(targets), 1))
-        q, ok = self.kin.solve(
-            self._seeds(start, len(GOAL_RAISES)),
-            self.config.probe_link,
-            self.tip_point,
-            targets,
-            [(self.down_axis, down)],
-        )
-        for row in self._by_distance(q, ok, start):
-            if self.scene.clear(q[row]):
-                path = self._connect(start, q[row])
-                if path is not None:
-                    return path
+        down = [(self.down_axis, np.tile([0.0, 0.0, -1.0], (len(targets), 1)))]
+        for axes in (down, []):  # pointing down, else any orientation
+            seeds = self._seeds(start, len(GOAL_RAISES))
+            q, ok = self.kin.solve(seeds, self.config.probe_link, self.tip_point, targets, axes)
+            for row in sorted(self._by_distance(q, ok, start), key=lambda r: heights[r]):
+                if self.scene.clear(q[row]):
+                    path = self._connect(start, q[row])
+                    if path is not None:
+                        return path
         where = ", ".join(f"{v:.3f}" for v in goal)
         raise ClaspError(
             f"no collision-free configuration reaches the goal behind {', '.join(self.names)} "
@@ -538,42 +534,50 @@ class _Planner:
         if not len(points):
             return None, "no surface point hidden from the camera away from the table"
         c = self.config
-        per_target = len(ROLLS) * IK_SEEDS
         reachable = False
         for batch in range(TARGET_BATCHES):
             chosen = slice(batch * TARGETS_PER_BATCH, (batch + 1) * TARGETS_PER_BATCH)
             p, n = points[chosen], normals[chosen]
             if not len(p):
                 break
-            down = np.array([0.0, 0.0, -1.0]) - n[:, 2:3] * n  # the fingers down, along the surface
-            down /= np.linalg.norm(down, axis=1, keepdims=True)
-            side = np.cross(n, down)
-            rolls = np.repeat(np.asarray(ROLLS), IK_SEEDS)
-            d = np.cos(rolls)[None, :, None] * down[:, None] + np.sin(rolls)[None, :, None] * side[:, None]
-            into = np.repeat(-n, per_target, axis=0)
-            d = d.reshape(-1, 3)
-            axes = [(self.probe_axis, into), (self.down_axis, d)]
-            targets = np.repeat(p + c.standoff * n, per_target, axis=0)
-            seeds = self._seeds(start, len(p) * len(ROLLS))
-            q, ok = self.kin.solve(seeds, c.probe_link, self.probe_point, targets, axes)
-            for i in range(len(p)):
-                rows = slice(i * per_target, (i + 1) * per_target)
-                for row in self._by_distance(q[rows], ok[rows], start)[:3]:
-                    q_pre = q[rows][row]
-                    reachable = True
-                    if not self.scene.clear(q_pre):
-                        continue
-                    probe = self._approach(start, q_pre, p[i] - c.overshoot * n[i], axes, i * per_target + row)
-                    if probe is not None:
-                        return probe, ""
+            for axes, variants in self._probe_orientations(n):
+                per_target = variants * IK_SEEDS
+                targets = np.repeat(p + c.standoff * n, per_target, axis=0)
+                seeds = self._seeds(start, len(p) * variants)
+                q, ok = self.kin.solve(seeds, c.probe_link, self.probe_point, targets, axes)
+                for i in range(len(p)):
+                    rows = slice(i * per_target, (i + 1) * per_target)
+                    for row in self._by_distance(q[rows], ok[rows], start)[:3]:
+                        q_pre = q[rows][row]
+                        reachable = True
+                        if not self.scene.clear(q_pre):
+                            continue
+                        axes_row = [(a, w[i * per_target + row][None]) for a, w in axes]
+                        probe = self._approach(start, q_pre, p[i] - c.overshoot * n[i], axes_row)
+                        if probe is not None:
+                            return probe, ""
         reason = "no touch of a hidden point" if reachable else "no IK solution for a hidden point"
         return None, f"{reason} ({min(len(points), TARGET_BATCHES * TARGETS_PER_BATCH)} tried)"
 
-    def _approach(self, start, q_pre, through, axes, row) -> _Probe | None:
-        """Approach from q_pre towards the probe at ``through``; a _Probe if it first touches an
-        object at a point hidden from the camera and a free path from start to q_pre exists."""
-        axes_row = [(a, w[row : row + 1]) for a, w in axes]
-        q_end, ok = self.kin.solve(q_pre[None], self.config.probe_link, self.probe_point, through[None], axes_row)
+    def _probe_orientations(self, n: np.ndarray):
+        """IK axis constraints for targets with outward normals n (M, 3), each as (axes with
+        (M * variants * IK_SEEDS, 3) world directions, variants): first the probe axis into the
+        surface and the fingers down along it, turned by each of ROLLS about the normal; then the
+        probe axis alone (the gripper free to pitch, for targets out of reach pointing down)."""
+        per_target = len(ROLLS) * IK_SEEDS
+        down = np.array([0.0, 0.0, -1.0]) - n[:, 2:3] * n
+        down /= np.linalg.norm(down, axis=1, keepdims=True)
+        side = np.cross(n, down)
+        rolls = np.repeat(np.asarray(ROLLS), IK_SEEDS)[None, :, None]
+        fingers = (np.cos(rolls) * down[:, None] + np.sin(rolls) * side[:, None]).reshape(-1, 3)
+        yield [(self.probe_axis, np.repeat(-n, per_target, axis=0)), (self.down_axis, fingers)], len(ROLLS)
+        yield [(self.probe_axis, np.repeat(-n, IK_SEEDS, axis=0))], 1
+
+    def _approach(self, start, q_pre, through, axes) -> _Probe | None:
+        """Approach from q_pre towards the probe at ``through`` (keeping the IK axes, (1, 3) each);
+        a _Probe if it first touches an object at a point hidden from the camera and a free path
+        from start to q_pre exists."""
+        q_end, ok = self.kin.solve(q_pre[None], self.config.probe_link, self.probe_point, through[None], axes)
         if not ok[0]:
             return None
         line = _line(q_pre, q_end[0], self.step)
