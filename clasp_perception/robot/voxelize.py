@@ -37,24 +37,40 @@ class RobotVoxelSettings:
     chunk_points: int = 4_000_000
 
 
-def link_samples(meshes: list[o3d.geometry.TriangleMesh], spacing: float, erosion: float) -> np.ndarray:
-    """(P, 3) float32 lattice points (link frame) inside the union of watertight ``meshes`` by at
-    least ``erosion`` metres."""
-    if not meshes:
+def shape_signed_distance(shape, points: np.ndarray) -> np.ndarray:
+    """(M,) signed distance (m, negative inside) of link-frame points (M, 3) to a CollisionShape:
+    exact formulas for boxes, cylinders (axis z) and spheres, Open3D's for meshes."""
+    if shape.kind == "mesh":
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(shape.to_mesh()))
+        return scene.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+    local = (points - shape.T_link_shape[:3, 3]) @ shape.T_link_shape[:3, :3]  # into the shape frame
+    if shape.kind == "sphere":
+        return np.linalg.norm(local, axis=1) - shape.radius
+    if shape.kind == "box":
+        q = np.abs(local) - np.asarray(shape.size) / 2
+    else:  # cylinder: a 2-D box in (radial, axial)
+        q = np.stack([np.linalg.norm(local[:, :2], axis=1) - shape.radius, np.abs(local[:, 2]) - shape.length / 2], 1)
+    return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+
+
+def link_samples(shapes, spacing: float, erosion: float) -> np.ndarray:
+    """(P, 3) float32 lattice points (link frame) inside the union of a link's CollisionShapes by
+    at least ``erosion`` metres (a negative erosion grows the shapes)."""
+    if not shapes:
         return np.zeros((0, 3), np.float32)
-    lo = np.min([np.asarray(m.get_min_bound()) for m in meshes], axis=0)
-    hi = np.max([np.asarray(m.get_max_bound()) for m in meshes], axis=0)
+    meshes = [shape.to_mesh() for shape in shapes]
+    grow = max(0.0, -erosion)
+    lo = np.min([np.asarray(m.get_min_bound()) for m in meshes], axis=0) - grow
+    hi = np.max([np.asarray(m.get_max_bound()) for m in meshes], axis=0) + grow
     counts = np.maximum(np.ceil((hi - lo) / spacing).astype(int), 1)
     start = (lo + hi) / 2 - (counts - 1) / 2 * spacing  # lattice centred on the bounds
     axes = [start[a] + spacing * np.arange(counts[a]) for a in range(3)]
-    lattice = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3).astype(np.float32)
+    lattice = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     inside = np.zeros(len(lattice), dtype=bool)
-    query = o3d.core.Tensor(lattice)
-    for mesh in meshes:
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-        inside |= scene.compute_signed_distance(query).numpy() < -erosion
-    return lattice[inside]
+    for shape in shapes:
+        inside |= shape_signed_distance(shape, lattice) < -erosion
+    return lattice[inside].astype(np.float32)
 
 
 class RobotVoxelizer:
@@ -74,8 +90,7 @@ class RobotVoxelizer:
         self.samples_h: dict[str, torch.Tensor] = {}  # the same as homogeneous columns (4, P)
         self.corners: dict[str, torch.Tensor] = {}
         for link, shapes in model.collision.items():
-            meshes = [shape.to_mesh() for shape in shapes]
-            pts = link_samples(meshes, s.sample_spacing * s.voxel_size, s.erosion * s.voxel_size)
+            pts = link_samples(shapes, s.sample_spacing * s.voxel_size, s.erosion * s.voxel_size)
             if len(pts) == 0:
                 continue
             self.samples[link] = torch.from_numpy(pts).to(self.device)
@@ -174,24 +189,26 @@ class RobotVoxelizer:
             v[:, axis].clamp_(0, bound)
         return torch.matmul(strides, v).view(b, -1).to(torch.int64)
 
+    def _link_steps(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """(K - 1,) largest displacement (m) of any point of each link between consecutive samples
+        of q (K, n). A rigid body's largest point displacement between two poses is attained at a
+        vertex of its convex hull, so the link's sample bounding-box corners bound it."""
+        fk = self.model.forward_kinematics(torch.as_tensor(q, dtype=torch.float64))
+        steps = {}
+        for link, corners in self.corners.items():
+            T = fk[link].to(torch.float64)
+            world = corners.to(torch.float64) @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]  # (K, 8, 3)
+            steps[link] = torch.linalg.norm(world[1:] - world[:-1], dim=-1).amax(dim=-1).cpu().numpy()
+        return steps
+
     def densify(self, q: np.ndarray) -> np.ndarray:
         """Insert joint-space samples into the path q (K, n) so that no link point moves more than
-        ``max_step`` voxels between consecutive samples; returns (K', n), K' >= K.
-
-        A rigid body's largest point displacement between two poses is attained at a vertex of
-        its convex hull, so each link's sample bounding-box corners bound it.
-        """
+        ``max_step`` voxels between consecutive samples; returns (K', n), K' >= K."""
         q = np.asarray(q, dtype=np.float64)
         if len(q) < 2:
             return q
         limit = self.settings.max_step * self.settings.voxel_size
-        fk = self.model.forward_kinematics(torch.as_tensor(q))
-        step = np.zeros(len(q) - 1)
-        for link, corners in self.corners.items():
-            T = fk[link].to(torch.float64)
-            world = corners.to(torch.float64) @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]  # (K, 8, 3)
-            moved = torch.linalg.norm(world[1:] - world[:-1], dim=-1).amax(dim=-1).cpu().numpy()
-            step = np.maximum(step, moved)
+        step = np.max(np.stack(list(self._link_steps(q).values())), axis=0)
         # joint-space interpolation bends point paths slightly: one extra subdivision as margin
         pieces = np.ceil(step / limit).astype(int) + 1
         out = [q[:1]]
@@ -201,5 +218,27 @@ class RobotVoxelizer:
         return np.concatenate(out)
 
     def swept(self, q: np.ndarray, shape: tuple[int, int, int], T_world_grid: np.ndarray) -> torch.Tensor:
-        """(X, Y, Z) bool: union of R(q) along the path q (K, n), densified first."""
-        return self.occupancy(self.densify(q), shape, T_world_grid, union=True)
+        """(X, Y, Z) bool: union of R(q) along the path q (K, n).
+
+        The path is densified for its fastest link; each link is then voxelized only at the
+        samples it needs: a new one whenever it has travelled about ``max_step`` voxels since the
+        last (links near the base move little and are sampled far less often than the hand).
+        """
+        dense = self.densify(q)
+        if len(dense) < 2:
+            return self.occupancy(dense, shape, T_world_grid, union=True)
+        limit = self.settings.max_step * self.settings.voxel_size
+        out = torch.zeros(shape, dtype=torch.bool, device=self.device)
+        for link, step in self._link_steps(dense).items():
+            if link in self.static_links:
+                keep = np.array([0])
+            else:
+                # a new sample each time the travel crosses a multiple of h: consecutive kept
+                # samples are then at most h + one step <= limit apart
+                h = max(limit - float(step.max()), 0.0)
+                travel = np.concatenate([[0.0], np.cumsum(step)])
+                bucket = np.floor(travel / h) if h > 0 else np.arange(len(travel))
+                keep = np.flatnonzero(np.diff(bucket, prepend=-1.0) != 0)
+                keep = np.union1d(keep, [len(dense) - 1])
+            out |= self.occupancy(dense[keep], shape, T_world_grid, links=[link], union=True)
+        return out

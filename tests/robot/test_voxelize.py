@@ -108,3 +108,24 @@ def test_swept_motion_has_no_holes(model, voxelizer):
     assert touched[len(candidates) :].sum() > 500  # the reference does see the swept volume
     holes = touched[: len(candidates)].sum()
     assert holes == 0, f"{holes} voxels inside the moving geometry are missing from the swept set"
+
+
+def test_analytic_signed_distance_matches_the_tessellated_shapes():
+    """Box / cylinder / sphere formulas against Open3D's signed distance of each shape's mesh
+    (within the 0.5 mm tessellation tolerance)."""
+    import open3d as o3d
+
+    from clasp_perception.robot.voxelize import shape_signed_distance
+
+    rng = np.random.default_rng(0)
+    kinds = set()
+    for shapes in RobotModel.load("iiwa14").collision.values():
+        for shape in shapes:
+            mesh = shape.to_mesh()
+            points = np.asarray(mesh.get_center()) + rng.normal(0, 0.08, (1000, 3))
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+            reference = scene.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+            assert np.abs(shape_signed_distance(shape, points) - reference).max() < 6e-4, shape.kind
+            kinds.add(shape.kind)
+    assert {"box", "cylinder"} <= kinds
