@@ -44,8 +44,8 @@ if TYPE_CHECKING:
 
     from clasp_perception.robot.model import RobotModel
 
-# Raised home configurations of the shipped robots (radians, joint_names order): gripper about
-# 0.45 m in front of the base at 0.75 m, pointing down. Other robots start at q = 0 (clipped).
+# Raised home configurations of the shipped robots (radians, joint_names order): gripper tip about
+# 0.45 m in front of the base and 0.65 m up, pointing down. Other robots start at q = 0 (clipped).
 HOMES = {"iiwa14": (0.0, 0.15, 0.0, -1.1, 0.0, 1.85, 0.0)}
 
 IK_ITERATIONS = 120
@@ -162,7 +162,7 @@ def plan_probing_motions(
 ) -> list[ProbeMotion]:
     """``config.n_motions`` probing motions of the robot in a scene (module docstring).
 
-    objects: watertight world-frame meshes with outward normals; table: world-frame mesh (its
+    objects: watertight world-frame meshes (either winding); table: world-frame mesh (its
     highest vertex is the table top); camera_position: (3,) world. object_names name the objects
     in errors (default "object <index>"). Deterministic for a seed. Raises ClaspError when the
     home configuration collides, no collision-free goal configuration exists, or no occluded point
@@ -173,8 +173,13 @@ def plan_probing_motions(
     if not objects:
         raise ClaspError("probing motions need at least one object")
     names = list(object_names) if object_names is not None else [f"object {i}" for i in range(len(objects))]
+    if len(names) != len(objects):
+        raise ClaspError(f"{len(names)} object names for {len(objects)} objects")
+    camera = np.asarray(camera_position, dtype=np.float64)
+    if camera.shape != (3,) or not np.all(np.isfinite(camera)):
+        raise ClaspError(f"camera_position must be 3 finite numbers, got {np.asarray(camera_position).tolist()}")
     with _one_torch_thread():
-        planner = _Planner(model, objects, table, np.asarray(camera_position, dtype=np.float64), config, names)
+        planner = _Planner(model, objects, table, camera, config, names)
         return planner.plan()
 
 
@@ -269,7 +274,7 @@ class _Kinematics:
                 angle = np.maximum(angle, np.arccos(np.clip(np.sum(a * a_world[active], axis=1), -1.0, 1.0)))
             converged = (distance < IK_POSITION_TOL) & (angle < IK_ANGLE_TOL)
             done[active[converged]] = True
-            going = ~converged & (iteration < IK_STALL_ITERATION or distance < IK_STALL_DISTANCE)
+            going = ~converged & ((distance < IK_STALL_DISTANCE) | (iteration < IK_STALL_ITERATION))
             if iteration == IK_ITERATIONS or not going.any():
                 break
             J = self.jacobian({k: v[going] for k, v in frames.items()}, link, p[going])
@@ -553,7 +558,7 @@ class _Planner:
                         if not self.scene.clear(q_pre):
                             continue
                         axes_row = [(a, w[i * per_target + row][None]) for a, w in axes]
-                        probe = self._approach(start, q_pre, p[i] - c.overshoot * n[i], axes_row)
+                        probe = self._approach(start, q_pre, p[i] - c.overshoot * n[i], axes_row, touched)
                         if probe is not None:
                             return probe, ""
         reason = "no touch of a hidden point" if reachable else "no IK solution for a hidden point"
@@ -573,10 +578,10 @@ class _Planner:
         yield [(self.probe_axis, np.repeat(-n, per_target, axis=0)), (self.down_axis, fingers)], len(ROLLS)
         yield [(self.probe_axis, np.repeat(-n, IK_SEEDS, axis=0))], 1
 
-    def _approach(self, start, q_pre, through, axes) -> _Probe | None:
+    def _approach(self, start, q_pre, through, axes, touched) -> _Probe | None:
         """Approach from q_pre towards the probe at ``through`` (keeping the IK axes, (1, 3) each);
-        a _Probe if it first touches an object at a point hidden from the camera and a free path
-        from start to q_pre exists."""
+        a _Probe if it first touches an object at a point hidden from the camera, away from the
+        points ``touched`` before, and a free path from start to q_pre exists."""
         q_end, ok = self.kin.solve(q_pre[None], self.config.probe_link, self.probe_point, through[None], axes)
         if not ok[0]:
             return None
@@ -589,6 +594,8 @@ class _Planner:
             return None
         link, point, normal, index = found
         if self.scene.hidden_depth(point[None])[0] <= CONTACT_HIDDEN_MARGIN:
+            return None
+        if any(np.linalg.norm(point - p) <= MIN_TARGET_SPACING for p in touched):
             return None
         J = self.kin.jacobian(self.kin.frames(line[hit][None]), link, point[None])[0, :3]
         if np.abs(J.T @ normal).max() < 1e-6:
