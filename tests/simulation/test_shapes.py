@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import open3d as o3d
 import pytest
@@ -47,7 +49,7 @@ def test_every_shape_is_a_closed_outward_solid_resting_on_the_origin(name, seed)
     if shape.handle_points is not None:
         assert shape.handle_points.shape[1] == 3 and len(shape.handle_points) > 10
         assert np.all(shape.handle_points[:, 1] > 0)
-    assert all(isinstance(k, str) for k in shape.params)
+    assert json.loads(json.dumps(shape.params)) == shape.params
 
 
 @pytest.mark.parametrize("name", ["aab_box", "stacked_aab", "mug", "pitcher", "drill"])
