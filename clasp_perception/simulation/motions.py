@@ -389,7 +389,7 @@ class _Scene:
 
 @dataclass
 class _Probe:
-    """A planned contact: samples from the motion's start to the pre-contact configuration (path),
+    """A planned contact: samples after the motion's start up to the pre-contact configuration (path),
     the free approach samples (k, n), the stopping configuration and what it touches."""
 
     path: np.ndarray
