@@ -18,6 +18,8 @@ def command(
     no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
     noise_sigma: float = typer.Option(0.02, "--noise-sigma", help="Depth noise along the rays (m), paper A.1."),
     motions: int = typer.Option(3, "--motions", help="Probing motions (the first sweeps free space)."),
+    mesh: Optional[Path] = typer.Option(None, "--mesh", help="Scene 'mesh': your object (obj/ply/stl, watertight)."),
+    scale: str = typer.Option("1,1,1", "--scale", help="Scene 'mesh': scale per axis, sx,sy,sz."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
     list_scenes: bool = typer.Option(False, "--list", help="List the scenes and exit."),
     quiet: bool = QuietOption,
@@ -29,19 +31,20 @@ def command(
     if list_scenes:
         for name, build in SCENES.items():
             typer.echo(f"{name:14s} {build.__doc__.strip().splitlines()[0]}")
+        typer.echo(f"{'mesh':14s} Your own mesh (--mesh FILE [--scale sx,sy,sz]) on the table.")
         return
     if scene is None or out is None:
         raise ClaspError("give a SCENE and --out LOG (or --list)")
     if motions < 1:
         raise ClaspError(f"--motions must be at least 1, got {motions}")
-    from clasp_perception.recording import Recorder
     from clasp_perception.simulation.simulator import SimulationConfig, simulate
 
     config = SimulationConfig(seed=seed, noise_sigma=None if no_noise else noise_sigma, motions=motions)
-    recorder = Recorder(rrd) if rrd is not None else None
-    summary = simulate(scene, out, config, recorder)
-    if recorder is not None:
-        recorder.close()
+    try:
+        scale_xyz = [float(v) for v in scale.split(",")]
+    except ValueError:
+        raise ClaspError(f"--scale must be three numbers sx,sy,sz, got '{scale}'") from None
+    summary = simulate(scene, out, config, rrd, mesh=None if mesh is None else str(mesh), scale=scale_xyz)
     if not quiet:
         contacts = sum(m["kind"] == "contact" for m in summary["motions"])
         typer.echo(f"{scene} (seed {seed}): {len(summary['motions'])} motions, {contacts} contacts -> {out}")

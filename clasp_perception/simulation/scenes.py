@@ -27,7 +27,8 @@ HEAD_CAMERA = np.array([0.0, 0.0, 0.5])  # about the height of the objects (pape
 CHEEZIT = (0.06, 0.16, 0.21)  # depth along the view, width, height (m)
 
 
-def _table() -> o3d.geometry.TriangleMesh:
+def table_mesh() -> o3d.geometry.TriangleMesh:
+    """The table: 1.2 x 1.2 x 0.05 m, top at z = TABLE_TOP, front edge 0.15 m ahead of the robot."""
     table = o3d.geometry.TriangleMesh.create_box(1.2, 1.2, 0.05)
     table.translate([0.15, -0.6, TABLE_TOP - 0.05])
     return table
@@ -86,12 +87,27 @@ SCENES: dict[str, Callable[[np.random.Generator], list[SceneObject]]] = {
 }
 
 
-def build_scene(name: str, seed: int = 0) -> tuple[TabletopScene, np.ndarray]:
-    """The named scene and its camera pose T_world_camera (4, 4) looking at the objects."""
-    if name not in SCENES:
-        raise ClaspError(f"unknown scene '{name}' (valid: {', '.join(SCENES)})")
-    objects = SCENES[name](np.random.default_rng(seed))
-    return TabletopScene(objects=objects, table=_table(), table_height=TABLE_TOP), camera_pose(objects)
+MESH_SCENE = "mesh"
+
+
+def build_scene(
+    name: str, seed: int = 0, mesh: str | None = None, scale=(1.0, 1.0, 1.0)
+) -> tuple[TabletopScene, np.ndarray]:
+    """The named scene and its camera pose T_world_camera (4, 4) looking at the objects.
+
+    name "mesh": one object from the user's mesh file ``mesh`` (obj/ply/stl, scaled by ``scale``
+    per axis), standing at (0.65, 0) with a random yaw.
+    """
+    rng = np.random.default_rng(seed)
+    if name == MESH_SCENE:
+        if mesh is None:
+            raise ClaspError("scene 'mesh' needs a mesh file (--mesh FILE)")
+        objects = [_place(rng, shapes.mesh_file(mesh, scale), 1, (0.65, 0.0), rng.uniform(-math.pi, math.pi))]
+    elif name in SCENES:
+        objects = SCENES[name](rng)
+    else:
+        raise ClaspError(f"unknown scene '{name}' (valid: {', '.join([*SCENES, MESH_SCENE])})")
+    return TabletopScene(objects=objects, table=table_mesh(), table_height=TABLE_TOP), camera_pose(objects)
 
 
 def camera_pose(objects: list[SceneObject]) -> np.ndarray:

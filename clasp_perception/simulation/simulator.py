@@ -42,16 +42,24 @@ class SimulationConfig:
         return asdict(self)
 
 
-def simulate(scene_name: str, out: str | Path, config: SimulationConfig | None = None, recorder=None) -> dict:
-    """Write the log of ``scene_name`` to ``out`` (atomically); returns a summary.
+def simulate(
+    scene_name: str,
+    out: str | Path,
+    config: SimulationConfig | None = None,
+    rrd: str | Path | None = None,
+    mesh: str | None = None,
+    scale=(1.0, 1.0, 1.0),
+) -> dict:
+    """Write the log of ``scene_name`` to ``out`` (atomically); returns a summary. mesh, scale:
+    the user's mesh for the scene "mesh" (see :func:`build_scene`).
 
-    recorder: an optional :class:`clasp_perception.recording.Recorder` for the frame, the
-    ground-truth meshes and the robot's motions.
+    rrd: a rerun recording of the frame, the ground-truth meshes and the robot's motions, written
+    once the log is complete.
     """
     from clasp_perception.robot.model import RobotModel
 
     config = config or SimulationConfig()
-    scene, T_world_camera = build_scene(scene_name, config.seed)
+    scene, T_world_camera = build_scene(scene_name, config.seed, mesh, scale)
     frame = scene.render(DEFAULT_CAMERA, T_world_camera, t=0.0)
     visible = {obj.name: int(np.sum(frame.mask == obj.label)) for obj in scene.objects}
     hidden = [name for name, pixels in visible.items() if pixels < MIN_VISIBLE_PIXELS]
@@ -89,11 +97,15 @@ def simulate(scene_name: str, out: str | Path, config: SimulationConfig | None =
             )
         writer.add_groundtruth(objects, files)
 
-    if recorder is not None:
+    if rrd is not None:
+        from clasp_perception.recording import Recorder
+
+        recorder = Recorder(rrd)
         recorder.log_frame(frame)
         recorder.log_groundtruth(scene.objects)
         for motion in motions:
             recorder.log_robot(model, motion.q[::10], motion.t[::10])
+        recorder.close()
     return {
         "scene": scene_name,
         "config": config.to_dict(),
