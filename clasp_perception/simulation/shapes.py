@@ -238,9 +238,9 @@ def _cup(name: str, p: dict, n_angles: int = 64, n_sections: int = 24, n_window:
     loop, tube, zc = p["handle_radius"], p["handle_thickness"] / 2, p["handle_z"]
     if w >= min(r0, r1) / 2 or w >= h / 4:
         raise ClaspError(f"{name}: wall {w} m must be under half the radius and a quarter of the height")
-    if loop <= 2 * tube or zc - loop - 2 * tube < w or zc + loop + 2 * tube > h:
+    if loop <= 2 * tube or zc - loop - tube < 0.002 or zc + loop + tube > h - 0.002:
         raise ClaspError(
-            f"{name}: a handle of radius {loop} m and thickness {2 * tube} m does not fit the height {h} m"
+            f"{name}: a handle of radius {loop} m and thickness {2 * tube} m at {zc} m does not fit the height {h} m"
         )
 
     def radius_at(z):
@@ -311,18 +311,20 @@ def mug(
     """A ShapeNet-like mug: a cylindrical cup (open top, hollow, floor as thick as the wall) with a
     round handle on +y centred on the outer wall at mid-height. Dimensions in m; those not given
     are drawn from ``rng`` (radius 3.5-5 cm, height 8-12 cm, wall 3-6 mm, handle loop radius
-    2.2-3 cm to the tube's axis, tube diameter 7-11 mm), or are mid-range without one."""
+    25-32 % of the height to the tube's axis, tube diameter 7-11 mm), or are mid-range without one."""
     ranges = {
         "radius": (0.035, 0.05),
         "height": (0.08, 0.12),
         "wall": (0.003, 0.006),
-        "handle_radius": (0.022, 0.03),
+        "handle_radius": (0.25, 0.32),  # of the height
         "handle_thickness": (0.007, 0.011),
     }
     given = dict(
         radius=radius, height=height, wall=wall, handle_radius=handle_radius, handle_thickness=handle_thickness
     )
     p = _sample(rng, ranges, given)
+    if handle_radius is None:
+        p["handle_radius"] *= p["height"]
     return _cup("mug", {**p, "top_radius": p["radius"], "handle_z": p["height"] / 2})
 
 
