@@ -24,7 +24,7 @@ from clasp_perception.types import make_transform
 
 TABLE_TOP = 0.25
 HEAD_CAMERA = np.array([0.0, 0.0, 0.5])  # about the height of the objects (paper 5.1)
-CHEEZIT = (0.06, 0.16, 0.21)  # depth along the view, width, height (m)
+CHEEZIT = shapes.CHEEZIT_SIZE  # depth along the view, width, height (m)
 
 
 def table_mesh() -> o3d.geometry.TriangleMesh:
