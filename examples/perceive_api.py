@@ -2,7 +2,7 @@
 
     python examples/perceive_api.py [LOG] [--rrd FILE]
 
-Reads LOG (default: the bundled examples/tabletop_log), fuses every frame into per-object grids,
+Reads LOG (default: the bundled examples/multi_object_log), fuses every frame into per-object grids,
 prints what each object's grids hold and, with --rrd, writes a rerun recording.
 """
 
@@ -20,7 +20,7 @@ from clasp_perception.recording import Recorder
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("log", nargs="?", default=Path(__file__).parent / "tabletop_log")
+    parser.add_argument("log", nargs="?", default=Path(__file__).parent / "multi_object_log")
     parser.add_argument("--rrd", default=None)
     args = parser.parse_args()
 

@@ -15,7 +15,7 @@ import pytest
 from clitools import run_cli
 
 REPO = Path(__file__).resolve().parents[2]
-EXAMPLE_LOG = REPO / "examples" / "tabletop_log"
+EXAMPLE_LOG = REPO / "examples" / "multi_object_log"
 BIN = Path(sys.executable).parent
 
 
@@ -36,7 +36,7 @@ def example_run(tmp_path_factory):
 def test_writes_one_object_file_per_object(example_run):
     out, _ = example_run
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["frames"] == 2 and summary["config"]["grid"]["resolution"] == 64
+    assert summary["frames"] == 1 and summary["config"]["grid"]["resolution"] == 64
     assert [o["id"] for o in summary["objects"]] == [1, 2]
     for obj in summary["objects"]:
         with np.load(out / obj["file"]) as data:
@@ -170,18 +170,20 @@ def test_python_api_example_runs(tmp_path):
     assert (tmp_path / "api.rrd").stat().st_size > 10_000
 
 
-def test_example_log_is_reproduced_by_its_script(tmp_path):
-    """The bundled log is what examples/make_tabletop_log.py writes (frames and masks bit-identical)."""
-    import cv2
+def test_example_log_is_reproduced_by_its_command(tmp_path):
+    """The bundled log is byte for byte what examples/README.md says made it."""
+    import filecmp
 
-    subprocess.run(
-        [sys.executable, REPO / "examples" / "make_tabletop_log.py", tmp_path / "log"], check=True, timeout=300
+    proc = subprocess.run(
+        [BIN / "clasp", "simulate", "multi_object", "--seed", "0", "--out", tmp_path / "log", "-q"],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
-    assert (tmp_path / "log" / "frames.csv").read_text() == (EXAMPLE_LOG / "frames.csv").read_text()
-    for rel in ["depth/000000.png", "depth/000001.png", "masks/000000.png", "masks/000001.png", "rgb/000001.png"]:
-        made = cv2.imread(str(tmp_path / "log" / rel), cv2.IMREAD_UNCHANGED)
-        shipped = cv2.imread(str(EXAMPLE_LOG / rel), cv2.IMREAD_UNCHANGED)
-        assert np.array_equal(made, shipped), rel
+    assert proc.returncode == 0, proc.stderr
+    files = sorted(p.relative_to(EXAMPLE_LOG) for p in EXAMPLE_LOG.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(tmp_path / "log") for p in (tmp_path / "log").rglob("*") if p.is_file())
+    assert all(filecmp.cmp(EXAMPLE_LOG / f, tmp_path / "log" / f, shallow=False) for f in files)
 
 
 def test_tum_folder_is_perceived_with_table_clustering(tmp_path, capfd):
