@@ -20,7 +20,7 @@ from clasp_perception.errors import ClaspError
 from clasp_perception.simulation import shapes
 from clasp_perception.simulation.render import look_at
 from clasp_perception.simulation.tabletop import SceneObject, TabletopScene
-from clasp_perception.types import make_transform
+from clasp_perception.types import make_transform, transform_points
 
 TABLE_TOP = 0.25
 HEAD_CAMERA = np.array([0.0, 0.0, 0.5])  # about the height of the objects (paper 5.1)
@@ -43,7 +43,8 @@ def _place(rng: np.random.Generator, shape: shapes.Shape, label: int, xy, yaw: f
     c, s = math.cos(yaw), math.sin(yaw)
     T = make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), [x, y, TABLE_TOP])
     mesh = o3d.geometry.TriangleMesh(shape.mesh).transform(T)
-    return SceneObject(label, shape.name, mesh, shape.object_class, T)
+    handle = None if shape.handle_points is None else transform_points(T, shape.handle_points)
+    return SceneObject(label, shape.name, mesh, shape.object_class, T, handle)
 
 
 def _facing(xy) -> float:

@@ -22,7 +22,8 @@ class SceneObject:
     """A world-frame watertight mesh with its mask label (>= 1), name and class.
 
     T_world_object: (4, 4) pose of the object's own frame (``mesh`` = that pose applied to the
-    object-frame mesh); identity for meshes built directly in the world frame.
+    object-frame mesh); identity for meshes built directly in the world frame. handle_points:
+    (K, 3) world-frame points on a handle, or None.
     """
 
     label: int
@@ -30,6 +31,7 @@ class SceneObject:
     mesh: o3d.geometry.TriangleMesh
     object_class: str = ""
     T_world_object: np.ndarray = field(default_factory=lambda: np.eye(4))
+    handle_points: np.ndarray | None = None
 
 
 @dataclass

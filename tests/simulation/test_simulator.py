@@ -145,3 +145,18 @@ def test_rerun_recording_of_a_simulation(tmp_path, capfd):
     assert (
         "/world/groundtruth/box_1@Mesh3D" in printed.stdout and "/world/robot/iiwa_link_7@Transform3D" in printed.stdout
     )
+
+
+@pytest.mark.parametrize("scene_name", ["mug", "pitcher"])
+@pytest.mark.parametrize("seed", range(3))
+def test_handles_are_hidden_from_the_camera(scene_name, seed):
+    from clasp_perception.simulation.scenes import build_scene
+
+    scene, T_world_camera = build_scene(scene_name, seed)
+    (obj,) = scene.objects
+    camera = T_world_camera[:3, 3]
+    handle = obj.handle_points
+    rays = np.concatenate([np.broadcast_to(camera, handle.shape), handle - camera], axis=1).astype(np.float32)
+    t_hit = raycasting([obj.mesh]).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    seen = t_hit > 1 - 0.002 / np.linalg.norm(handle - camera, axis=1)  # first hit is the handle point itself
+    assert len(handle) > 20 and seen.mean() < 0.05
