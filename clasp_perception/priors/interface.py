@@ -1,0 +1,89 @@
+"""The shape-prior plugin interface.
+
+A shape prior turns a partial view of one object — known-occupied and known-free voxels on its
+grid — into a distribution over complete shapes in a latent space, and decodes latents into
+occupancy probabilities. Grids are (B, R, R, R), indexed (i, j, k) along the grid's x, y, z, with
+the view along +x and the object resting on the xy-plane (see DESIGN.md "Grids and priors must
+agree"); the prior states R and its voxel size, and callers resample other grids.
+
+A prior is registered as an entry point of the group ``clasp_perception.shape_priors`` whose
+object is a ShapePrior subclass; ``load_prior(name, checkpoint)`` finds it there and loads weights.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from clasp_perception import registry
+from clasp_perception.errors import ClaspError
+
+
+@dataclass
+class LatentDistribution:
+    """Diagonal Gaussian over latents: mean and log_var (B, D)."""
+
+    mean: torch.Tensor
+    log_var: torch.Tensor
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """(n, B, D) latents: mean + exp(log_var / 2) * eps."""
+        eps = torch.randn((n, *self.mean.shape), generator=generator, dtype=self.mean.dtype, device="cpu")
+        return self.mean + torch.exp(0.5 * self.log_var) * eps.to(self.mean.device)
+
+    def log_prob(self, latent: torch.Tensor) -> torch.Tensor:
+        """(..., B) log-density of latents (..., B, D) under the Gaussian (differentiable)."""
+        var = torch.exp(self.log_var)
+        return -0.5 * (((latent - self.mean) ** 2) / var + self.log_var + torch.log(torch.tensor(2 * torch.pi))).sum(-1)
+
+
+class ShapePrior(abc.ABC, torch.nn.Module):
+    """Base class of shape-prior plugins.
+
+    Class attributes a plugin sets: ``name``. Instance attributes: ``resolution`` (R),
+    ``voxel_size`` (m), ``latent_dim`` (D).
+    """
+
+    name: str = ""
+    resolution: int
+    voxel_size: float
+    latent_dim: int
+
+    @abc.abstractmethod
+    def encode(self, known_occupied: torch.Tensor, known_free: torch.Tensor) -> LatentDistribution:
+        """Latent distribution (B, D) of views: known_occupied, known_free (B, R, R, R) bool/float."""
+
+    @abc.abstractmethod
+    def decode(self, latent: torch.Tensor) -> torch.Tensor:
+        """(B, R, R, R) occupancy probabilities in [0, 1] of latents (B, D); differentiable."""
+
+    def log_prob(self, latent: torch.Tensor, distribution: LatentDistribution) -> torch.Tensor:
+        """(..., B) log-density of latents (..., B, D) under ``distribution`` (CLASP's L_prior)."""
+        return distribution.log_prob(latent)
+
+    @classmethod
+    @abc.abstractmethod
+    def load(cls, checkpoint: str | Path, device: str | torch.device = "cpu") -> ShapePrior:
+        """A prior with trained weights: ``checkpoint`` is a shipped checkpoint name or a path to
+        a ``.safetensors`` file with its JSON config beside it. Never unpickles anything."""
+
+    @classmethod
+    def checkpoints(cls) -> list[str]:
+        """Names of the checkpoints this plugin ships."""
+        return []
+
+
+def load_prior(name: str, checkpoint: str | Path | None = None, device: str | torch.device = "cpu") -> ShapePrior:
+    """The prior registered as ``name``, with ``checkpoint`` (default: its first shipped one)."""
+    cls = registry.load("shape_priors", name)
+    if not (isinstance(cls, type) and issubclass(cls, ShapePrior)):
+        raise ClaspError(f"shape prior plugin '{name}' is not a ShapePrior subclass ({cls!r})")
+    if checkpoint is None:
+        shipped = cls.checkpoints()
+        if not shipped:
+            raise ClaspError(f"shape prior '{name}' ships no checkpoint: give one")
+        checkpoint = shipped[0]
+    return cls.load(checkpoint, device)
