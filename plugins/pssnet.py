@@ -1,0 +1,114 @@
+"""PSSNet (Plausible Shape Sampling Network), the shape prior of CLASP (paper §4.1, A.1).
+
+A voxel VAE whose last ``box_dims`` latent dims code the object's bounding box (8 corners × 3,
+grid units, see :mod:`clasp_perception.plugins.voxel_vae`) through a RealNVP flow: for the
+training boxes the flow code of the true box is ~N(0, I), and the encoder predicts a Gaussian over
+that code. During training the decoder sees the true box's code in those dims (teacher forcing).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from clasp_perception.plugins.voxel_vae import (
+    RealNVP,
+    TrainablePrior,
+    VoxelDecoder,
+    VoxelEncoder,
+    VoxelVAEConfig,
+    gaussian_nll,
+    kl_to_standard,
+)
+
+from clasp_perception.errors import ClaspError
+
+
+@dataclass
+class PSSNetConfig(VoxelVAEConfig):
+    """PSSNet shape; the defaults are the original (64³ at 7 mm, 64–512 channels, 200-D latent
+    with a 24-D box, 8 couplings of [512, 512])."""
+
+    box_dims: int = 24
+    flow_couplings: int = 8
+    flow_hidden: tuple[int, ...] = (512, 512)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.flow_hidden = tuple(int(h) for h in self.flow_hidden)
+        if self.box_dims != 24:
+            raise ClaspError(f"config box_dims {self.box_dims} must be 24 (8 corners × 3)")
+        if self.latent_dim <= self.box_dims:
+            raise ClaspError(f"config latent_dim {self.latent_dim} must exceed box_dims {self.box_dims}")
+
+    @classmethod
+    def original(cls) -> PSSNetConfig:
+        """The original network (about 25 M parameters)."""
+        return cls()
+
+    @classmethod
+    def cpu(cls) -> PSSNetConfig:
+        """The original 64³ / 7 mm grid with thin channels (8–64) and a [128, 128] flow, trainable
+        on a CPU; kept on the default grid since resampling to 32³ costs IoU (DESIGN.md)."""
+        return cls(channels=(8, 16, 32, 64), flow_hidden=(128, 128))
+
+
+class PSSNet(TrainablePrior):
+    """PSSNet: encoder → Gaussian over (shape dims, box flow code); decoder → occupancy."""
+
+    name = "pssnet"
+    config_class = PSSNetConfig
+
+    def __init__(self, config: PSSNetConfig | None = None):
+        config = config or PSSNetConfig()
+        super().__init__(config)
+        self.encoder = VoxelEncoder(config)
+        self.decoder = VoxelDecoder(config)
+        # grid units → about [-2, 2] before the couplings
+        self.flow = RealNVP(
+            config.box_dims,
+            config.flow_couplings,
+            config.flow_hidden,
+            offset=config.resolution / 2,
+            scale=4.0 / config.resolution,
+        )
+
+    def decode_box(self, latent: torch.Tensor) -> torch.Tensor:
+        """(B, 8, 3) box corners (grid units) coded by the last box_dims of latents (B, D)."""
+        return self.flow.to_box(latent[:, -self.config.box_dims :]).view(-1, 8, 3)
+
+    def loss(
+        self, known_occupied: torch.Tensor, known_free: torch.Tensor, target: torch.Tensor, box_corners: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """Batch-mean loss terms: "bce" (summed over voxels, decoder fed the true box's flow code),
+        "kl" (non-box dims vs N(0, I)), "box_nll" (true box's code under the encoder's box
+        Gaussian), "flow_nll" (the flow's own −log p of the true box, grid units), and their
+        sum "loss". Views and target (B, R, R, R), box_corners (B, 8, 3) grid units."""
+        k = self.config.box_dims
+        dist = self.encode(known_occupied, known_free)
+        code, log_det = self.flow.to_code(box_corners.reshape(-1, 8 * 3).to(dist.mean.dtype))
+        flow_nll = gaussian_nll(code, torch.zeros_like(code), torch.zeros_like(code)) - log_det
+        code = code.detach()  # the encoder and decoder learn the flow's code, not the other way round
+        mean, log_var = dist.mean[:, :-k], dist.log_var[:, :-k]
+        shape = mean + torch.exp(0.5 * log_var) * torch.randn_like(mean)
+        bce = self.bce(torch.cat([shape, code], dim=-1), target.to(dist.mean.dtype))
+        kl = kl_to_standard(mean, log_var)
+        box_nll = gaussian_nll(code, dist.mean[:, -k:], dist.log_var[:, -k:])
+        terms = {"bce": bce.mean(), "kl": kl.mean(), "box_nll": box_nll.mean(), "flow_nll": flow_nll.mean()}
+        terms["loss"] = sum(terms.values())
+        return terms
+
+    def configure_optimizers(self, lr: float = 1e-3) -> list[torch.optim.Optimizer]:
+        """One Adam over encoder, decoder and flow (the original: lr 1e-3)."""
+        return [torch.optim.Adam(self.parameters(), lr=lr)]
+
+    def training_step(
+        self, batch: dict[str, torch.Tensor], optimizers: list[torch.optim.Optimizer]
+    ) -> dict[str, float]:
+        self.train()
+        (optimizer,) = optimizers
+        optimizer.zero_grad(set_to_none=True)
+        terms = self.loss(batch["known_occupied"], batch["known_free"], batch["target"], batch["box_corners"])
+        terms["loss"].backward()
+        optimizer.step()
+        return {name: float(v.detach()) for name, v in terms.items()}

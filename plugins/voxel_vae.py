@@ -1,0 +1,392 @@
+"""Building blocks shared by the voxel VAE priors (PSSNet, VAE-GAN): encoder, decoder, RealNVP
+flow, checkpoints and the training interface a generic training loop drives.
+
+Grids are (B, R, R, R), indexed (i, j, k) along the grid's x, y, z (DESIGN.md "Grids and priors
+must agree"). The encoder input stacks known-occupied and known-free as 2 channels.
+
+Box-corner convention (``box_corners``, (B, 8, 3)): the corners of an object's oriented bounding
+box in the grid frame, in grid units (voxel lengths; multiply by ``voxel_size`` for metres), the
+origin at the outer corner of voxel (0, 0, 0). A box covering voxels lo..hi along an axis spans
+[lo, hi + 1] there. For an axis-aligned box, corner c = 4·bx + 2·by + bz takes the max along axis
+a where its bit ba is 1, else the min (``itertools.product((min, max), repeat=3)`` order); an
+oriented box keeps the same order of its own edges.
+
+Training interface (``TrainablePrior``): ``configure_optimizers(lr)`` gives the optimizers and
+``training_step(batch, optimizers)`` runs forward, backward and steps on a batch with keys
+"known_occupied", "known_free", "target" (B, R, R, R) float and "box_corners" (B, 8, 3);
+``validation_metrics(batch, n_samples)`` gives IoU of the mean-latent decode and best-of-n IoU;
+``save(path, extra)`` writes a checkpoint.
+
+Checkpoints: NAME.safetensors (the state dict) + NAME.json ({"plugin", "config", ...extra}) beside
+it; ``load`` never unpickles.
+"""
+
+from __future__ import annotations
+
+import abc
+import contextlib
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, ClassVar
+
+import safetensors
+import safetensors.torch
+import torch
+from torch import nn
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.io.atomic import atomic_file
+from clasp_perception.priors.interface import LatentDistribution, ShapePrior
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+@dataclass
+class VoxelVAEConfig:
+    """Encoder/decoder shape shared by the voxel VAEs (defaults: the original PSSNet).
+
+    ``channels``: encoder Conv3D widths, one block (and one 2× pooling) each, so the bottleneck is
+    (R / 2**len(channels))³ × channels[-1]; the decoder mirrors them, its last block giving
+    channels[0] / 2. ``dense`` is the encoder's final dense layer, split into mean and log-variance,
+    so it is 2 · latent_dim.
+    """
+
+    resolution: int = 64
+    voxel_size: float = 0.007
+    channels: tuple[int, ...] = (64, 128, 256, 512)
+    latent_dim: int = 200
+    dense: int = 400
+
+    def __post_init__(self) -> None:
+        self.channels = tuple(int(c) for c in self.channels)
+        depth = 2 ** len(self.channels)
+        if self.resolution <= 0 or self.resolution % depth:
+            raise ClaspError(f"config resolution {self.resolution} is not a positive multiple of {depth}")
+        if self.voxel_size <= 0:
+            raise ClaspError(f"config voxel_size {self.voxel_size} is not positive")
+        if min(self.channels) < 2:
+            raise ClaspError(f"config channels {self.channels} must all be at least 2")
+        if self.dense != 2 * self.latent_dim:
+            raise ClaspError(f"config dense {self.dense} must be 2 · latent_dim ({2 * self.latent_dim})")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples as lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]):
+        """The config of ``data``; ClaspError on missing, unknown or invalid values."""
+        if not isinstance(data, dict):
+            raise ClaspError(f"config is not an object: {data!r}")
+        names = {f.name for f in fields(cls)}
+        if unknown := sorted(set(data) - names):
+            raise ClaspError(f"unknown config keys {unknown} for {cls.__name__}")
+        if missing := sorted(names - set(data)):
+            raise ClaspError(f"missing config keys {missing} for {cls.__name__}")
+        try:
+            return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        except (TypeError, ValueError) as exc:
+            raise ClaspError(f"invalid config for {cls.__name__}: {exc}") from None
+
+
+class VoxelEncoder(nn.Module):
+    """(B, 2, R, R, R) views → (B, dense) features: Conv3D(k2, same) + ReLU + MaxPool 2 blocks,
+    flatten, dense."""
+
+    def __init__(self, config: VoxelVAEConfig, in_channels: int = 2):
+        super().__init__()
+        layers: list[nn.Module] = []
+        for c in config.channels:
+            # TF "same" for kernel 2: one zero after each axis
+            layers += [nn.ConstantPad3d((0, 1) * 3, 0.0), nn.Conv3d(in_channels, c, 2), nn.ReLU(), nn.MaxPool3d(2)]
+            in_channels = c
+        self.convs = nn.Sequential(*layers)
+        side = config.resolution // 2 ** len(config.channels)
+        self.dense = nn.Linear(side**3 * in_channels, config.dense)
+
+    def forward(self, views: torch.Tensor) -> torch.Tensor:
+        return self.dense(self.convs(views).flatten(1))
+
+
+class VoxelDecoder(nn.Module):
+    """(B, D) latents → (B, R, R, R) logits: dense to the bottleneck + ReLU, ConvTranspose3D
+    (k2, s2) + ReLU blocks, then a 1-channel Conv3D (k1)."""
+
+    def __init__(self, config: VoxelVAEConfig):
+        super().__init__()
+        self.side = config.resolution // 2 ** len(config.channels)
+        self.width = config.channels[-1]
+        self.dense = nn.Linear(config.latent_dim, self.side**3 * self.width)
+        outs = (*config.channels[-2::-1], config.channels[0] // 2)
+        layers: list[nn.Module] = []
+        in_channels = self.width
+        for c in outs:
+            layers += [nn.ConvTranspose3d(in_channels, c, 2, stride=2), nn.ReLU()]
+            in_channels = c
+        logits = nn.Conv3d(in_channels, 1, 1)
+        nn.init.constant_(logits.bias, -3.0)  # start at p ≈ 0.05: objects fill a small part of the grid
+        self.deconvs = nn.Sequential(*layers, logits)
+
+    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+        h = torch.relu(self.dense(latent)).view(-1, self.width, self.side, self.side, self.side)
+        return self.deconvs(h)[:, 0]
+
+
+class AffineCoupling(nn.Module):
+    """RealNVP affine coupling: the dims where ``mask`` is 1 pass through and condition a scale
+    and shift of the others. Starts as the identity (zero last layer)."""
+
+    def __init__(self, mask: torch.Tensor, hidden: tuple[int, ...]):
+        super().__init__()
+        self.register_buffer("mask", mask)
+        dim = mask.numel()
+        layers: list[nn.Module] = []
+        width = dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        layers.append(nn.Linear(width, 2 * dim))
+        nn.init.zeros_(layers[-1].weight)
+        nn.init.zeros_(layers[-1].bias)
+        self.net = nn.Sequential(*layers)
+
+    def _scale_shift(self, kept: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        s, t = self.net(kept).chunk(2, dim=-1)
+        free = 1 - self.mask
+        return torch.tanh(s) * free, t * free
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(y, log|det ∂y/∂x|) of x (B, dim)."""
+        s, t = self._scale_shift(x * self.mask)
+        return x * torch.exp(s) + t, s.sum(-1)
+
+    def inverse(self, y: torch.Tensor) -> torch.Tensor:
+        s, t = self._scale_shift(y * self.mask)
+        return (y - t) * torch.exp(-s)
+
+
+class RealNVP(nn.Module):
+    """Bijection between boxes x (B, dim) in grid units and flow codes u (B, dim) ~ N(0, I) for the
+    training boxes: a fixed normalisation u0 = (x − offset) · scale, then affine couplings with
+    alternating masks."""
+
+    def __init__(self, dim: int, couplings: int, hidden: tuple[int, ...], offset: float = 0.0, scale: float = 1.0):
+        super().__init__()
+        self.offset, self.scale = offset, scale
+        parity = torch.arange(dim) % 2
+        self.couplings = nn.ModuleList(
+            AffineCoupling(((parity + k) % 2).float(), tuple(hidden)) for k in range(couplings)
+        )
+
+    def to_code(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(u, log|det ∂u/∂x|) of boxes x (B, dim)."""
+        u = (x - self.offset) * self.scale
+        log_det = torch.full(x.shape[:1], x.shape[-1] * math.log(self.scale), dtype=x.dtype, device=x.device)
+        for coupling in self.couplings:
+            u, ld = coupling(u)
+            log_det = log_det + ld
+        return u, log_det
+
+    def to_box(self, u: torch.Tensor) -> torch.Tensor:
+        """Boxes x (B, dim) of flow codes u (B, dim); the inverse of ``to_code``."""
+        for coupling in reversed(self.couplings):
+            u = coupling.inverse(u)
+        return u / self.scale + self.offset
+
+
+def box_corners_from_target(target: torch.Tensor) -> torch.Tensor:
+    """(B, 8, 3) axis-aligned box corners (grid units, module convention) of the occupied voxels
+    of target (B, R, R, R) (> 0.5); ValueError naming the empty items."""
+    occupied = target > 0.5
+    empty = [b for b in range(len(target)) if not occupied[b].any()]
+    if empty:
+        raise ValueError(f"targets {empty} have no occupied voxel: no box")
+    lo, hi = [], []
+    for axis in range(3):
+        other = tuple(a + 1 for a in range(3) if a != axis)
+        along = occupied.any(dim=other)  # (B, R)
+        idx = torch.arange(target.shape[axis + 1], device=target.device, dtype=target.dtype)
+        lo.append(torch.where(along, idx, math.inf).amin(-1))
+        hi.append(torch.where(along, idx, -math.inf).amax(-1) + 1)
+    lo_t, hi_t = torch.stack(lo, -1), torch.stack(hi, -1)  # (B, 3)
+    bits = torch.tensor([[(c >> (2 - a)) & 1 for a in range(3)] for c in range(8)], dtype=torch.bool)
+    return torch.where(bits.to(target.device), hi_t[:, None, :], lo_t[:, None, :])
+
+
+def iou(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B,) IoU of occupancy probabilities and targets (B, R, R, R), both thresholded at 0.5."""
+    p, t = pred > 0.5, target > 0.5
+    inter = (p & t).flatten(1).sum(-1).float()
+    union = (p | t).flatten(1).sum(-1).float()
+    return torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union))
+
+
+def gaussian_nll(x: torch.Tensor, mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
+    """(B,) −log N(x; mean, exp(log_var)) summed over the last dim."""
+    return 0.5 * (((x - mean) ** 2) * torch.exp(-log_var) + log_var + math.log(2 * math.pi)).sum(-1)
+
+
+def kl_to_standard(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
+    """(B,) KL(N(mean, exp(log_var)) ‖ N(0, I)) summed over the last dim."""
+    return 0.5 * (mean**2 + torch.exp(log_var) - 1 - log_var).sum(-1)
+
+
+class TrainablePrior(ShapePrior):
+    """A voxel VAE prior with a dataclass config, checkpoints and the training interface.
+
+    Subclasses set ``name`` and ``config_class``, build ``encoder`` (features split into mean and
+    log-variance) and ``decoder`` in ``__init__(config)``, and implement ``configure_optimizers``
+    and ``training_step``.
+    """
+
+    config_class: ClassVar[type[VoxelVAEConfig]] = VoxelVAEConfig
+    encoder: VoxelEncoder
+    decoder: VoxelDecoder
+
+    def __init__(self, config: VoxelVAEConfig):
+        super().__init__()
+        self.config = config
+        self.resolution = config.resolution
+        self.voxel_size = config.voxel_size
+        self.latent_dim = config.latent_dim
+
+    def _views(self, known_occupied: torch.Tensor, known_free: torch.Tensor) -> torch.Tensor:
+        """(B, 2, R, R, R) float input of two (B, R, R, R) grids; ClaspError on another size."""
+        r = self.resolution
+        for grid in (known_occupied, known_free):
+            if grid.dim() != 4 or tuple(grid.shape[1:]) != (r, r, r):
+                raise ClaspError(f"{self.name} expects (B, {r}, {r}, {r}) grids, got {tuple(grid.shape)}: resample")
+        dtype = self.decoder.dense.weight.dtype
+        return torch.stack([known_occupied.to(dtype), known_free.to(dtype)], dim=1)
+
+    def encode(self, known_occupied: torch.Tensor, known_free: torch.Tensor) -> LatentDistribution:
+        mean, log_var = self.encoder(self._views(known_occupied, known_free)).chunk(2, dim=-1)
+        return LatentDistribution(mean=mean, log_var=log_var)
+
+    def decode_logits(self, latent: torch.Tensor) -> torch.Tensor:
+        """(B, R, R, R) occupancy logits of latents (B, D)."""
+        return self.decoder(latent)
+
+    def decode(self, latent: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.decoder(latent))
+
+    def bce(self, latent: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """(B,) binary cross-entropy of the decode of latents (B, D), summed over voxels."""
+        logits = self.decode_logits(latent)
+        return nn.functional.binary_cross_entropy_with_logits(logits, target, reduction="none").flatten(1).sum(-1)
+
+    # --- training interface -------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def configure_optimizers(self, lr: float = 1e-3) -> list[torch.optim.Optimizer]:
+        """The optimizers ``training_step`` steps, in its order."""
+
+    @abc.abstractmethod
+    def training_step(
+        self, batch: dict[str, torch.Tensor], optimizers: list[torch.optim.Optimizer]
+    ) -> dict[str, float]:
+        """One forward, backward and step of every optimizer on ``batch``; the loss terms."""
+
+    @torch.no_grad()
+    def validation_metrics(
+        self, batch: dict[str, torch.Tensor], n_samples: int = 10, generator: torch.Generator | None = None
+    ) -> dict[str, float]:
+        """Mean IoU at 0.5 against batch["target"] of the mean-latent decode ("iou") and of the best
+        of ``n_samples`` sampled latents per item ("best_iou")."""
+        was_training = self.training
+        self.eval()
+        target = batch["target"]
+        dist = self.encode(batch["known_occupied"], batch["known_free"])
+        iou_mean = iou(self.decode(dist.mean), target)
+        best = torch.stack([iou(self.decode(z), target) for z in dist.sample(n_samples, generator)]).amax(0)
+        self.train(was_training)
+        return {"iou": float(iou_mean.mean()), "best_iou": float(best.mean())}
+
+    # --- checkpoints --------------------------------------------------------------------------
+
+    def save(self, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+        """``save_checkpoint(self, path, extra)``."""
+        return save_checkpoint(self, path, extra)
+
+    @classmethod
+    def checkpoints(cls) -> list[str]:
+        """Shipped checkpoint names: ``plugins/weights/NAME.safetensors`` whose JSON names this plugin."""
+        names = []
+        for path in sorted(WEIGHTS_DIR.glob("*.safetensors")):
+            with contextlib.suppress(OSError, ValueError):
+                if json.loads(path.with_suffix(".json").read_text()).get("plugin") == cls.name:
+                    names.append(path.stem)
+        return names
+
+    @classmethod
+    def load(cls, checkpoint: str | Path, device: str | torch.device = "cpu") -> TrainablePrior:
+        """The prior of a ``.safetensors`` path (JSON config beside it) or a shipped name; ClaspError
+        naming the file when it is missing, of another plugin, not safetensors, or its config does
+        not match its tensors."""
+        path = _resolve_checkpoint(cls, checkpoint)
+        json_path = path.with_suffix(".json")
+        if not json_path.is_file():
+            raise ClaspError("checkpoint config missing (expected beside the .safetensors)", json_path)
+        try:
+            meta = json.loads(json_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ClaspError(f"not a readable JSON config ({exc})", json_path) from None
+        if not isinstance(meta, dict) or meta.get("plugin") != cls.name:
+            found = meta.get("plugin") if isinstance(meta, dict) else None
+            raise ClaspError(f"checkpoint is for plugin {found!r}, not {cls.name!r}", json_path)
+        try:
+            config = cls.config_class.from_dict(meta.get("config"))
+        except ClaspError as exc:
+            raise ClaspError(str(exc), json_path) from None
+        try:
+            tensors = safetensors.torch.load_file(path, device="cpu")
+        except (safetensors.SafetensorError, OSError, ValueError) as exc:
+            raise ClaspError(f"not a safetensors file ({exc})", path) from None
+        prior = cls(config)
+        expected = prior.state_dict()
+        problems = [f"missing '{k}'" for k in expected if k not in tensors]
+        problems += [f"unexpected '{k}'" for k in tensors if k not in expected]
+        problems += [
+            f"'{k}' is {tuple(tensors[k].shape)}, config gives {tuple(v.shape)}"
+            for k, v in expected.items()
+            if k in tensors and tensors[k].shape != v.shape
+        ]
+        if problems:
+            shown = "; ".join(problems[:3]) + (f"; … {len(problems) - 3} more" if len(problems) > 3 else "")
+            raise ClaspError(f"tensors do not match the config in {json_path.name}: {shown}", path)
+        prior.load_state_dict(tensors)
+        return prior.to(device).eval()
+
+
+def _resolve_checkpoint(cls: type[TrainablePrior], checkpoint: str | Path) -> Path:
+    path = Path(checkpoint)
+    if path.suffix == ".safetensors" or len(path.parts) > 1:
+        if not path.is_file():
+            raise ClaspError("checkpoint file not found", path)
+        return path
+    shipped = WEIGHTS_DIR / f"{path.name}.safetensors"
+    if shipped.is_file():
+        return shipped
+    names = ", ".join(cls.checkpoints()) or "none"
+    raise ClaspError(f"no checkpoint '{checkpoint}' for {cls.name}: not a .safetensors path nor shipped ({names})")
+
+
+def save_checkpoint(prior: TrainablePrior, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``prior`` as NAME.safetensors + NAME.json ({"plugin", "config", **extra}) for
+    ``path`` NAME[.safetensors]; both land (by rename) only once both are written. The .safetensors path."""
+    path = Path(path)
+    if path.suffix != ".safetensors":
+        path = path.with_name(path.name + ".safetensors")
+    extra = dict(extra or {})
+    if clash := {"plugin", "config"} & set(extra):
+        raise ValueError(f"extra may not set {sorted(clash)}")
+    meta = {"plugin": prior.name, "config": prior.config.to_dict(), **extra}
+    state = {k: v.detach().cpu().contiguous() for k, v in prior.state_dict().items()}
+    blob = safetensors.torch.save(state)
+    text = json.dumps(meta, indent=2) + "\n"
+    with atomic_file(path, "wb") as tensors_file, atomic_file(path.with_suffix(".json")) as json_file:
+        tensors_file.write(blob)
+        json_file.write(text)
+    return path
