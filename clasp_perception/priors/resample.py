@@ -1,0 +1,50 @@
+"""Moving views between an object grid and a prior's grid of another resolution.
+
+Both grids share the frame T_world_grid (origin at the corner of voxel (0, 0, 0)). When the
+object grid is k times finer (R_obj = k R_prior, voxel_obj = voxel_prior / k) views are pooled
+exactly: a prior voxel is known-occupied if any of its k³ voxels is, known-free only if all are.
+Otherwise each prior voxel takes the object voxel holding its centre (nearest), which loses
+detail; DESIGN.md quantifies the cost.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+
+def _factor(n_from: int, size_from: float, n_to: int, size_to: float) -> int | None:
+    k = n_from // n_to
+    if k >= 1 and k * n_to == n_from and math.isclose(size_from * k, size_to, rel_tol=1e-6):
+        return k
+    return None
+
+
+def _nearest(grid: torch.Tensor, size_from: float, n_to: int, size_to: float) -> torch.Tensor:
+    """(n_to,)*3 values of ``grid`` (N, N, N) at the centres of the target voxels (outside: 0)."""
+    n = grid.shape[0]
+    centres = (torch.arange(n_to, dtype=torch.float64) + 0.5) * size_to
+    idx = torch.floor(centres / size_from).long()
+    inside = (idx >= 0) & (idx < n)
+    idx = idx.clamp(0, n - 1)
+    out = grid[idx][:, idx][:, :, idx]
+    mask = inside[:, None, None] & inside[None, :, None] & inside[None, None, :]
+    return out & mask if out.dtype == torch.bool else out * mask
+
+
+def view_to_prior(
+    known_occupied: torch.Tensor, known_free: torch.Tensor, voxel_size: float, resolution: int, prior_voxel_size: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(R, R, R) bool known-occupied / known-free on the prior's grid from (N, N, N) bool ones."""
+    n = known_occupied.shape[0]
+    if n == resolution and math.isclose(voxel_size, prior_voxel_size, rel_tol=1e-6):
+        return known_occupied, known_free
+    k = _factor(n, voxel_size, resolution, prior_voxel_size)
+    if k is not None:
+        occ = F.max_pool3d(known_occupied[None, None].float(), k)[0, 0] > 0
+        free = -F.max_pool3d(-known_free[None, None].float(), k)[0, 0] > 0
+        return occ, free & ~occ
+    occ = _nearest(known_occupied, voxel_size, resolution, prior_voxel_size)
+    return occ, _nearest(known_free, voxel_size, resolution, prior_voxel_size) & ~occ

@@ -1,0 +1,227 @@
+"""Training shape priors on data made on the fly, on CPU or GPU, alone or under torchrun (DDP).
+
+A trainable prior provides ``configure_optimizers(lr)``, ``training_step(batch, optimizers)``
+(forward, backward and optimizer steps; returns scalar losses), ``validation_metrics(batch,
+n_samples)`` and ``save(path, extra)``. Under ``torchrun --nproc_per_node=N`` every process builds
+the same initial weights from the seed, takes its own disjoint slice of each step's samples, and
+the optimizers average gradients across processes before stepping (gloo on CPU, nccl on GPU);
+rank 0 alone validates and writes.
+
+Output folder: ``last.safetensors`` + ``last.json`` (weights, config, step), ``last.optim.safetensors``
+(optimizer state, for ``resume``), ``best.safetensors`` + ``best.json`` (best validation IoU),
+``metrics.csv`` (step, losses, validation figures) and ``train.json`` (the settings).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import safetensors.torch
+import torch
+import torch.distributed as dist
+
+from clasp_perception import registry
+from clasp_perception.errors import ClaspError
+from clasp_perception.io.atomic import atomic_file, write_json
+from clasp_perception.priors.data import DataConfig, make_batch
+
+
+@dataclass
+class TrainConfig:
+    """plugin: shape-prior entry-point name. model: the plugin's config dict (None: its default).
+    steps, batch_size (per process), lr, seed. val_every / checkpoint_every: steps. val_size:
+    held-out samples; val_samples: N of the best-of-N IoU."""
+
+    plugin: str = "pssnet"
+    data: DataConfig = field(default_factory=DataConfig)
+    model: dict | None = None
+    steps: int = 1000
+    batch_size: int = 16
+    lr: float = 1e-3
+    seed: int = 0
+    val_every: int = 250
+    val_size: int = 32
+    val_samples: int = 10
+    checkpoint_every: int = 250
+    device: str = "cpu"
+
+    def to_dict(self) -> dict:
+        settings = asdict(self)
+        settings["data"] = {k: str(v) if isinstance(v, Path) else v for k, v in settings["data"].items()}
+        return settings
+
+
+class _AveragedGradients:
+    """An optimizer whose step first averages its parameters' gradients over the process group."""
+
+    def __init__(self, optimizer: torch.optim.Optimizer, world_size: int):
+        self.optimizer, self.world_size = optimizer, world_size
+
+    def step(self, *args, **kwargs):
+        for group in self.optimizer.param_groups:
+            for p in group["params"]:
+                if p.grad is not None:
+                    dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
+                    p.grad /= self.world_size
+        return self.optimizer.step(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self.optimizer, name)
+
+
+def build_prior(config: TrainConfig):
+    """A freshly initialised prior of ``config.plugin`` (same weights for the same seed)."""
+    cls = registry.load("shape_priors", config.plugin)
+    if not hasattr(cls, "training_step"):
+        raise ClaspError(f"shape prior '{config.plugin}' cannot be trained (no training_step)")
+    torch.manual_seed(config.seed)
+    model_config = cls.config_class.from_dict(config.model) if config.model is not None else None
+    return cls(model_config) if model_config is not None else cls()
+
+
+def _optimizer_tensors(optimizers) -> tuple[dict[str, torch.Tensor], list]:
+    """Optimizer states flattened for safetensors: tensors by key, the rest as JSON-able data."""
+    tensors, other = {}, []
+    for i, optimizer in enumerate(optimizers):
+        state = optimizer.state_dict()
+        plain = {}
+        for param_id, values in state["state"].items():
+            for key, value in values.items():
+                if torch.is_tensor(value):
+                    tensors[f"{i}.{param_id}.{key}"] = value.detach().cpu().contiguous()
+                else:
+                    plain.setdefault(str(param_id), {})[key] = value
+        other.append({"param_groups": state["param_groups"], "plain": plain})
+    return tensors, other
+
+
+def _load_optimizers(optimizers, tensors: dict[str, torch.Tensor], other: list) -> None:
+    for i, optimizer in enumerate(optimizers):
+        state: dict = {}
+        for key, value in tensors.items():
+            index, param_id, name = key.split(".", 2)
+            if int(index) == i:
+                state.setdefault(int(param_id), {})[name] = value
+        for param_id, values in other[i]["plain"].items():
+            state.setdefault(int(param_id), {}).update(values)
+        optimizer.load_state_dict({"state": state, "param_groups": other[i]["param_groups"]})
+
+
+def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=None) -> dict:
+    """Train and write checkpoints under ``out``; returns the last validation figures.
+
+    progress: optional callable(step, logs) called on rank 0 after each step (e.g. a progress bar).
+    """
+    out = Path(out)
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if world_size > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if config.device.startswith("cuda") else "gloo")
+    device = torch.device(config.device)
+    if device.type == "cuda" and world_size > 1:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        torch.cuda.set_device(device)
+
+    prior = build_prior(config).to(device)
+    optimizers = prior.configure_optimizers(config.lr)
+    start = 0
+    if resume:
+        start = _resume(prior, optimizers, out, config)
+    stepping = [_AveragedGradients(o, world_size) for o in optimizers] if world_size > 1 else optimizers
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "train.json", {**config.to_dict(), "world_size": world_size})
+    val_batch = _to(make_batch(config.data, range(config.val_size), "val"), device)
+    figures: dict = {}
+    best = _best_iou(out) if resume else -1.0
+    started = time.perf_counter()
+    for step in range(start, config.steps):
+        first = (step * world_size + rank) * config.batch_size
+        batch = _to(make_batch(config.data, range(first, first + config.batch_size), "train"), device)
+        prior.train()
+        # the step's own seed (latent sampling in the step uses the global generator): a resumed
+        # run continues exactly as an uninterrupted one
+        torch.manual_seed(hash((config.seed, step, rank)) & 0x7FFFFFFF)
+        logs = prior.training_step(batch, stepping)
+        done = step + 1
+        if rank == 0 and (done % config.val_every == 0 or done == config.steps):
+            prior.eval()
+            generator = torch.Generator().manual_seed(config.seed)
+            with torch.no_grad():
+                figures = prior.validation_metrics(val_batch, config.val_samples, generator=generator)
+            _append_metrics(
+                out / "metrics.csv",
+                {
+                    "step": done,
+                    "seconds": round(time.perf_counter() - started, 2),
+                    **logs,
+                    **{f"val_{k}": v for k, v in figures.items()},
+                },
+            )
+            if figures.get("iou", -1.0) > best:
+                best = figures["iou"]
+                prior.save(out / "best", {"step": done, "validation": figures})
+        if rank == 0 and (done % config.checkpoint_every == 0 or done == config.steps):
+            _checkpoint(prior, optimizers, out, done, figures)
+        if rank == 0 and progress is not None:
+            progress(done, logs)
+    if world_size > 1:
+        dist.barrier()
+    return figures
+
+
+def _to(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+def _checkpoint(prior, optimizers, out: Path, step: int, figures: dict) -> None:
+    tensors, other = _optimizer_tensors(optimizers)
+    with atomic_file(out / "last.optim.safetensors", "wb") as f:
+        f.write(safetensors.torch.save(tensors, metadata={"other": json.dumps(other), "step": str(step)}))
+    prior.save(out / "last", {"step": step, "validation": figures})
+
+
+def _resume(prior, optimizers, out: Path, config: TrainConfig) -> int:
+    """Load last.* from ``out``; returns the step to continue from. Refuses other settings."""
+    meta_path = out / "last.json"
+    if not meta_path.is_file():
+        raise ClaspError("nothing to resume: no last.json", out)
+    meta = json.loads(meta_path.read_text())
+    saved = json.loads((out / "train.json").read_text()) if (out / "train.json").is_file() else {}
+    mine = json.loads(json.dumps(config.to_dict()))  # as written to train.json (tuples become lists)
+    differing = [
+        k for k in ("plugin", "data", "model", "batch_size", "lr", "seed") if k in saved and saved[k] != mine[k]
+    ]
+    if differing:
+        raise ClaspError(f"cannot resume with different settings: {', '.join(differing)}", out / "train.json")
+    loaded = type(prior).load(out / "last.safetensors", prior_device(prior))
+    prior.load_state_dict(loaded.state_dict())
+    with safetensors.safe_open(str(out / "last.optim.safetensors"), "pt") as f:
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
+        other = json.loads(f.metadata()["other"])
+    _load_optimizers(optimizers, tensors, other)
+    return int(meta["step"])
+
+
+def prior_device(prior) -> torch.device:
+    return next(prior.parameters()).device
+
+
+def _best_iou(out: Path) -> float:
+    path = out / "best.json"
+    return json.loads(path.read_text()).get("validation", {}).get("iou", -1.0) if path.is_file() else -1.0
+
+
+def _append_metrics(path: Path, row: dict) -> None:
+    """Append ``row`` to metrics.csv (header from the first row)."""
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)

@@ -1,0 +1,90 @@
+"""``clasp train``: train a shape-prior plugin on data generated from the shape library."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+from clasp_perception.cli.common import QuietOption
+
+from clasp_perception.errors import ClaspError
+
+
+def command(
+    plugin: str = typer.Argument(..., help="Shape-prior plugin (see `clasp plugins list`)."),
+    dataset: str = typer.Option("aab", "--dataset", help="aab, mugs, pitchers or meshes."),
+    out: Path = typer.Option(..., "--out", help="Folder for checkpoints, metrics.csv and train.json."),
+    config: str = typer.Option("cpu", "--config", help="Model configuration: cpu, original, or a JSON file."),
+    mesh_folder: Optional[Path] = typer.Option(None, "--mesh-folder", help="Dataset 'meshes': your obj/ply/stl files."),
+    slit: bool = typer.Option(False, "--slit", help="Slit occlusion in the simulated views."),
+    steps: int = typer.Option(1000, "--steps"),
+    batch_size: int = typer.Option(16, "--batch-size", help="Per process."),
+    lr: float = typer.Option(1e-3, "--lr"),
+    seed: int = typer.Option(0, "--seed"),
+    val_every: int = typer.Option(250, "--val-every"),
+    checkpoint_every: int = typer.Option(250, "--checkpoint-every"),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.*."),
+    quiet: bool = QuietOption,
+) -> None:
+    """Train PLUGIN on views simulated as in the paper's A.1; runs under `torchrun --nproc_per_node=N`
+    too (DDP: gloo on CPU, nccl on GPU)."""
+    from clasp_perception import registry
+    from clasp_perception.priors.data import DataConfig
+    from clasp_perception.priors.train import TrainConfig, train
+
+    cls = registry.load("shape_priors", plugin)
+    if config in ("cpu", "original"):
+        model = getattr(cls.config_class, config)()
+    else:
+        try:
+            model = cls.config_class.from_dict(json.loads(Path(config).read_text()))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ClaspError(f"cannot read the model configuration ({exc})", config) from None
+    if steps < 1 or batch_size < 1:
+        raise ClaspError(f"--steps and --batch-size must be positive, got {steps} and {batch_size}")
+    data = DataConfig(
+        dataset=dataset,
+        resolution=model.resolution,
+        voxel_size=model.voxel_size,
+        mesh_folder=mesh_folder,
+        slit=slit,
+        seed=seed,
+    )
+    settings = TrainConfig(
+        plugin=plugin,
+        data=data,
+        model=model.to_dict(),
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        val_every=val_every,
+        checkpoint_every=checkpoint_every,
+        device=device,
+    )
+    if quiet:
+        figures = train(settings, out, resume)
+    else:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(
+            TextColumn("training"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("{task.fields[loss]}"),
+            transient=True,
+        ) as bar:
+            task = bar.add_task("train", total=steps, loss="")
+            figures = train(
+                settings,
+                out,
+                resume,
+                progress=lambda step, logs: bar.update(
+                    task, completed=step, loss=" ".join(f"{k} {v:.4g}" for k, v in logs.items())
+                ),
+            )
+        typer.echo(f"validation after {steps} steps: {figures} -> {out}")

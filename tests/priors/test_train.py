@@ -1,0 +1,159 @@
+"""Training loop: few steps on CPU, resume equals an uninterrupted run, torchrun with 2 processes
+(gloo), and `clasp complete` on a perceived object."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import safetensors.torch
+import torch
+from clitools import run_cli
+
+from clasp_perception.priors.data import DataConfig
+from clasp_perception.priors.resample import view_to_prior
+from clasp_perception.priors.train import TrainConfig, train
+
+BIN = Path(sys.executable).parent
+TINY = {"resolution": 16, "voxel_size": 0.028}
+
+
+def tiny_config(plugin: str, steps: int, **kwargs) -> TrainConfig:
+    from clasp_perception import registry
+
+    cls = registry.load("shape_priors", plugin)
+    model = cls.config_class.cpu().to_dict()
+    model.update(TINY)
+    channels = [c for c in model.get("channels", [])][:4]
+    if channels:
+        model["channels"] = [max(4, c // 4) for c in channels]
+    data = DataConfig(dataset="aab", resolution=16, voxel_size=0.028, seed=0)
+    return TrainConfig(
+        plugin=plugin,
+        data=data,
+        model=model,
+        steps=steps,
+        batch_size=4,
+        val_every=2,
+        val_size=4,
+        val_samples=3,
+        checkpoint_every=2,
+        **kwargs,
+    )
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return safetensors.torch.load_file(str(path))
+
+
+@pytest.mark.parametrize("plugin", ["pssnet", "vae_gan"])
+def test_few_steps_write_checkpoints_and_metrics(tmp_path, plugin):
+    figures = train(tiny_config(plugin, 4), tmp_path / "run")
+    assert set(figures) == {"iou", "best_iou"} and 0 <= figures["iou"] <= figures["best_iou"] <= 1
+    for name in [
+        "last.safetensors",
+        "last.json",
+        "last.optim.safetensors",
+        "best.safetensors",
+        "metrics.csv",
+        "train.json",
+    ]:
+        assert (tmp_path / "run" / name).is_file(), name
+    assert json.loads((tmp_path / "run" / "last.json").read_text())["step"] == 4
+    assert len((tmp_path / "run" / "metrics.csv").read_text().splitlines()) == 3  # header + steps 2 and 4
+
+
+def test_resume_matches_an_uninterrupted_run(tmp_path):
+    train(tiny_config("pssnet", 4), tmp_path / "whole")
+    train(tiny_config("pssnet", 2), tmp_path / "parts")
+    train(tiny_config("pssnet", 4), tmp_path / "parts", resume=True)
+    whole, parts = weights(tmp_path / "whole" / "last.safetensors"), weights(tmp_path / "parts" / "last.safetensors")
+    assert whole.keys() == parts.keys()
+    for key in whole:
+        assert torch.allclose(whole[key], parts[key], atol=1e-6), key
+
+
+def test_resume_refuses_other_settings(tmp_path):
+    from clasp_perception.errors import ClaspError
+
+    train(tiny_config("pssnet", 2), tmp_path / "run")
+    with pytest.raises(ClaspError, match="different settings: lr"):
+        train(tiny_config("pssnet", 4, lr=5e-4), tmp_path / "run", resume=True)
+
+
+def test_torchrun_with_two_gloo_processes(tmp_path):
+    (tmp_path / "config.json").write_text(json.dumps(tiny_config("pssnet", 2).to_dict()))
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import json, sys\n"
+        "from clasp_perception.priors.data import DataConfig\n"
+        "from clasp_perception.priors.train import TrainConfig, train\n"
+        "settings = json.load(open(sys.argv[1]))\n"
+        "settings['data'] = DataConfig(**settings['data'])\n"
+        "train(TrainConfig(**settings), sys.argv[2])\n"
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [BIN / "torchrun", "--nproc_per_node=2", "--standalone", script, tmp_path / "config.json", tmp_path / "ddp"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads((tmp_path / "ddp" / "train.json").read_text())["world_size"] == 2
+    assert json.loads((tmp_path / "ddp" / "last.json").read_text())["step"] == 2
+
+
+def test_pooling_a_finer_view_onto_the_prior_grid():
+    occ = torch.zeros((8, 8, 8), dtype=torch.bool)
+    occ[2, 3, 4] = True
+    free = torch.ones((8, 8, 8), dtype=torch.bool)
+    free[2, 3, 4] = False
+    free[7, 7, 7] = False
+    pooled_occ, pooled_free = view_to_prior(occ, free, 0.01, 4, 0.02)
+    assert pooled_occ.sum() == 1 and pooled_occ[1, 1, 2]
+    assert not pooled_free[1, 1, 2] and not pooled_free[3, 3, 3] and pooled_free.sum() == 64 - 2
+
+
+def test_complete_writes_samples_on_the_prior_grid(tmp_path, capfd):
+    from clasp_perception.io.objects import write_object
+    from clasp_perception.types import ObjectObservation, VoxelGrid
+
+    train(tiny_config("pssnet", 2), tmp_path / "run")
+    occ = torch.zeros((32, 32, 32), dtype=torch.bool)
+    occ[10, 12:20, 0:8] = True
+    free = torch.zeros_like(occ)
+    free[:10] = True
+    T = np.eye(4)
+    T[:3, 3] = [0.5, -0.2, 0.25]
+    write_object(
+        tmp_path / "obj_1.npz",
+        ObjectObservation(1, VoxelGrid(occ, 0.014, T), VoxelGrid(free, 0.014, T), np.zeros((0, 3), np.float32)),
+    )
+    code, _, err = run_cli(
+        [
+            "complete",
+            tmp_path / "obj_1.npz",
+            "--prior",
+            "pssnet",
+            "--checkpoint",
+            tmp_path / "run" / "last.safetensors",
+            "--samples",
+            5,
+            "--out",
+            tmp_path / "c.npz",
+            "-q",
+        ],
+        capfd,
+    )
+    assert code == 0, err
+    with np.load(tmp_path / "c.npz") as data:
+        assert data["occupancy"].shape == (5, 16, 16, 16) and data["occupancy"].dtype == np.float32
+        assert 0 <= data["occupancy"].min() and data["occupancy"].max() <= 1
+        assert np.allclose(data["T_world_grid"], T) and float(data["voxel_size"]) == pytest.approx(0.028)
