@@ -26,6 +26,7 @@ def command(
     val_every: int = typer.Option(250, "--val-every"),
     checkpoint_every: int = typer.Option(250, "--checkpoint-every"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    bf16: bool = typer.Option(False, "--bf16", help="bfloat16 autocast (about 2x faster on CPUs with AMX)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.*."),
     quiet: bool = QuietOption,
 ) -> None:
@@ -64,6 +65,7 @@ def command(
         val_every=val_every,
         checkpoint_every=checkpoint_every,
         device=device,
+        bf16=bf16,
     )
     if quiet:
         figures = train(settings, out, resume)

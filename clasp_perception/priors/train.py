@@ -35,7 +35,8 @@ from clasp_perception.priors.data import DataConfig, make_batch
 class TrainConfig:
     """plugin: shape-prior entry-point name. model: the plugin's config dict (None: its default).
     steps, batch_size (per process), lr, seed. val_every / checkpoint_every: steps. val_size:
-    held-out samples; val_samples: N of the best-of-N IoU."""
+    held-out samples; val_samples: N of the best-of-N IoU. bf16: train under bfloat16 autocast
+    (about 2x faster on CPUs with AMX)."""
 
     plugin: str = "pssnet"
     data: DataConfig = field(default_factory=DataConfig)
@@ -49,6 +50,7 @@ class TrainConfig:
     val_samples: int = 10
     checkpoint_every: int = 250
     device: str = "cpu"
+    bf16: bool = False
 
     def to_dict(self) -> dict:
         settings = asdict(self)
@@ -147,7 +149,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
         # the step's own seed (latent sampling in the step uses the global generator): a resumed
         # run continues exactly as an uninterrupted one
         torch.manual_seed(hash((config.seed, step, rank)) & 0x7FFFFFFF)
-        logs = prior.training_step(batch, stepping)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16):
+            logs = prior.training_step(batch, stepping)
         done = step + 1
         if rank == 0 and (done % config.val_every == 0 or done == config.steps):
             prior.eval()
