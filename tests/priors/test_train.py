@@ -157,3 +157,20 @@ def test_complete_writes_samples_on_the_prior_grid(tmp_path, capfd):
         assert data["occupancy"].shape == (5, 16, 16, 16) and data["occupancy"].dtype == np.float32
         assert 0 <= data["occupancy"].min() and data["occupancy"].max() <= 1
         assert np.allclose(data["T_world_grid"], T) and float(data["voxel_size"]) == pytest.approx(0.028)
+
+
+def test_evaluation_figures_of_a_checkpoint(tmp_path):
+    from clasp_perception.priors.evaluate import _iou, face_on_spread, held_out_iou
+    from clasp_perception.priors.interface import load_prior
+
+    a = torch.zeros((4, 4, 4), dtype=torch.bool)
+    b = torch.zeros_like(a)
+    a[:2], b[1:3] = True, True
+    assert _iou(a, b).item() == pytest.approx(1 / 3)
+    config = tiny_config("pssnet", 2)
+    train(config, tmp_path / "run")
+    prior = load_prior("pssnet", tmp_path / "run" / "last.safetensors").eval()
+    held = held_out_iou(prior, config.data, views=3, samples=4)
+    assert 0 <= held["mean_latent_iou"] <= 1 and 0 <= held["best_of_n_iou"] <= 1
+    spread = face_on_spread(prior, prior.resolution, boxes=2, samples=4)
+    assert spread["depth_spread_voxels"] >= 0

@@ -1,0 +1,96 @@
+"""Held-out figures of a trained prior (the figures of its model card).
+
+- best-of-N IoU: for held-out noisy views, the best IoU (threshold 0.5) among N sampled
+  completions, averaged over views; and the IoU of the mean latent's completion;
+- face-on ambiguity: for boxes seen face-on, the spread (10th–90th percentile, voxels) of the
+  sampled depth along the viewing axis, and how far the sampled visible face moves.
+
+    python -m clasp_perception.priors.evaluate PLUGIN CHECKPOINT [--dataset aab] [--views 32] [--samples 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+from clasp_perception.priors.data import DataConfig, make_batch, observe
+from clasp_perception.priors.interface import load_prior
+
+
+def _iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    inter = (a & b).flatten(-3).sum(-1).float()
+    union = (a | b).flatten(-3).sum(-1).float()
+    return inter / union.clamp(min=1)
+
+
+@torch.no_grad()
+def held_out_iou(prior, data: DataConfig, views: int = 32, samples: int = 100, seed: int = 0) -> dict:
+    """Mean best-of-``samples`` IoU and mean-latent IoU over ``views`` validation views."""
+    batch = make_batch(data, range(views), "val")
+    generator = torch.Generator().manual_seed(seed)
+    best, mean_iou = [], []
+    for i in range(views):
+        dist = prior.encode(batch["known_occupied"][i : i + 1], batch["known_free"][i : i + 1])
+        target = batch["target"][i] > 0.5
+        shapes = prior.decode(dist.sample(samples, generator)[:, 0]) > 0.5
+        best.append(_iou(shapes, target).max().item())
+        mean_iou.append(_iou(prior.decode(dist.mean) > 0.5, target[None]).item())
+    return {
+        "best_of_n_iou": float(np.mean(best)),
+        "mean_latent_iou": float(np.mean(mean_iou)),
+        "views": views,
+        "samples": samples,
+    }
+
+
+@torch.no_grad()
+def face_on_spread(prior, resolution: int, boxes: int = 8, samples: int = 100, seed: int = 0) -> dict:
+    """Depth spread and face motion of sampled completions of boxes seen face-on (noise-free view)."""
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(seed)
+    spreads, face_moves = [], []
+    r = resolution
+    for _ in range(boxes):
+        target = np.zeros((r, r, r), dtype=bool)
+        depth, width, height = (int(v) for v in rng.integers(r // 16, r // 3, size=3))
+        x0, y0 = r // 4, (r - width) // 2
+        target[x0 : x0 + depth, y0 : y0 + width, :height] = True
+        occ, free = observe(target, rng, noise_sigma=0.0, slit=False)
+        dist = prior.encode(torch.as_tensor(occ)[None].float(), torch.as_tensor(free)[None].float())
+        shapes = (prior.decode(dist.sample(samples, generator)[:, 0]) > 0.5).numpy()
+        column = shapes[:, :, y0 + width // 2, height // 2]  # (samples, x) through the face centre
+        filled = column.any(axis=1)
+        if not filled.any():
+            continue
+        front = np.argmax(column[filled], axis=1)
+        back = r - np.argmax(column[filled][:, ::-1], axis=1)
+        spreads.append(float(np.percentile(back - front, 90) - np.percentile(back - front, 10)))
+        face_moves.append(float(np.percentile(np.abs(front - x0), 90)))
+    return {
+        "depth_spread_voxels": float(np.mean(spreads)) if spreads else 0.0,
+        "face_motion_voxels": float(np.mean(face_moves)) if face_moves else float("nan"),
+        "boxes": boxes,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("plugin")
+    parser.add_argument("checkpoint")
+    parser.add_argument("--dataset", default="aab")
+    parser.add_argument("--views", type=int, default=32)
+    parser.add_argument("--samples", type=int, default=100)
+    args = parser.parse_args()
+    prior = load_prior(args.plugin, args.checkpoint).eval()
+    data = DataConfig(dataset=args.dataset, resolution=prior.resolution, voxel_size=prior.voxel_size)
+    figures = {"held_out": held_out_iou(prior, data, args.views, args.samples)}
+    if args.dataset == "aab":
+        figures["face_on"] = face_on_spread(prior, prior.resolution, samples=args.samples)
+    print(json.dumps(figures, indent=2))
+
+
+if __name__ == "__main__":
+    main()
