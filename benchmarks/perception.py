@@ -22,11 +22,11 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import time
 
 import numpy as np
 import open3d as o3d
 import torch
+from timing import run_times
 
 from clasp_perception.perception.pipeline import Perception
 from clasp_perception.perception.segmentation import MaskSegmenter, TablePlaneClusterSegmenter
@@ -48,12 +48,7 @@ def three_object_frame():
 
 def timed_ms(fn, runs: int) -> tuple[float, float]:
     """(median, minimum) milliseconds of ``fn`` over ``runs`` calls after one warm-up."""
-    fn()
-    times = []
-    for _ in range(runs):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
+    times = run_times(fn, runs)
     return 1e3 * statistics.median(times), 1e3 * min(times)
 
 

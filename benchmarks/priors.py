@@ -12,21 +12,16 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
+from timing import run_times
 
 from clasp_perception import registry
 
 
 def timed(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    """Median seconds of ``fn``."""
+    return statistics.median(run_times(fn, repeats))
 
 
 def models():

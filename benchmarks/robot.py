@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import numpy as np
 import torch
+from timing import run_times
 
 from clasp_perception.robot.model import RobotModel
 from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
@@ -31,13 +31,8 @@ VOXEL = 0.01
 
 
 def timed(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    """Median seconds of ``fn``."""
+    return statistics.median(run_times(fn, repeats))
 
 
 def naive(voxelizer: RobotVoxelizer, q: np.ndarray, shape, T_world_grid) -> np.ndarray:

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -12,7 +10,7 @@ from pathlib import Path
 import logfixtures
 import numpy as np
 import pytest
-from clitools import run_cli
+from clitools import assert_recording_holds, run_cli
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE_LOG = REPO / "examples" / "multi_object_log"
@@ -52,15 +50,6 @@ def test_writes_one_object_file_per_object(example_run):
 
 def test_recording_verifies_and_holds_the_entity_paths(example_run):
     _, rrd = example_run
-    env = {**os.environ, "RERUN_ANALYTICS": "0"}
-    verify = subprocess.run([BIN / "rerun", "rrd", "verify", rrd], capture_output=True, text=True, env=env, timeout=120)
-    assert verify.returncode == 0, verify.stderr
-    printed = subprocess.run(
-        [BIN / "rerun", "rrd", "print", "-v", rrd], capture_output=True, text=True, env=env, timeout=120
-    )
-    assert printed.returncode == 0
-    # one line per chunk: "... - /entity/path - data columns: [/entity/path@Archetype:component ...]"
-    chunks = re.findall(r" - (/\S+) - data columns: \[(.*)\]", printed.stdout)
     expected = {
         "/world/camera": ["Transform3D", "Pinhole"],
         "/world/camera/rgb": ["Image"],
@@ -71,10 +60,7 @@ def test_recording_verifies_and_holds_the_entity_paths(example_run):
         "/world/objects/obj_1/grid/known_occupied": ["Boxes3D"],
         "/world/objects/obj_2/grid/known_free": ["Points3D"],
     }
-    for path, archetypes in expected.items():
-        logged = " ".join(v for k, v in chunks if k == path)
-        for archetype in archetypes:
-            assert f"{path}@{archetype}:" in logged, (path, archetype)
+    assert_recording_holds(rrd, expected)
 
 
 def test_help_defaults_match_the_grid_config():

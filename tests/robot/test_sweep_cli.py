@@ -4,8 +4,6 @@ truth, the rerun recording, and one-line errors (exit 2) for bad logs."""
 from __future__ import annotations
 
 import json
-import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +12,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 import torch
-from clitools import run_cli
+from clitools import assert_recording_holds, run_cli
 
 from clasp_perception.io import LogWriter, RobotMeta
 from clasp_perception.io.objects import write_object
@@ -145,14 +143,6 @@ def test_sweep_writes_grids_and_summary(tabletop_sweep):
 
 def test_sweep_recording_verifies_and_holds_robot_and_chs(tabletop_sweep):
     _, rrd = tabletop_sweep
-    env = {**os.environ, "RERUN_ANALYTICS": "0"}
-    verify = subprocess.run([BIN / "rerun", "rrd", "verify", rrd], capture_output=True, text=True, env=env, timeout=120)
-    assert verify.returncode == 0, verify.stderr
-    printed = subprocess.run(
-        [BIN / "rerun", "rrd", "print", "-v", rrd], capture_output=True, text=True, env=env, timeout=120
-    )
-    assert printed.returncode == 0
-    chunks = re.findall(r" - (/\S+) - data columns: \[(.*)\]", printed.stdout)
     expected = {
         "/world/robot/iiwa_link_4": ["Transform3D"],
         "/world/robot/gripper_palm/collision": ["Mesh3D"],
@@ -161,10 +151,7 @@ def test_sweep_recording_verifies_and_holds_robot_and_chs(tabletop_sweep):
         "/world/objects/obj_2/grid/chs_1": ["Boxes3D"],
         "/world/objects/obj_2/grid/known_free": ["Points3D"],
     }
-    for entity, archetypes in expected.items():
-        logged = " ".join(v for k, v in chunks if k == entity)
-        for archetype in archetypes:
-            assert f"{entity}@{archetype}:" in logged, (entity, archetype)
+    assert_recording_holds(rrd, expected)
 
 
 # --------------------------------------------------------------------------------------------

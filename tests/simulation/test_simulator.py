@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import pytest
-from clitools import run_cli
+from clitools import assert_recording_holds, run_cli
 
 from clasp_perception.io import LogReader
 from clasp_perception.robot.collision import RobotCollider
@@ -132,18 +132,8 @@ def test_rerun_recording_of_a_simulation(tmp_path, capfd):
         capfd,
     )
     assert code == 0, err
-    import os
-    import subprocess
-    import sys
-
-    rerun = Path(sys.executable).parent / "rerun"
-    env = {**os.environ, "RERUN_ANALYTICS": "0"}
-    assert subprocess.run([rerun, "rrd", "verify", tmp_path / "sim.rrd"], env=env, capture_output=True).returncode == 0
-    printed = subprocess.run(
-        [rerun, "rrd", "print", "-v", tmp_path / "sim.rrd"], env=env, capture_output=True, text=True
-    )
-    assert (
-        "/world/groundtruth/box_1@Mesh3D" in printed.stdout and "/world/robot/iiwa_link_7@Transform3D" in printed.stdout
+    assert_recording_holds(
+        tmp_path / "sim.rrd", {"/world/groundtruth/box_1": ["Mesh3D"], "/world/robot/iiwa_link_7": ["Transform3D"]}
     )
 
 
