@@ -1,0 +1,163 @@
+"""A calibration session: board images and robot poses in, the hand-eye calibration record out.
+
+Inputs are files as a user gives them: a folder of board images, a CSV of gripper poses
+(``image,tx,ty,tz,qx,qy,qz,qw``: per image file name, T_world_gripper in TUM order) and camera
+intrinsics (a camera JSON or a clasp log's meta.json). The record is what ``clasp calibrate``
+writes (format "clasp-calibration", version 1), which the log reader applies for eye-to-hand.
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import cv2
+from clasp_perception.calib.charuco import MIN_CORNERS, CharucoBoard, detect_board_pose
+from clasp_perception.calib.handeye import MIN_POSES, solve_hand_eye
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.io.log_v1 import load_json
+from clasp_perception.types import CameraIntrinsics, transform_from_tum
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+POSE_COLUMNS = ["image", "tx", "ty", "tz", "qx", "qy", "qz", "qw"]
+CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy")
+
+
+def calibrate(
+    images: Path,
+    robot_poses: Path,
+    intrinsics: Path,
+    board: CharucoBoard,
+    mode: str = "eye_to_hand",
+    progress=lambda items: items,
+) -> dict:
+    """The calibration record of the board ``images`` (folder) seen at the gripper poses of
+    ``robot_poses`` (CSV) through the camera of ``intrinsics`` (JSON). ``mode``: "eye_to_hand" or
+    "eye_in_hand". Images where the board is not found are skipped with a warning on stderr.
+    ``progress`` wraps the loop over images."""
+    camera = read_intrinsics(intrinsics)
+    gripper_poses = read_robot_poses(robot_poses)
+    image_paths = list_images(images)
+    names = {p.name for p in image_paths}
+    for name, (_, line) in gripper_poses.items():
+        if name not in names:
+            raise ClaspError(f"image '{name}' is not in {images}", robot_poses, line)
+    unposed = [p.name for p in image_paths if p.name not in gripper_poses]
+    if unposed:
+        raise ClaspError(f"no row for {', '.join(unposed)} (images in {images})", robot_poses)
+
+    used, skipped, T_world_gripper, T_camera_board = [], [], [], []
+    for path in progress(image_paths):
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise ClaspError("cannot read image", path)
+        if image.shape != (camera.height, camera.width):
+            raise ClaspError(
+                f"image is {image.shape[1]}x{image.shape[0]} but the intrinsics ({intrinsics}) are for "
+                f"{camera.width}x{camera.height}",
+                path,
+            )
+        pose = detect_board_pose(image, board, camera)
+        if pose is None:
+            skipped.append(path.name)
+            continue
+        used.append(path.name)
+        T_world_gripper.append(gripper_poses[path.name][0])
+        T_camera_board.append(pose)
+    for name in skipped:
+        warning = f"warning: {images / name}: board not found (fewer than {MIN_CORNERS} corners), skipped"
+        print(warning, file=sys.stderr)
+    if len(used) < MIN_POSES:
+        raise ClaspError(
+            f"the board was found in only {len(used)} of {len(image_paths)} images; need at least "
+            f"{MIN_POSES} (check --squares-x/--squares-y/--dictionary against the printed board)",
+            images,
+        )
+
+    result = solve_hand_eye(T_world_gripper, T_camera_board, mode)
+    residuals = [
+        {"image": name, "translation_mm": float(t), "rotation_deg": float(r)}
+        for name, t, r in zip(used, result.translation_residuals_mm, result.rotation_residuals_deg)
+    ]
+    return {
+        "format": "clasp-calibration",
+        "version": 1,
+        "mode": result.mode,
+        result.camera_pose_name: result.camera_pose.tolist(),
+        result.board_pose_name: result.board_pose.tolist(),
+        "intrinsics": camera.to_dict(),
+        "board": board.to_dict(),
+        "residuals": residuals,
+        "mean_translation_mm": float(result.translation_residuals_mm.mean()),
+        "mean_rotation_deg": float(result.rotation_residuals_deg.mean()),
+    }
+
+
+def read_intrinsics(path: Path) -> CameraIntrinsics:
+    """CameraIntrinsics from a camera JSON or a clasp log's meta.json (its "camera" key)."""
+    data = _load(path)
+    camera = data.get("camera", data) if isinstance(data, dict) else None
+    if not isinstance(camera, dict):
+        raise ClaspError('expected a JSON object with width,height,fx,fy,cx,cy or a "camera" object', path)
+    missing = [k for k in CAMERA_KEYS if k not in camera]
+    if missing:
+        raise ClaspError(f"camera intrinsics lack {', '.join(missing)}", path)
+    keys = CAMERA_KEYS + (("depth_scale",) if "depth_scale" in camera else ())
+    try:
+        return CameraIntrinsics(**{k: camera[k] for k in keys})
+    except ClaspError as exc:
+        raise ClaspError(str(exc), path) from None
+
+
+def _load(path: Path):
+    if not path.is_file():
+        raise ClaspError("no such file", path)
+    return load_json(path)
+
+
+def read_robot_poses(path: Path) -> dict:
+    """{image name: ((4, 4) T_world_gripper, CSV line)} from the robot-poses CSV."""
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+    except FileNotFoundError:
+        raise ClaspError("no such file", path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ClaspError(f"cannot read ({getattr(exc, 'strerror', None) or exc})", path) from None
+    if not rows or [c.strip() for c in rows[0]] != POSE_COLUMNS:
+        header = ",".join(rows[0]) if rows else "nothing"
+        raise ClaspError(f"header must be {','.join(POSE_COLUMNS)}, got {header}", path, 1)
+    poses = {}
+    for line, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) != len(POSE_COLUMNS):
+            raise ClaspError(f"expected {len(POSE_COLUMNS)} columns, got {len(row)}", path, line)
+        name = row[0].strip()
+        if not name:
+            raise ClaspError("empty image name", path, line)
+        if name in poses:
+            raise ClaspError(f"image '{name}' already has a pose on line {poses[name][1]}", path, line)
+        try:
+            values = [float(v) for v in row[1:]]
+        except ValueError:
+            raise ClaspError(f"pose values must be numbers, got {','.join(row[1:])}", path, line) from None
+        try:
+            poses[name] = (transform_from_tum(*values), line)
+        except ClaspError as exc:
+            raise ClaspError(str(exc), path, line) from None
+    if not poses:
+        raise ClaspError("no poses", path)
+    return poses
+
+
+def list_images(folder: Path) -> list[Path]:
+    """PNG/JPG files of ``folder``, sorted by name."""
+    if not folder.is_dir():
+        raise ClaspError("no such folder" if not folder.exists() else "not a folder", folder)
+    paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    if not paths:
+        raise ClaspError("no PNG/JPG images", folder)
+    return paths
