@@ -59,7 +59,12 @@ def inspect(urdf: str = UrdfArgument, search_path: Optional[List[Path]] = Search
         joints.add_row(spec.name, spec.type, f"{spec.parent} → {spec.child}", axis, *limits)
     console.print(joints)
 
-    voxels = _link_voxel_counts(model, 0.01)
+    import numpy as np
+
+    from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
+
+    voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=0.01))
+    voxels = voxelizer.voxel_counts(np.zeros((1, model.n_joints)))
     links = Table(title="links", title_justify="left")
     for column in ("link", "parent joint", "collision shapes (link frame)", "voxels @1cm"):
         links.add_column(column, justify="right" if column == "voxels @1cm" else "left")
@@ -69,41 +74,6 @@ def inspect(urdf: str = UrdfArgument, search_path: Optional[List[Path]] = Search
         links.add_row(link, model.parent_joint_of(link) or "[dim](base)[/dim]", shapes, count)
     console.print(links)
     console.print(f"voxels @1cm: R(q) of each link at q = 0; the whole robot {voxels[None]}")
-
-
-def _link_voxel_counts(model, voxel_size: float) -> dict:
-    """Voxels of R(0) per link with collision geometry, and of the whole robot (key None), on
-    world-axis-aligned grids of ``voxel_size`` covering each."""
-    import numpy as np
-
-    from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
-
-    voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=voxel_size))
-    q = np.zeros((1, model.n_joints))
-    counts = {}
-    for link in [*voxelizer.link_names, None]:
-        links = voxelizer.link_names if link is None else [link]
-        shape, T_world_grid = _covering_grid(voxelizer, q, links)
-        counts[link] = int(voxelizer.occupancy(q, shape, T_world_grid, links=links).sum())
-    return counts
-
-
-def _covering_grid(voxelizer, q, links: list[str]):
-    """(shape, T_world_grid) of a world-axis-aligned grid whose origin is a multiple of the voxel
-    size and that covers ``links`` at configuration q (1, n) with a voxel to spare on each side."""
-    import numpy as np
-    import torch
-
-    size = voxelizer.settings.voxel_size
-    fk = voxelizer.model.forward_kinematics(torch.as_tensor(q, dtype=torch.float64))
-    corners = np.concatenate(
-        [(voxelizer.corners[link].double() @ fk[link][0, :3, :3].T + fk[link][0, :3, 3]).numpy() for link in links]
-    )
-    lo = (np.floor(corners.min(axis=0) / size) - 1) * size
-    shape = tuple(int(n) for n in np.ceil((corners.max(axis=0) - lo) / size) + 1)
-    T_world_grid = np.eye(4)
-    T_world_grid[:3, 3] = lo
-    return shape, T_world_grid
 
 
 @app.command("fk")
@@ -150,7 +120,7 @@ def voxelize(
     model = _load(urdf, search_path)
     values = np.asarray([_parse_q(q, model.joint_names)])
     voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=voxel_size))
-    shape, T_world_grid = _covering_grid(voxelizer, values, voxelizer.link_names)
+    shape, T_world_grid = voxelizer.covering_grid(values, voxelizer.link_names)
     occupied = voxelizer.occupancy(values, shape, T_world_grid)[0]
     centers = (occupied.nonzero().numpy() + 0.5) * voxel_size + T_world_grid[:3, 3]
     write_npz(out, centers=centers.astype(np.float64), voxel_size=np.float64(voxel_size), q=values[0])

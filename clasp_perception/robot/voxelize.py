@@ -189,6 +189,29 @@ class RobotVoxelizer:
             v[:, axis].clamp_(0, bound)
         return torch.matmul(strides, v).view(b, -1).to(torch.int64)
 
+    def covering_grid(self, q: np.ndarray, links: list[str]) -> tuple[tuple[int, int, int], np.ndarray]:
+        """(shape, T_world_grid) of a world-axis-aligned grid whose origin is a multiple of the
+        voxel size and that covers ``links`` at configuration q (1, n), a voxel to spare per side."""
+        size = self.settings.voxel_size
+        fk = self.model.forward_kinematics(torch.as_tensor(q, dtype=torch.float64))
+        corners = np.concatenate(
+            [(self.corners[link].double() @ fk[link][0, :3, :3].T + fk[link][0, :3, 3]).numpy() for link in links]
+        )
+        lo = (np.floor(corners.min(axis=0) / size) - 1) * size
+        shape = tuple(int(n) for n in np.ceil((corners.max(axis=0) - lo) / size) + 1)
+        T_world_grid = np.eye(4)
+        T_world_grid[:3, 3] = lo
+        return shape, T_world_grid
+
+    def voxel_counts(self, q: np.ndarray) -> dict[str | None, int]:
+        """Voxels of R(q) (q: (1, n)) per link, and of the whole robot (key None)."""
+        counts = {}
+        for link in [*self.link_names, None]:
+            links = self.link_names if link is None else [link]
+            shape, T_world_grid = self.covering_grid(q, links)
+            counts[link] = int(self.occupancy(q, shape, T_world_grid, links=links).sum())
+        return counts
+
     def _link_steps(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """(K - 1,) largest displacement (m) of any point of each link between consecutive samples
         of q (K, n). A rigid body's largest point displacement between two poses is attained at a
