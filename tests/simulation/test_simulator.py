@@ -36,6 +36,18 @@ def raycasting(meshes):
     return scene
 
 
+def assert_contacts_hidden(log: Path, summary: dict) -> None:
+    """Every planned contact point is hidden from the log's camera: the ray towards it hits a
+    ground-truth object more than 2 mm before reaching it."""
+    camera = LogReader(log).T_world_camera[:3, 3]
+    scene = raycasting(groundtruth_meshes(log))
+    for motion in summary["motions"]:
+        if motion["contact_point"] is not None:
+            p = np.asarray(motion["contact_point"])
+            ray = np.concatenate([camera, p - camera]).astype(np.float32)[None]
+            assert scene.cast_rays(o3d.core.Tensor(ray))["t_hit"].numpy()[0] < 1 - 0.002 / np.linalg.norm(p - camera)
+
+
 @pytest.fixture(scope="module")
 def noise_free(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim") / "log"
@@ -66,13 +78,7 @@ def test_contact_flags_agree_with_fcl_and_contacts_are_hidden(noise_free):
         assert collider.in_collision(samples[k].positions, objects) == flags[k], f"sample {k} (t={samples[k].t})"
     measurements = split_measurements(samples, model.joint_names, reader.meta.robot.contact_torque_threshold)
     assert sum(m.contact is None for m in measurements) >= 1 and sum(m.contact is not None for m in measurements) >= 2
-    camera = reader.T_world_camera[:3, 3]
-    scene = raycasting(groundtruth_meshes(log))
-    for motion in summary["motions"]:
-        if motion["contact_point"] is not None:
-            p = np.asarray(motion["contact_point"])
-            ray = np.concatenate([camera, p - camera]).astype(np.float32)[None]
-            assert scene.cast_rays(o3d.core.Tensor(ray))["t_hit"].numpy()[0] < 1 - 0.002 / np.linalg.norm(p - camera)
+    assert_contacts_hidden(log, summary)
 
 
 def test_log_reads_back_perceives_and_is_byte_identical_for_a_seed(tmp_path, capfd):
@@ -116,14 +122,7 @@ def test_every_scene_and_seed_has_a_free_motion_and_two_hidden_contacts(tmp_path
     summary = simulate(scene, tmp_path / "log", SimulationConfig(seed=seed))
     kinds = [m["kind"] for m in summary["motions"]]
     assert "free" in kinds and kinds.count("contact") >= 2
-    reader = LogReader(tmp_path / "log")
-    camera = reader.T_world_camera[:3, 3]
-    scene_rc = raycasting(groundtruth_meshes(tmp_path / "log"))
-    for motion in summary["motions"]:
-        if motion["contact_point"] is not None:
-            p = np.asarray(motion["contact_point"])
-            ray = np.concatenate([camera, p - camera]).astype(np.float32)[None]
-            assert scene_rc.cast_rays(o3d.core.Tensor(ray))["t_hit"].numpy()[0] < 1 - 0.002 / np.linalg.norm(p - camera)
+    assert_contacts_hidden(tmp_path / "log", summary)
 
 
 def test_rerun_recording_of_a_simulation(tmp_path, capfd):
