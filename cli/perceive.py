@@ -37,6 +37,7 @@ def command(
     from clasp_perception.io.log_v1 import open_log
     from clasp_perception.io.objects import write_object
     from clasp_perception.perception.pipeline import Perception, PerceptionConfig
+    from clasp_perception.perception.segmentation import default_segmenter_name
     from clasp_perception.perception.voxelize import GridConfig
     from clasp_perception.recording import Recorder
 
@@ -46,7 +47,7 @@ def command(
         raise ClaspError(f"--resolution must be at least 2, got {resolution}")
     reader = open_log(log)
     if segmenter == "auto":
-        segmenter = "masks" if getattr(getattr(reader, "meta", None), "has_masks", False) else "table_clusters"
+        segmenter = default_segmenter_name(reader)
     perception = Perception(
         registry.load("segmenters", segmenter)(),
         PerceptionConfig(grid=GridConfig(resolution, voxel_size, behind), device=device),

@@ -219,8 +219,9 @@ def _perceive(reader, quiet: bool) -> list:
     defaults), in memory."""
     from clasp_perception import registry
     from clasp_perception.perception.pipeline import Perception
+    from clasp_perception.perception.segmentation import default_segmenter_name
 
-    segmenter = "masks" if reader.meta.has_masks else "table_clusters"
+    segmenter = default_segmenter_name(reader)
     perception = Perception(registry.load("segmenters", segmenter)())
     for frame in progress(reader.frames(), "perceiving", total=len(reader), quiet=quiet):
         perception.add_frame(frame)

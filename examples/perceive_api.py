@@ -13,7 +13,7 @@ from pathlib import Path
 
 from clasp_perception.io import open_log
 from clasp_perception.perception.pipeline import Perception, PerceptionConfig
-from clasp_perception.perception.segmentation import MaskSegmenter, TablePlaneClusterSegmenter
+from clasp_perception.perception.segmentation import MaskSegmenter, TablePlaneClusterSegmenter, default_segmenter_name
 from clasp_perception.perception.voxelize import GridConfig
 from clasp_perception.recording import Recorder
 
@@ -25,7 +25,7 @@ def main() -> None:
     args = parser.parse_args()
 
     log = open_log(args.log)
-    segmenter = MaskSegmenter() if getattr(log, "meta", None) and log.meta.has_masks else TablePlaneClusterSegmenter()
+    segmenter = MaskSegmenter() if default_segmenter_name(log) == "masks" else TablePlaneClusterSegmenter()
     perception = Perception(segmenter, PerceptionConfig(grid=GridConfig(resolution=64, voxel_size=0.007)))
     recorder = Recorder(args.rrd) if args.rrd else None
     for frame in log.frames():  # in a live stack: each new RGBDFrame from the camera driver

@@ -164,3 +164,10 @@ class TablePlaneClusterSegmenter:
             self._centroids[best] = centroids[c]
             ids[cluster == c] = best
         return ids
+
+
+def default_segmenter_name(log) -> str:
+    """The segmenter a log calls for: "masks" when it carries instance masks (a format-v1 log with
+    a mask column), else "table_clusters" (e.g. a TUM RGB-D folder)."""
+    meta = getattr(log, "meta", None)
+    return "masks" if meta is not None and meta.has_masks else "table_clusters"
