@@ -1,0 +1,56 @@
+"""A hand-made differentiable shape prior for tests: a latent is an axis-aligned box.
+
+latent (B, 6) = (lo_x, lo_y, lo_z, hi_x, hi_y, hi_z) in voxel units of an R³ grid with unit
+voxels; the occupancy of the voxel with centre c is Π_axes σ(s (c − lo)) σ(s (hi − c)). Where the
+right answer of a projection is known in closed form (a face must retreat behind known-free
+space, or advance to a contact) the tests compare against it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from clasp_perception.priors.interface import LatentDistribution, ShapePrior
+
+
+def logit(p: float) -> float:
+    return math.log(p / (1 - p))
+
+
+class BoxPrior(ShapePrior):
+    name = "test_box"
+
+    def __init__(self, resolution: int = 16, sharpness: float = 4.0):
+        super().__init__()
+        self.resolution, self.voxel_size, self.latent_dim = resolution, 1.0, 6
+        self.sharpness = sharpness
+        self.decode_batches: list[int] = []
+        self.register_buffer("centres", torch.arange(resolution, dtype=torch.float32) + 0.5)
+
+    def encode(self, known_occupied, known_free) -> LatentDistribution:
+        """The tightest box around the known-occupied voxels, σ = 1 voxel."""
+        mean = []
+        for occ in known_occupied.bool():
+            idx = occ.nonzero().float()
+            mean.append(torch.cat([idx.min(0).values, idx.max(0).values + 1.0]))
+        mean = torch.stack(mean)
+        return LatentDistribution(mean, torch.zeros_like(mean))
+
+    def decode(self, latent: torch.Tensor) -> torch.Tensor:
+        self.decode_batches.append(len(latent))
+        s, c = self.sharpness, self.centres
+        factors = [
+            torch.sigmoid(s * (c - latent[:, a, None])) * torch.sigmoid(s * (latent[:, a + 3, None] - c))
+            for a in range(3)
+        ]  # 3 × (B, R)
+        return factors[0][:, :, None, None] * factors[1][:, None, :, None] * factors[2][:, None, None, :]
+
+    @classmethod
+    def load(cls, checkpoint, device="cpu"):
+        return cls()
+
+
+def flat_index(resolution: int, i: int, j: int, k: int) -> int:
+    return (i * resolution + j) * resolution + k

@@ -1,0 +1,123 @@
+"""Latent projection against closed-form answers of a differentiable box decoder, and the batched
+projection against the one-row-at-a-time reference."""
+
+import pytest
+import torch
+from boxprior import BoxPrior, flat_index, logit
+
+from clasp_perception.clasp.projection import (
+    Constraints,
+    Outcome,
+    ProjectionConfig,
+    hinge_floor,
+    project,
+    project_sequential,
+)
+from clasp_perception.errors import ClaspError
+from clasp_perception.priors.interface import LatentDistribution
+
+R = 16
+S = 4.0
+
+
+def free_from_x(x0: int) -> torch.Tensor:
+    """(N,) bool: voxels with i ≥ x0 known free."""
+    free = torch.zeros(R, R, R, dtype=torch.bool)
+    free[x0:] = True
+    return free.reshape(-1)
+
+
+def problem(rows_free, rows_chs, chs):
+    """Constraints of rows: rows_free (B,) index into masks [nothing free, i ≥ 8 free]."""
+    free = torch.stack([torch.zeros(R**3, dtype=torch.bool), free_from_x(8)])
+    row_chs = torch.tensor(rows_chs, dtype=torch.bool).reshape(len(rows_free), len(chs))
+    return Constraints(free, torch.tensor(rows_free), [torch.tensor(c) for c in chs], row_chs)
+
+
+def box(hi_x: float) -> list[float]:
+    return [2.0, 2.0, 2.0, hi_x, 10.0, 10.0]
+
+
+def run(latents, constraints, batched=True, **config):
+    prior = BoxPrior(R, S)
+    latents = torch.tensor(latents)
+    fn = project if batched else project_sequential
+    result = fn(prior, latents, latents.clone(), torch.zeros_like(latents), constraints, ProjectionConfig(**config))
+    return result, prior
+
+
+def test_a_face_retreats_just_behind_known_free_space():
+    # p at the first free centre x = 8.5 must fall to δ = 0.4: σ(S (hi − 8.5)) ≤ 0.4
+    result, _ = run([box(9.0)], problem([1], [], []))
+    bound = 8.5 + logit(0.4) / S
+    hi_x = float(result.latents[0, 3])
+    assert result.outcome.tolist() == [Outcome.SATISFIED]
+    assert bound - 0.03 <= hi_x <= bound + 1e-3
+    assert float(result.occupancy[0].reshape(R, R, R)[8:].max()) <= 0.4
+    # the far face stays; shrinking y and z lowers the summed L_free as well, by less than a voxel
+    assert abs(float(result.latents[0, 0]) - 2.0) < 0.05
+    assert torch.all((result.latents[0, [1, 2]] - 2.0).abs() < 1.0)
+    assert torch.all((result.latents[0, [4, 5]] - 10.0).abs() < 1.0)
+
+
+def test_a_face_advances_to_explain_a_contact():
+    chs = [[flat_index(R, 11, 5, 5)]]  # centre x = 11.5: σ(S (hi − 11.5)) ≥ 0.5 needs hi ≥ 11.5
+    result, _ = run([box(10.0)], problem([0], [[True]], chs), lr=0.05)
+    hi_x = float(result.latents[0, 3])
+    assert result.outcome.tolist() == [Outcome.SATISFIED]
+    assert 11.5 - 1e-3 <= hi_x <= 11.5 + 0.1
+    assert float(result.occupancy[0, chs[0][0]]) >= 0.5
+
+
+def test_a_contact_inside_known_free_space_cannot_be_explained():
+    chs = [[flat_index(R, 9, 5, 5)]]
+    result, _ = run([box(10.0)], problem([1], [[True]], chs), max_steps=40)
+    assert result.outcome.tolist()[0] in (Outcome.STEP_LIMIT, Outcome.STALLED)
+    assert not bool(result.satisfied[0])
+
+
+def test_a_satisfied_start_takes_no_step():
+    result, prior = run([box(7.0)], problem([1], [], []))
+    assert result.outcome.tolist() == [Outcome.SATISFIED] and result.steps.tolist() == [0]
+    assert prior.decode_batches == [1]
+
+
+def test_batched_rows_match_the_sequential_reference_and_leave_the_batch_when_done():
+    chs = [[flat_index(R, 11, 5, 5)], [flat_index(R, 9, 5, 5)]]
+    latents = [box(9.0), box(10.0), box(7.0), box(10.0), box(9.5)]
+    rows_free = [1, 0, 1, 1, 1]
+    rows_chs = [[False, False], [True, False], [False, False], [False, True], [False, False]]
+    settings = dict(lr=0.05, max_steps=60)
+    batched, prior = run(latents, problem(rows_free, rows_chs, chs), **settings)
+    reference, _ = run(latents, problem(rows_free, rows_chs, chs), batched=False, **settings)
+    assert batched.outcome.tolist() == reference.outcome.tolist()
+    assert batched.steps.tolist() == reference.steps.tolist()
+    torch.testing.assert_close(batched.latents, reference.latents, atol=1e-4, rtol=0)
+    torch.testing.assert_close(batched.occupancy, reference.occupancy, atol=1e-4, rtol=0)
+    # each row is decoded once per step it takes plus once to find that it is done
+    assert sum(prior.decode_batches) == int((batched.steps + 1).sum())
+    assert prior.decode_batches[0] == 5 and prior.decode_batches[-1] == 1
+
+
+def test_the_hinge_prior_term_pulls_only_below_its_floor():
+    prior = BoxPrior(R, S)
+    mean = torch.tensor([box(10.0)])
+    dist = LatentDistribution(mean, torch.zeros_like(mean))
+    floor = hinge_floor(prior, dist, 1000, 0.25, torch.Generator().manual_seed(0))
+    # log N at the mean is the maximum: far above the 25th percentile of samples
+    assert float(floor[0]) < float(prior.log_prob(mean, dist)[0])
+    constraints = problem([1], [], [])
+    config = ProjectionConfig(prior_term="hinge")
+    start = mean + 0.1  # near the mean: the hinge is flat there, only the free term acts
+    hinge = project(prior, start, mean, dist.log_var, constraints, config, floor)
+    none = project(prior, start, mean, dist.log_var, constraints, ProjectionConfig(prior_term="none"))
+    torch.testing.assert_close(hinge.latents, none.latents)
+    with pytest.raises(ValueError, match="floor"):
+        project(prior, start, mean, dist.log_var, constraints, config)
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ClaspError, match="prior term 'bogus'"):
+        ProjectionConfig(prior_term="bogus")
+    with pytest.raises(ClaspError, match="delta"):
+        ProjectionConfig(delta=1.5)
