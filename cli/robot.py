@@ -157,7 +157,7 @@ def sweep(
         measurements,
         observations,
         restrict=not no_restrict,
-        progress=lambda steps: progress(steps, "sweeping", total=len(steps), quiet=quiet),
+        progress=lambda items: progress(items, "sweeping", total=len(items), quiet=quiet),
     )
     events = [m for m in measurements if m.contact is not None]
 

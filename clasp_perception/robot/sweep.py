@@ -8,6 +8,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from clasp_perception.errors import ClaspError
@@ -58,6 +59,42 @@ class ObjectSweep:
     chs_measurement: list[int] = field(default_factory=list)
 
 
+class GridSweeper:
+    """Robot evidence on fixed object grids, one measurement at a time (what a live CLASP update
+    consumes). grids: object id → (shape (X, Y, Z), T_world_grid (4, 4)), all at voxel_size."""
+
+    def __init__(self, model: RobotModel, grids: dict, voxel_size: float, restrict: bool = True):
+        settings = RobotVoxelSettings(voxel_size=voxel_size)
+        self.grids = {i: (tuple(shape), np.asarray(T)) for i, (shape, T) in grids.items()}
+        self.voxelizer = RobotVoxelizer(model, settings)
+        self.hypotheses: CollisionHypotheses | None = None  # built at the first contact
+        self.model, self.settings = model, settings
+        self.restrict = restrict
+        self.swept = {i: torch.zeros(shape, dtype=torch.bool) for i, (shape, _) in self.grids.items()}
+
+    def add(
+        self, m: Measurement, known_free: dict | None = None
+    ) -> tuple[dict[int, torch.Tensor], dict[int, torch.Tensor] | None, list[str]]:
+        """Adds measurement m: the cumulative swept free space per object (X, Y, Z) bool, the CHS of
+        its contact per object (None without contact) and the warnings (one per empty CHS).
+        known_free: object id → (X, Y, Z) bool other free space (e.g. vision's) the CHS excludes."""
+        for i, (shape, T) in self.grids.items():
+            if len(m.free_q):
+                self.swept[i] = self.swept[i] | self.voxelizer.swept(m.free_q, shape, T)
+        if m.contact is None:
+            return dict(self.swept), None, []
+        if self.hypotheses is None:
+            self.hypotheses = CollisionHypotheses(self.model, self.settings)
+        chs = {}
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            for i, (shape, T) in self.grids.items():
+                free = self.swept[i] if known_free is None else self.swept[i] | known_free[i].cpu()
+                name = f"contact of measurement {m.index}, object {i}"
+                chs[i] = self.hypotheses.build(m.contact, shape, T, free, self.restrict, name)
+        return dict(self.swept), chs, [str(w.message) for w in caught]
+
+
 def sweep_objects(
     model: RobotModel,
     measurements: list[Measurement],
@@ -66,26 +103,20 @@ def sweep_objects(
     progress=lambda items: items,
 ) -> tuple[dict[int, ObjectSweep], list[str]]:
     """Swept free space and CHS of every measurement on every object grid, and the warnings (one
-    per empty CHS). ``progress`` wraps the (object, measurement) iteration, e.g. in a progress bar."""
+    per empty CHS). ``progress`` wraps the iteration over measurements, e.g. in a progress bar."""
     voxel_size = observations[0].voxel_size
     if any(not math.isclose(o.voxel_size, voxel_size) for o in observations):
         raise ClaspError(f"object grids have different voxel sizes {sorted({o.voxel_size for o in observations})}")
-    settings = RobotVoxelSettings(voxel_size=voxel_size)
-    voxelizer = RobotVoxelizer(model, settings)
-    hypotheses = CollisionHypotheses(model, settings) if any(m.contact for m in measurements) else None
+    grids = {obs.object_id: (obs.known_free.shape, obs.T_world_grid) for obs in observations}
+    sweeper = GridSweeper(model, grids, voxel_size, restrict)
     results = {obs.object_id: ObjectSweep(obs.object_id) for obs in observations}
     notes: list[str] = []
-    for obs, m in progress([(obs, m) for obs in observations for m in measurements]):
-        shape, T = obs.known_free.shape, obs.T_world_grid
-        result = results[obs.object_id]
-        so_far = result.swept_free[-1] if result.swept_free else torch.zeros(shape, dtype=torch.bool)
-        result.swept_free.append(so_far | voxelizer.swept(m.free_q, shape, T) if len(m.free_q) else so_far)
-        if m.contact is None:
-            continue
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            name = f"contact of measurement {m.index}, object {obs.object_id}"
-            result.chs.append(hypotheses.build(m.contact, shape, T, result.swept_free[-1], restrict, name))
-        result.chs_measurement.append(m.index)
-        notes += [str(w.message) for w in caught]
+    for m in progress(measurements):
+        swept, chs, warned = sweeper.add(m)
+        notes += warned
+        for i, result in results.items():
+            result.swept_free.append(swept[i])
+            if chs is not None:
+                result.chs.append(chs[i])
+                result.chs_measurement.append(m.index)
     return results, notes
