@@ -9,7 +9,11 @@ Entity paths (world frame = robot base):
 - ``world/objects/obj_<id>/grid``: the object grid's pose ``T_world_grid``; under it
   ``known_occupied`` (boxes) and ``known_free`` (points at voxel centres), in the grid frame;
   ``swept_free`` (points at voxel centres: free space the robot swept so far) and ``chs_<index>``
-  (boxes: the collision hypothesis set of contact event ``index``);
+  (boxes: the collision hypothesis set of contact event ``index``); ``particles/<stage>/p_<i>``
+  (points at the voxel centres of particle i's shape, p > 0.5, ``before`` and ``after`` each
+  update; grey once rejected) and ``mean_occupancy`` (points at voxel centres of the mean over
+  accepted particles where it is ≥ 0.5, coloured by probability);
+- ``world/objects/obj_<id>/mean_surface``: the p = 0.5 surface of the mean occupancy (world frame);
 - ``world/groundtruth/<name>_<id>``: a simulated object's true mesh (static, world frame);
 - ``world/robot/<link>``: each link's pose ``T_world_link`` over time; under it ``collision``, the
   link's collision geometry (static mesh, link frame).
@@ -180,6 +184,36 @@ class Recorder:
             f"{base}/chs_{index}",
             rr.Boxes3D(centers=centres, half_sizes=[voxel_size / 2] * 3, colors=(255, 80, 40), fill_mode="solid"),
         )
+
+    def log_particle(self, object_id: int, stage: str, index: int, occupied: VoxelGrid, accepted: bool) -> None:
+        """One particle's shape of an object (occupied (X, Y, Z) bool grid), ``stage`` "before" or
+        "after" an update, at the current time; grey when the particle is rejected."""
+        base = self._grid(object_id, occupied.T_world_grid)
+        color = object_color(object_id) if accepted else (150, 150, 150)
+        self.stream.log(
+            f"{base}/particles/{stage}/p_{index}",
+            rr.Points3D(_centres(occupied), radii=occupied.voxel_size / 3, colors=color),
+        )
+
+    def log_mean_occupancy(self, object_id: int, mean: VoxelGrid | None, surface=None) -> None:
+        """The mean occupancy (X, Y, Z) float over accepted particles and its p = 0.5 surface (an
+        Open3D mesh, world frame); cleared when no particle is accepted (mean None)."""
+        path = object_path(object_id)
+        if mean is None:
+            self.stream.log(f"{path}/grid/mean_occupancy", rr.Clear(recursive=False))
+            self.stream.log(f"{path}/mean_surface", rr.Clear(recursive=False))
+            return
+        base = self._grid(object_id, mean.T_world_grid)
+        values = mean.values.float().cpu()
+        idx = (values >= 0.5).nonzero().numpy()
+        p = values[tuple(idx.T)].numpy()
+        colors = np.stack([255 * p, 80 + 0 * p, 255 * (1 - p)], axis=-1).astype(np.uint8)
+        centres = ((idx + 0.5) * mean.voxel_size).astype(np.float32)
+        self.stream.log(f"{base}/mean_occupancy", rr.Points3D(centres, radii=mean.voxel_size / 3, colors=colors))
+        if surface is not None:
+            self.stream.log(f"{path}/mean_surface", _mesh3d([surface], (*object_color(object_id), 255)))
+        else:
+            self.stream.log(f"{path}/mean_surface", rr.Clear(recursive=False))
 
     def _grid(self, object_id: int, T_world_grid: np.ndarray) -> str:
         base = f"{object_path(object_id)}/grid"

@@ -29,19 +29,20 @@ def command(
     from clasp_perception.io.atomic import write_npz
     from clasp_perception.io.objects import read_object
     from clasp_perception.priors.interface import load_prior
-    from clasp_perception.priors.resample import view_to_prior
+    from clasp_perception.priors.resample import orthographic_view, view_to_prior
 
     if samples < 1:
         raise ClaspError(f"--samples must be at least 1, got {samples}")
     observation = read_object(obj)
     model = load_prior(prior, checkpoint, device).eval()
-    occ, free = view_to_prior(
+    occ, _ = view_to_prior(
         observation.known_occupied.values,
         observation.known_free.values,
         observation.voxel_size,
         model.resolution,
         model.voxel_size,
     )
+    occ, free = orthographic_view(occ)  # the view as the prior was trained to read it
     with torch.no_grad():
         distribution = model.encode(occ[None].float().to(device), free[None].float().to(device))
         latents = distribution.sample(samples, torch.Generator().manual_seed(seed))[:, 0]

@@ -48,3 +48,23 @@ def view_to_prior(
         return occ, free & ~occ
     occ = _nearest(known_occupied, voxel_size, resolution, prior_voxel_size)
     return occ, _nearest(known_free, voxel_size, resolution, prior_voxel_size) & ~occ
+
+
+def orthographic_view(known_occupied: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(R, R, R) bool known-occupied / known-free in the convention the priors are trained on
+    (priors.data.observe: an orthographic view along +x) from a front end's known-occupied
+    (R, R, R) bool.
+
+    The front end sees objects in perspective from above, so its known-occupied voxels include
+    the top face and its known-free space covers only what the camera's frustum reached; a prior
+    conditioned on that is out of its training distribution. Per column (j, k): the first
+    known-occupied voxel along +x stays known-occupied, the voxels in front of it are known-free;
+    a column with no known-occupied voxel is known-free throughout, as a training column that
+    sees nothing. The camera's own free space is not used: it is what the robot may check
+    against, not what the prior was trained to read.
+    """
+    R = known_occupied.shape[0]
+    i = torch.arange(R, device=known_occupied.device)[:, None, None]
+    hit = known_occupied.any(0)
+    first = torch.where(hit, known_occupied.to(torch.uint8).argmax(0), torch.full_like(hit, R, dtype=torch.long))
+    return (i == first[None]) & hit[None], (i < first[None]).expand(R, R, R).clone()

@@ -1,0 +1,250 @@
+"""A whole recorded log through the pipeline: perception → prior → particles → one update per
+robot measurement → metrics, mean shapes and meshes per observation (observation 0 = vision only).
+
+Outputs (written into a temporary folder and renamed into place when complete):
+
+- ``metrics.csv``: method,observation,particle,accepted,chamfer_m (logs with ground truth);
+- ``observation_<k>/obj_<id>.npz``: ``mean_occupancy`` (R, R, R) float32 over accepted particles,
+  ``voxel_size``, ``T_world_grid``, ``accepted``; ``observation_<k>/obj_<id>.ply``: its p = 0.5
+  surface (world frame), where any particle is accepted and the mean reaches 0.5;
+- ``run.json``: settings, per-update timings and projection counts, notes.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import torch
+
+from clasp_perception import registry
+from clasp_perception.clasp.estimator import ShapeEstimator
+from clasp_perception.clasp.groundtruth import GroundTruth
+from clasp_perception.clasp.methods import METHODS
+from clasp_perception.clasp.metrics import likelihood
+from clasp_perception.clasp.projection import ProjectionConfig
+from clasp_perception.errors import ClaspError
+from clasp_perception.io import open_log
+from clasp_perception.io.atomic import atomic_directory, write_json, write_npz
+from clasp_perception.perception.pipeline import Perception
+from clasp_perception.perception.segmentation import default_segmenter_name
+from clasp_perception.priors.interface import load_prior
+from clasp_perception.robot.sweep import load_log_robot
+from clasp_perception.types import VoxelGrid, transform_points
+
+
+@dataclass
+class RunSettings:
+    """prior/checkpoint: the shape prior; method: a name of METHODS; particles, seed; device:
+    cpu or cuda; bf16: decode under bfloat16 autocast; prior_term: "paper" or "hinge" (CLASP's
+    L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun."""
+
+    prior: str = "pssnet"
+    checkpoint: str | None = None
+    method: str = "clasp"
+    particles: int = 100
+    seed: int = 0
+    device: str = "cpu"
+    bf16: bool = False
+    prior_term: str = "paper"
+    segmenter: str | None = None
+    logged_particles: int = 8
+
+    def check(self) -> None:
+        if self.method not in METHODS:
+            raise ClaspError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        if self.particles < 1:
+            raise ClaspError(f"--particles must be at least 1, got {self.particles}")
+        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
+            raise ClaspError(f"--device must be cpu or cuda, got {self.device!r}")
+        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ClaspError(f"--device {self.device}: no CUDA device is available here (use --device cpu)")
+
+
+def occupancy_mesh(grid: VoxelGrid, level: float = 0.5) -> o3d.geometry.TriangleMesh | None:
+    """The ``level`` iso-surface (world frame) of an occupancy grid, closed at the grid's border;
+    None if no voxel reaches it."""
+    from skimage.measure import marching_cubes
+
+    values = grid.values.float().cpu().numpy()
+    if values.max() < level:
+        return None
+    padded = np.pad(values, 1)
+    vertices, faces, _, _ = marching_cubes(padded, level)
+    vertices = (vertices - 1 + 0.5) * grid.voxel_size  # padded index → grid frame (voxel centres)
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(transform_points(grid.T_world_grid, vertices)),
+        o3d.utility.Vector3iVector(faces[:, ::-1].astype(np.int32)),  # outward normals
+    )
+    mesh.compute_vertex_normals()
+    return mesh
+
+
+def _perceive(reader, segmenter: str | None, recorder):
+    name = segmenter or default_segmenter_name(reader)
+    perception = Perception(registry.load("segmenters", name)())
+    for frame in reader.frames():
+        result = perception.add_frame(frame)
+        if recorder is not None:
+            recorder.log_frame(frame)
+            recorder.log_segmentation(result.segmentation.labels, result.object_points)
+    observations = perception.observations()
+    if not observations:
+        raise ClaspError(f"no objects found in the frames (segmenter '{name}')", reader.path)
+    return observations, name
+
+
+def _robot(reader, notes: list[str]):
+    meta = getattr(reader, "meta", None)
+    if meta is None or meta.robot is None or not meta.has_joints:
+        notes.append("vision only: the log has no robot measurements (no robot section or joints.csv)")
+        return None, []
+    model, measurements = load_log_robot(reader)
+    if not measurements:
+        notes.append("vision only: joints.csv holds no robot measurement")
+    return model, measurements
+
+
+class _Observations:
+    """Collects, per observation, the metrics rows, mean occupancies and summary."""
+
+    def __init__(self, estimator: ShapeEstimator, method: str):
+        self.estimator, self.method = estimator, method
+        self.rows: list[tuple] = []
+        self.means: list[dict[int, VoxelGrid | None]] = []
+        self.summaries: list[dict] = []
+
+    def add(self, measurement: int | None, t: float, report=None) -> dict:
+        est = self.estimator
+        k = len(self.means)
+        accepted = est.accepted.numpy()
+        summary = {"observation": k, "measurement": measurement, "t": t, "accepted": int(accepted.sum())}
+        if report is not None:
+            summary["update"] = asdict(report)
+        if est.scene.has_groundtruth:
+            chamfer = est.chamfer()
+            self.rows += [(self.method, k, p, int(a), c) for p, (a, c) in enumerate(zip(accepted, chamfer))]
+            summary["mean_chamfer_m"] = float(chamfer[accepted].mean()) if accepted.any() else None
+            summary["likelihood"] = likelihood(chamfer[accepted]) if accepted.any() else 0.0
+        self.means.append(est.mean_occupancy())
+        self.summaries.append(summary)
+        return summary
+
+    def metrics_csv(self) -> str:
+        out = io.StringIO()
+        writer = csv.writer(out, lineterminator="\n")
+        writer.writerow(["method", "observation", "particle", "accepted", "chamfer_m"])
+        for method, k, p, a, c in self.rows:
+            writer.writerow([method, k, p, a, "inf" if math.isinf(c) else f"{c:.6f}"])
+        return out.getvalue()
+
+
+def run_log(log: str | Path, settings: RunSettings, out: str | Path, recorder=None, progress=None) -> dict:
+    """Run ``settings.method`` on ``log`` and write ``out``; returns run.json's content.
+    recorder: a recording.Recorder or None; progress: wraps the measurement iteration."""
+    settings.check()
+    started = time.perf_counter()
+    notes: list[str] = []
+    reader = open_log(log)
+    observations, segmenter = _perceive(reader, settings.segmenter, recorder)
+    perceived = time.perf_counter()
+    prior = load_prior(settings.prior, settings.checkpoint, settings.device).eval().requires_grad_(False)
+    model, measurements = _robot(reader, notes)
+    groundtruth = GroundTruth.from_log(reader)
+    if groundtruth is None:
+        notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
+    projection = ProjectionConfig(prior_term=settings.prior_term, bf16=settings.bf16)
+    estimator = ShapeEstimator(
+        observations, prior, settings.method, settings.particles, settings.seed, model, groundtruth, projection
+    )
+    if estimator.method.privileged:
+        notes.append(f"{settings.method} uses the true contact voxels from the log's ground truth (privileged)")
+    initialised = time.perf_counter()
+    collected = _Observations(estimator, settings.method)
+    collected.add(None, 0.0)
+    if recorder is not None:
+        _log_scene(recorder, estimator, settings, 0.0, "after")
+    for m in measurements if progress is None else progress(measurements):
+        t = float(m.contact.t if m.contact is not None else (m.free_t[-1] if len(m.free_t) else 0.0))
+        if recorder is not None:
+            recorder.set_time(t)
+            if len(m.free_q):
+                recorder.log_robot(model, m.free_q, m.free_t)
+            _log_scene(recorder, estimator, settings, t, "before")
+        report = estimator.add_measurement(m)
+        if report.unexplained:
+            notes.append(
+                f"contact of measurement {m.index} (t={t:.3f} s): no object can explain it "
+                f"(candidates {report.candidates}); the belief kept only its free-space update"
+            )
+        collected.add(m.index, t, report)
+        if recorder is not None:
+            _log_scene(recorder, estimator, settings, t, "after")
+    notes += estimator.scene.notes
+    summary = {
+        "log": str(log),
+        "settings": asdict(settings),
+        "segmenter": segmenter,
+        "prior": {"name": prior.name, "resolution": prior.resolution, "voxel_size": prior.voxel_size},
+        "projection": projection.to_dict(),
+        "objects": [{"id": o.object_id, "has_groundtruth": o.groundtruth is not None} for o in estimator.scene.objects],
+        "observations": collected.summaries,
+        "timings_s": {
+            "perception": perceived - started,
+            "initial_belief": initialised - perceived,
+            "updates": [s["update"]["seconds"] for s in collected.summaries[1:]],
+            "total": time.perf_counter() - started,
+        },
+        "notes": notes,
+    }
+    _write(out, collected, summary)
+    return summary
+
+
+def _write(out, collected: _Observations, summary: dict) -> None:
+    with atomic_directory(out) as tmp:
+        if collected.rows:
+            (tmp / "metrics.csv").write_text(collected.metrics_csv())
+        for k, means in enumerate(collected.means):
+            folder = tmp / f"observation_{k}"
+            folder.mkdir()
+            for object_id, grid in means.items():
+                if grid is None:
+                    continue
+                write_npz(
+                    folder / f"obj_{object_id}.npz",
+                    mean_occupancy=grid.values.float().numpy().astype(np.float32),
+                    voxel_size=np.float64(grid.voxel_size),
+                    T_world_grid=grid.T_world_grid,
+                    accepted=np.int64(collected.summaries[k]["accepted"]),
+                )
+                mesh = occupancy_mesh(grid)
+                if mesh is not None:
+                    o3d.io.write_triangle_mesh(str(folder / f"obj_{object_id}.ply"), mesh)
+        write_json(tmp / "run.json", summary)
+
+
+def _log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: float, stage: str) -> None:
+    """Particles (``stage`` before/after the update), and after it the robot evidence and the
+    mean occupancy of every object."""
+    recorder.set_time(t)
+    shapes, accepted = estimator.shapes(), estimator.accepted
+    shown = min(settings.logged_particles, len(accepted))
+    means = estimator.mean_occupancy() if stage == "after" else {}
+    for j, o in enumerate(estimator.scene.objects):
+        for p in range(shown):
+            occupied = VoxelGrid(shapes[p, j] > 0.5, o.voxel_size, o.T_world_grid)
+            recorder.log_particle(o.object_id, stage, p, occupied, bool(accepted[p]))
+        if stage != "after":
+            continue
+        recorder.log_swept_free(o.object_id, o.swept_free, o.voxel_size, o.T_world_grid)
+        for c, chs in enumerate(o.chs):
+            recorder.log_chs(o.object_id, c, chs, o.voxel_size, o.T_world_grid)
+        mean = means[o.object_id]
+        recorder.log_mean_occupancy(o.object_id, mean, occupancy_mesh(mean) if mean is not None else None)

@@ -1,0 +1,156 @@
+"""What a belief is conditioned on: per object, vision and robot evidence on the prior's grid.
+
+Each object keeps its grid frame T_world_grid from perception but is moved onto the prior's
+resolution and voxel size (priors.resample), so decoded shapes, constraints and ground truth
+share one grid per object. Robot measurements arrive one at a time (paper eq. 1, 2): each adds
+to the swept free space of every object and, if it ended in contact, adds one contact event with
+a collision hypothesis set (CHS) per object (empty where the object's grid cannot explain it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from clasp_perception.clasp.groundtruth import GroundTruth, contacted_voxels, match_objects
+from clasp_perception.clasp.metrics import occupied_centres
+from clasp_perception.errors import ClaspError
+from clasp_perception.priors.interface import ShapePrior
+from clasp_perception.priors.resample import orthographic_view, view_to_prior
+from clasp_perception.robot.contact import Measurement
+from clasp_perception.robot.model import RobotModel
+from clasp_perception.robot.sweep import GridSweeper
+from clasp_perception.types import ObjectObservation, invert_transform, transform_points
+
+
+@dataclass
+class ObjectEvidence:
+    """One object on the prior's (R, R, R) grid (frame T_world_grid, voxel_size m).
+
+    known_occupied, vision_free: what the camera saw; view_occupied, view_free: the same as the
+    prior's encoder reads it (priors.resample.orthographic_view); swept_free: what the robot swept
+    so far (the paper's W_known_free, eq. 1, against which L_free and rejection check shapes);
+    chs: one (R, R, R) bool CHS per contact event of the scene (robot voxels at contact less swept
+    and vision free space; empty if this grid cannot explain it); groundtruth: its true voxels
+    where the log has them; true_contacts: per contact event the true voxels the robot touched
+    (privileged information for the baselines that may use it).
+    """
+
+    object_id: int
+    T_world_grid: np.ndarray
+    voxel_size: float
+    known_occupied: torch.Tensor
+    vision_free: torch.Tensor
+    view_occupied: torch.Tensor
+    view_free: torch.Tensor
+    swept_free: torch.Tensor
+    chs: list[torch.Tensor] = field(default_factory=list)
+    groundtruth: torch.Tensor | None = None
+    true_contacts: list[torch.Tensor] = field(default_factory=list)
+
+    def hypotheses(self, c: int) -> torch.Tensor:
+        """(R, R, R) bool: CHS c less the free space swept since (eq. 2 against the current W_free)."""
+        return self.chs[c] & ~self.swept_free
+
+    def groundtruth_points(self) -> np.ndarray:
+        """(M, 3) world centres of the true voxels."""
+        return occupied_centres(self.groundtruth, self.voxel_size, self.T_world_grid)
+
+
+@dataclass
+class ContactRecord:
+    """A contact event: the measurement it ended, its time (s), and which objects' grids can
+    explain it (non-empty CHS)."""
+
+    measurement: int
+    t: float
+    candidates: list[int]
+
+
+def check_prior_holds(observation: ObjectObservation, prior: ShapePrior) -> None:
+    """ClaspError unless the object's visible points lie inside the prior's grid."""
+    extent = prior.resolution * prior.voxel_size
+    points = transform_points(invert_transform(observation.T_world_grid), observation.points_world)
+    if len(points) and (points.min() < -1e-9 or points.max() > extent + 1e-9):
+        span = points.max(axis=0) - points.min(axis=0)
+        raise ClaspError(
+            f"object {observation.object_id}: its visible points span {np.round(span, 3).tolist()} m from the grid "
+            f"corner up to {float(points.max()):.3f} m, but prior '{prior.name}' holds {prior.resolution}³ voxels of "
+            f"{prior.voxel_size * 1000:g} mm = {extent:.3f} m: use a prior with a larger grid"
+        )
+
+
+class Scene:
+    """The evidence of all objects; ``add_measurement`` takes one robot measurement.
+
+    groundtruth (optional): the log's true objects, matched to observations by
+    clasp.groundtruth.match_objects. model: the robot (needed for measurements)."""
+
+    def __init__(
+        self,
+        observations: list[ObjectObservation],
+        prior: ShapePrior,
+        groundtruth: GroundTruth | None = None,
+        model: RobotModel | None = None,
+        restrict: bool = True,
+    ):
+        if not observations:
+            raise ClaspError("no objects were perceived: nothing to complete")
+        self.objects: list[ObjectEvidence] = []
+        matches = match_objects(observations, groundtruth) if groundtruth is not None else {}
+        for obs in observations:
+            check_prior_holds(obs, prior)
+            occ, free = view_to_prior(
+                obs.known_occupied.values.cpu(),
+                obs.known_free.values.cpu(),
+                obs.voxel_size,
+                prior.resolution,
+                prior.voxel_size,
+            )
+            R = prior.resolution
+            view_occ, view_free = orthographic_view(occ)
+            evidence = ObjectEvidence(
+                obs.object_id,
+                obs.T_world_grid,
+                prior.voxel_size,
+                occ,
+                free,
+                view_occ,
+                view_free,
+                torch.zeros((R,) * 3, dtype=torch.bool),
+            )
+            if obs.object_id in matches:
+                gt_id = matches[obs.object_id]
+                evidence.groundtruth = groundtruth.voxels(gt_id, (R,) * 3, prior.voxel_size, obs.T_world_grid)
+            self.objects.append(evidence)
+        self.contacts: list[ContactRecord] = []
+        self.measurements = 0
+        self.notes: list[str] = []
+        grids = {i: ((prior.resolution,) * 3, o.T_world_grid) for i, o in enumerate(self.objects)}
+        self._sweeper = GridSweeper(model, grids, prior.voxel_size, restrict) if model is not None else None
+
+    @property
+    def has_groundtruth(self) -> bool:
+        return all(o.groundtruth is not None for o in self.objects)
+
+    def add_measurement(self, m: Measurement) -> ContactRecord | None:
+        """Adds a robot measurement; returns its contact event, if it ended in one."""
+        if self._sweeper is None:
+            raise ClaspError("this scene has no robot model: it cannot take robot measurements")
+        vision_free = {i: o.vision_free for i, o in enumerate(self.objects)}
+        swept, chs, notes = self._sweeper.add(m, vision_free)
+        self.measurements += 1
+        for i, o in enumerate(self.objects):
+            o.swept_free = swept[i]
+        if chs is None:
+            return None
+        self.notes += notes
+        for i, o in enumerate(self.objects):
+            o.chs.append(chs[i])
+            if o.groundtruth is not None:
+                o.true_contacts.append(contacted_voxels(o.groundtruth, chs[i]))
+        record = ContactRecord(m.index, float(m.contact.t), [i for i, o in enumerate(self.objects) if chs[i].any()])
+        self.contacts.append(record)
+        return record

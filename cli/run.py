@@ -1,0 +1,103 @@
+"""``clasp run``: a recorded log through perception, a shape prior and a belief update per robot
+measurement; ``clasp demo``: the same on the bundled example."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from clasp_perception.cli.common import QuietOption, progress
+
+EXAMPLE_LOG = Path(__file__).resolve().parents[1] / "examples" / "shallow_box_log"
+
+
+def _run(log: Path, settings, out: Path, rrd: Optional[Path], quiet: bool) -> dict:
+    from clasp_perception.clasp.run import run_log
+    from clasp_perception.recording import Recorder
+
+    settings.check()
+    recorder = Recorder(rrd) if rrd is not None else None
+    try:
+        summary = run_log(
+            log,
+            settings,
+            out,
+            recorder,
+            progress=lambda items: progress(items, f"{settings.method} updates", total=len(items), quiet=quiet),
+        )
+    finally:
+        if recorder is not None:
+            recorder.close()
+    if not quiet:
+        _print_summary(summary, out, rrd)
+    return summary
+
+
+def _print_summary(summary: dict, out: Path, rrd: Optional[Path]) -> None:
+    settings = summary["settings"]
+    typer.echo(
+        f"{settings['method']} with {summary['prior']['name']} on {summary['log']}: "
+        f"{settings['particles']} particles, {len(summary['objects'])} object(s)"
+    )
+    for obs in summary["observations"]:
+        update = obs.get("update")
+        what = "vision only" if update is None else ("contact" if update["contact"] else "free motion")
+        line = f"  observation {obs['observation']} ({what}): {obs['accepted']} accepted"
+        if obs.get("mean_chamfer_m") is not None:
+            line += f", mean Chamfer {100 * obs['mean_chamfer_m']:.2f} cm"
+        elif "mean_chamfer_m" in obs:
+            line += ", no valid particle"
+        if update is not None:
+            line += f", {update['seconds']:.1f} s"
+        typer.echo(line)
+    for note in summary["notes"]:
+        typer.echo(f"  note: {note}")
+    typer.echo(f"-> {out}" + (f", recording {rrd}" if rrd else ""))
+
+
+def command(
+    log: Path = typer.Argument(..., help="Log folder (format v1, or a TUM RGB-D folder: vision only)."),
+    prior: str = typer.Option("pssnet", "--prior", help="Shape-prior plugin (see `clasp plugins list`)."),
+    checkpoint: Optional[str] = typer.Option(None, "--checkpoint", help="Shipped name or .safetensors path."),
+    method: str = typer.Option("clasp", "--method", help="clasp, an ablation or a baseline (listed below)."),
+    particles: int = typer.Option(100, "--particles"),
+    seed: int = typer.Option(0, "--seed"),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    bf16: bool = typer.Option(False, "--bf16", help="Decode under bfloat16 autocast (fast on CPUs with AMX)."),
+    prior_term: str = typer.Option("paper", "--prior-term", help="CLASP's L_prior: paper (α·−log p) or hinge."),
+    segmenter: Optional[str] = typer.Option(None, "--segmenter", help="Default: masks if the log has them."),
+    out: Path = typer.Option(..., "--out", help="Output folder: metrics.csv, run.json, observation_<k>/."),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
+    logged_particles: int = typer.Option(8, "--logged-particles", help="Particles drawn in the recording."),
+    quiet: bool = QuietOption,
+) -> None:
+    """Perceive LOG, sample each object's shape from the prior, and update the belief at every robot
+    measurement with METHOD (clasp, ignore_prior, accept_failed, no_disambiguation, rejection,
+    soft_rejection, direct_edit, ood)."""
+    from clasp_perception.clasp.run import RunSettings
+
+    settings = RunSettings(
+        prior, checkpoint, method, particles, seed, device, bf16, prior_term, segmenter, logged_particles
+    )
+    _run(log, settings, out, rrd, quiet)
+
+
+def demo(
+    out: Path = typer.Option(Path("out/demo"), "--out", help="Output folder."),
+    rrd: Path = typer.Option(Path("out/demo.rrd"), "--rrd", help="The rerun recording."),
+    particles: int = typer.Option(8, "--particles"),
+    bf16: bool = typer.Option(True, "--bf16/--no-bf16", help="bfloat16 autocast (fast on CPUs with AMX)."),
+    quiet: bool = QuietOption,
+) -> None:
+    """CLASP on the bundled example (a box seen face-on, probed twice) with the shipped box prior:
+    writes OUT and a recording, and prints the Chamfer distance per observation."""
+    from clasp_perception.clasp.run import RunSettings
+    from clasp_perception.errors import ClaspError
+
+    if not (EXAMPLE_LOG / "meta.json").is_file():
+        raise ClaspError(
+            "the bundled example log is not here (run from a source checkout, or `clasp run LOG`)", EXAMPLE_LOG
+        )
+    settings = RunSettings("pssnet", "pssnet_aab", "clasp", particles, 0, "cpu", bf16)
+    _run(EXAMPLE_LOG, settings, out, rrd, quiet)
