@@ -124,8 +124,8 @@ class Method:
     def update(self, belief: Belief, scene: Scene, generator: torch.Generator) -> UpdateReport:
         """Condition the belief on the scene's newest measurement (already added to ``scene``)."""
         started = time.perf_counter()
-        contact = bool(scene.contacts) and scene.contacts[-1].measurement == scene.measurements - 1
-        report = UpdateReport(measurement=scene.measurements - 1, contact=contact)
+        contact = scene.last_contact is not None
+        report = UpdateReport(measurement=scene.last_measurement, contact=contact)
         if contact:
             P, _, J = belief.assigned.shape
             belief.assigned = torch.cat([belief.assigned, torch.zeros((P, 1, J), dtype=torch.bool)], dim=1)

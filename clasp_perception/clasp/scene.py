@@ -127,6 +127,8 @@ class Scene:
             self.objects.append(evidence)
         self.contacts: list[ContactRecord] = []
         self.measurements = 0
+        self.last_measurement: int | None = None
+        self.last_contact: ContactRecord | None = None  # the contact of the newest measurement
         self.notes: list[str] = []
         grids = {i: ((prior.resolution,) * 3, o.T_world_grid) for i, o in enumerate(self.objects)}
         self._sweeper = GridSweeper(model, grids, prior.voxel_size, restrict) if model is not None else None
@@ -141,16 +143,26 @@ class Scene:
             raise ClaspError("this scene has no robot model: it cannot take robot measurements")
         vision_free = {i: o.vision_free for i, o in enumerate(self.objects)}
         swept, chs, notes = self._sweeper.add(m, vision_free)
+        self.notes += notes
+        t = float(m.contact.t) if m.contact is not None else None
+        return self.add_evidence([swept[i] for i in range(len(self.objects))], chs and list(chs.values()), m.index, t)
+
+    def add_evidence(
+        self, swept: list[torch.Tensor], chs: list[torch.Tensor] | None, measurement: int, t: float | None = None
+    ) -> ContactRecord | None:
+        """Adds one measurement's evidence given as grids: per object the cumulative swept free
+        space (R, R, R) bool and, for a contact, its CHS (R, R, R) bool (None: no contact)."""
         self.measurements += 1
-        for i, o in enumerate(self.objects):
-            o.swept_free = swept[i]
+        self.last_measurement, self.last_contact = measurement, None
+        for o, free in zip(self.objects, swept):
+            o.swept_free = free
         if chs is None:
             return None
-        self.notes += notes
-        for i, o in enumerate(self.objects):
-            o.chs.append(chs[i])
+        for o, hypotheses in zip(self.objects, chs):
+            o.chs.append(hypotheses)
             if o.groundtruth is not None:
-                o.true_contacts.append(contacted_voxels(o.groundtruth, chs[i]))
-        record = ContactRecord(m.index, float(m.contact.t), [i for i, o in enumerate(self.objects) if chs[i].any()])
+                o.true_contacts.append(contacted_voxels(o.groundtruth, hypotheses))
+        record = ContactRecord(measurement, t or 0.0, [i for i, h in enumerate(chs) if h.any()])
         self.contacts.append(record)
+        self.last_contact = record
         return record

@@ -22,21 +22,26 @@ def logit(p: float) -> float:
 class BoxPrior(ShapePrior):
     name = "test_box"
 
-    def __init__(self, resolution: int = 16, sharpness: float = 4.0):
+    def __init__(self, resolution: int = 16, sharpness: float = 4.0, depth_guess: float = 0.0):
         super().__init__()
+        self.depth_guess = depth_guess
         self.resolution, self.voxel_size, self.latent_dim = resolution, 1.0, 6
         self.sharpness = sharpness
         self.decode_batches: list[int] = []
         self.register_buffer("centres", torch.arange(resolution, dtype=torch.float32) + 0.5)
 
     def encode(self, known_occupied, known_free) -> LatentDistribution:
-        """The tightest box around the known-occupied voxels, σ = 1 voxel."""
+        """The tightest box around the known-occupied voxels, ``depth_guess`` voxels deeper along
+        +x; σ = 1 voxel for the hidden far face (hi_x), 0.1 voxel for the faces in view."""
         mean = []
+        deeper = torch.tensor([0.0, 0.0, 0.0, self.depth_guess, 0.0, 0.0])
         for occ in known_occupied.bool():
             idx = occ.nonzero().float()
-            mean.append(torch.cat([idx.min(0).values, idx.max(0).values + 1.0]))
+            mean.append(torch.cat([idx.min(0).values, idx.max(0).values + 1.0]) + deeper)
         mean = torch.stack(mean)
-        return LatentDistribution(mean, torch.zeros_like(mean))
+        log_var = torch.full_like(mean, math.log(0.01))
+        log_var[:, 3] = 0.0
+        return LatentDistribution(mean, log_var)
 
     def decode(self, latent: torch.Tensor) -> torch.Tensor:
         self.decode_batches.append(len(latent))

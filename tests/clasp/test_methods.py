@@ -1,0 +1,206 @@
+"""CLASP, its ablations and the baselines on hand-made scenes with a differentiable box prior,
+where what each method must do is known: faces retreat from swept space, contacts are assigned to
+the objects that can explain them, rejection sampling runs dry, edits land where they should."""
+
+import numpy as np
+import pytest
+import torch
+from boxprior import BoxPrior
+
+from clasp_perception.clasp.estimator import ShapeEstimator
+from clasp_perception.clasp.methods import METHODS, make_method
+from clasp_perception.clasp.projection import ProjectionConfig
+from clasp_perception.clasp.scene import Scene
+from clasp_perception.errors import ClaspError
+from clasp_perception.types import ObjectObservation, VoxelGrid
+
+R = 16
+FAST = ProjectionConfig(lr=0.05)
+
+
+def observation(object_id: int, x_offset: float) -> ObjectObservation:
+    """A face seen at i = 2 (j 3..9, k 0..5) on a unit-voxel R³ grid placed at x_offset."""
+    occ = torch.zeros((R,) * 3, dtype=torch.bool)
+    occ[2, 3:10, 0:6] = True
+    free = torch.zeros_like(occ)
+    free[:2] = True
+    T = np.eye(4)
+    T[0, 3] = x_offset
+    points = np.array([[x_offset + 2.5, 5.0, 2.0]], dtype=np.float32)
+    return ObjectObservation(object_id, VoxelGrid(occ, 1.0, T), VoxelGrid(free, 1.0, T), points)
+
+
+def scene(objects: int = 1, depth_guess: float = 4.0, groundtruth: bool = False):
+    prior = BoxPrior(R, 2.0, depth_guess)  # soft faces: gradients reach a few voxels out
+    s = Scene([observation(i + 1, 100.0 * i) for i in range(objects)], prior)
+    if groundtruth:
+        for o in s.objects:
+            o.groundtruth = torch.zeros((R,) * 3, dtype=torch.bool)
+            o.groundtruth[2:7, 3:10, 0:6] = True
+    return s, prior
+
+
+def swept_from(x0: int) -> torch.Tensor:
+    free = torch.zeros((R,) * 3, dtype=torch.bool)
+    free[x0:] = True
+    return free
+
+
+def voxel(i: int, j: int, k: int) -> torch.Tensor:
+    g = torch.zeros((R,) * 3, dtype=torch.bool)
+    g[i, j, k] = True
+    return g
+
+
+def start(name: str, s: Scene, prior, particles: int = 8, seed: int = 0, config=FAST):
+    method = make_method(name, prior, config)
+    generator = torch.Generator().manual_seed(seed)
+    return method, method.initialise(s, particles, generator), generator
+
+
+def box_hi_x(belief) -> torch.Tensor:
+    return belief.latents[..., 3]
+
+
+def test_clasp_pulls_every_particle_out_of_swept_space():
+    s, prior = scene(depth_guess=5.0)  # boxes reach i ≈ 8; the robot swept i ≥ 8
+    method, belief, gen = start("clasp", s, prior)
+    violating = belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 8:].amax((1, 2, 3)) > 0.4
+    assert violating.sum() >= 4
+    s.add_evidence([swept_from(8)], None, 0)
+    report = method.update(belief, s, gen)
+    assert belief.accepted.all() and report.satisfied == report.projections == 8
+    assert (belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 8:].amax((1, 2, 3)) <= 0.4).all()
+
+
+def test_clasp_grows_particles_to_explain_a_contact():
+    s, prior = scene(depth_guess=4.0)  # boxes end near i = 7
+    method, belief, gen = start("clasp", s, prior)
+    s.add_evidence([swept_from(12)], [voxel(9, 6, 2)], 0)
+    report = method.update(belief, s, gen)
+    assert report.contact and not report.unexplained
+    assert belief.accepted.all() and belief.assigned[:, 0, 0].all()
+    assert (belief.occupancy[:, 0, 9 * R * R + 6 * R + 2] >= 0.5).all()
+
+
+def test_a_contact_only_one_object_can_explain_goes_to_that_object():
+    s, prior = scene(objects=2)
+    method, belief, gen = start("clasp", s, prior)
+    # on object 2's grid the CHS lies in swept space: no projection can satisfy it
+    s.add_evidence([swept_from(12), swept_from(8)], [voxel(9, 6, 2), voxel(9, 6, 2) & ~swept_from(8)], 0)
+    report = method.update(belief, s, gen)
+    assert report.candidates == [1] and not report.unexplained
+    assert belief.assigned[:, 0, 0].all() and not belief.assigned[:, 0, 1].any()
+    s2, _ = scene(objects=2)
+    method, belief, gen = start("clasp", s2, prior)
+    far = voxel(14, 14, 14)  # object 2 cannot reach it within the step limit
+    s2.add_evidence([swept_from(15), swept_from(15)], [voxel(9, 6, 2), far], 0)
+    report = method.update(belief, s2, gen)
+    assert report.candidates == [1, 2] and report.excluded == [2]
+    assert belief.assigned[:, 0, 0].all() and not belief.assigned[:, 0, 1].any()
+
+
+def test_clasp_assigns_each_contact_to_one_object_per_particle_and_the_ablation_to_all():
+    s, prior = scene(objects=2)
+    evidence = ([swept_from(12), swept_from(12)], [voxel(9, 6, 2), voxel(9, 6, 2)], 0)
+    s.add_evidence(*evidence)
+    method = make_method("clasp", prior, FAST)
+    s_fresh, _ = scene(objects=2)
+    belief = method.initialise(s_fresh, 12, torch.Generator().manual_seed(0))
+    s_fresh.add_evidence(*evidence)
+    method.update(belief, s_fresh, torch.Generator().manual_seed(1))
+    per_particle = belief.assigned[:, 0].sum(-1)
+    assert (per_particle == 1).all() and belief.assigned[:, 0, 0].any() and belief.assigned[:, 0, 1].any()
+    s_fresh, _ = scene(objects=2)
+    method = make_method("no_disambiguation", prior, FAST)
+    belief = method.initialise(s_fresh, 12, torch.Generator().manual_seed(0))
+    s_fresh.add_evidence(*evidence)
+    method.update(belief, s_fresh, torch.Generator().manual_seed(1))
+    assert belief.assigned[:, 0].all()
+
+
+def test_a_contact_no_object_can_explain_is_reported_and_the_free_space_update_goes_on():
+    s, prior = scene(objects=2, depth_guess=5.0)
+    method, belief, gen = start("clasp", s, prior)
+    empty = torch.zeros((R,) * 3, dtype=torch.bool)
+    s.add_evidence([swept_from(8), swept_from(8)], [empty, empty], 0)
+    report = method.update(belief, s, gen)
+    assert report.unexplained and report.candidates == []
+    assert report.projections == 16 and belief.accepted.all()
+    assert (belief.occupancy.reshape(8, 2, R, R, R)[:, :, 8:].amax((2, 3, 4)) <= 0.4).all()
+
+
+def test_rejection_sampling_keeps_only_consistent_samples_and_runs_dry():
+    s, prior = scene(depth_guess=4.0)
+    method, belief, gen = start("rejection", s, prior)
+    hi = box_hi_x(belief)[:, 0]
+    s.add_evidence([swept_from(7)], None, 0)
+    method.update(belief, s, gen)
+    # Σ p over i ≥ 7 stays below 1 only for boxes ending well before i = 7
+    occupancy = belief.occupancy[:, 0].reshape(-1, R, R, R)
+    expected = occupancy[:, 7:].sum((1, 2, 3)) < 1
+    assert torch.equal(belief.accepted, expected) and belief.accepted.any() and not belief.accepted.all()
+    assert (hi[belief.accepted] < hi[~belief.accepted].min()).all()
+    s.add_evidence([swept_from(7)], [voxel(12, 6, 2) & ~swept_from(13)], 1)  # far beyond every sample
+    method.update(belief, s, gen)
+    assert not belief.accepted.any()
+
+
+def test_soft_rejection_edits_the_least_violating_samples_when_all_are_rejected():
+    s, prior = scene(depth_guess=4.0, groundtruth=True)
+    method, belief, gen = start("soft_rejection", s, prior)
+    s.add_evidence([swept_from(4)], None, 0)  # every box reaches i ≥ 4
+    method.update(belief, s, gen)
+    assert belief.accepted.any() and belief.edited.equal(belief.accepted)
+    shapes = method.shapes(belief, s)[belief.accepted, 0].reshape(-1, R, R, R)
+    assert (shapes[:, 4:] == 0).all()
+
+
+def test_direct_edit_removes_swept_voxels_and_adds_the_true_contact():
+    s, prior = scene(depth_guess=4.0, groundtruth=True)
+    method, belief, gen = start("direct_edit", s, prior)
+    s.add_evidence([swept_from(6)], [voxel(5, 5, 2) | voxel(12, 5, 2)], 0)
+    method.update(belief, s, gen)
+    shapes = method.shapes(belief, s)[:, 0].reshape(-1, R, R, R)
+    assert belief.accepted.all()
+    assert (shapes[:, 6:] == 0).all() and (shapes[:, 5, 5, 2] == 1).all()  # (5,5,2) is a true voxel
+
+
+def test_ood_feeds_the_true_contact_to_the_encoder():
+    s, prior = scene(depth_guess=0.0, groundtruth=True)
+    s.objects[0].groundtruth[2:11, 3:10, 0:6] = True  # the object is deeper than it looks
+    method, belief, gen = start("ood", s, prior, particles=64)
+    assert box_hi_x(belief)[:, 0].mean() < 4.5
+    s.add_evidence([swept_from(14)], [voxel(10, 5, 2)], 0)
+    method.update(belief, s, gen)
+    assert abs(float(box_hi_x(belief)[:, 0].mean()) - 11.0) < 0.5  # box now ends past voxel 10
+
+
+def test_same_seed_same_belief_and_every_method_is_listed():
+    results = []
+    for _ in range(2):
+        s, prior = scene(depth_guess=6.0)
+        method, belief, gen = start("clasp", s, prior, seed=3)
+        s.add_evidence([swept_from(8)], None, 0)
+        method.update(belief, s, gen)
+        results.append(belief.latents)
+    assert torch.equal(*results)
+    assert set(METHODS) == {
+        "clasp",
+        "ignore_prior",
+        "accept_failed",
+        "no_disambiguation",
+        "rejection",
+        "soft_rejection",
+        "direct_edit",
+        "ood",
+    }
+    with pytest.raises(ClaspError, match="valid: clasp, "):
+        make_method("bogus", BoxPrior())
+
+
+def test_privileged_methods_need_ground_truth():
+    s, prior = scene()
+    obs = [observation(1, 0.0)]
+    with pytest.raises(ClaspError, match="direct_edit.*ground truth"):
+        ShapeEstimator(obs, prior, "direct_edit", particles=2)
