@@ -63,14 +63,15 @@ def box_hi_x(belief) -> torch.Tensor:
 
 
 def test_clasp_pulls_every_particle_out_of_swept_space():
-    s, prior = scene(depth_guess=5.0)  # boxes reach i ≈ 8; the robot swept i ≥ 8
-    method, belief, gen = start("clasp", s, prior)
-    violating = belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 8:].amax((1, 2, 3)) > 0.4
+    s, prior = scene(depth_guess=5.0)  # boxes reach i ≈ 8; the robot swept i ≥ 7
+    method, belief, gen = start("clasp", s, prior, config=ProjectionConfig(lr=0.05, max_steps=200))
+    violating = belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 7:].amax((1, 2, 3)) > 0.4
     assert violating.sum() >= 4
-    s.add_evidence([swept_from(8)], None, 0)
+    s.add_evidence([swept_from(7)], None, 0)
     report = method.update(belief, s, gen)
     assert belief.accepted.all() and report.satisfied == report.projections == 8
-    assert (belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 8:].amax((1, 2, 3)) <= 0.4).all()
+    assert int(report.particle_steps) > 100  # the far boxes needed many steps
+    assert (belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 7:].amax((1, 2, 3)) <= 0.4).all()
 
 
 def test_clasp_grows_particles_to_explain_a_contact():
