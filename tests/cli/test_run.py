@@ -9,10 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clitools import assert_recording_holds, run_cli
-
 from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
 from clasp_perception.plugins.voxel_vae import save_checkpoint
+from clitools import assert_recording_holds, run_cli
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "examples" / "shallow_box_log"
@@ -26,7 +25,9 @@ def run(args, capfd):
 @pytest.mark.parametrize("method", ["rejection", pytest.param("clasp", marks=pytest.mark.slow)])
 def test_run_writes_metrics_shapes_meshes_run_json_and_a_recording(tmp_path, capfd, method):
     out, rrd = tmp_path / "out", tmp_path / "run.rrd"
-    code, stdout, err = run([EXAMPLE, "--out", out, "--rrd", rrd, "--particles", 2, "--bf16", "--method", method], capfd)
+    code, stdout, err = run(
+        [EXAMPLE, "--out", out, "--rrd", rrd, "--particles", 2, "--bf16", "--method", method], capfd
+    )
     assert code == 0, err
     summary = json.loads((out / "run.json").read_text())
     observations = summary["observations"]
