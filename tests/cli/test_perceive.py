@@ -144,6 +144,17 @@ def test_plugins_list_shows_the_builtin_segmenters_and_commands(capfd):
     assert "failed to load" not in out
 
 
+def test_clasp_api_example_runs():
+    proc = subprocess.run(
+        [sys.executable, REPO / "examples" / "clasp_api.py", "--particles", "2", "--method", "rejection"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "vision only: 2 particles mean Chamfer" in proc.stdout and "measurement 4 (free motion)" in proc.stdout
+
+
 def test_python_api_example_runs(tmp_path):
     proc = subprocess.run(
         [sys.executable, REPO / "examples" / "perceive_api.py", "--rrd", tmp_path / "api.rrd"],
@@ -156,20 +167,22 @@ def test_python_api_example_runs(tmp_path):
     assert (tmp_path / "api.rrd").stat().st_size > 10_000
 
 
-def test_example_log_is_reproduced_by_its_command(tmp_path):
-    """The bundled log is byte for byte what examples/README.md says made it."""
+@pytest.mark.parametrize("scene", ["multi_object", "shallow_box"])
+def test_example_logs_are_reproduced_by_their_commands(tmp_path, scene):
+    """Each bundled log is byte for byte what examples/README.md says made it."""
     import filecmp
 
+    example = REPO / "examples" / f"{scene}_log"
     proc = subprocess.run(
-        [BIN / "clasp", "simulate", "multi_object", "--seed", "0", "--out", tmp_path / "log", "-q"],
+        [BIN / "clasp", "simulate", scene, "--seed", "0", "--out", tmp_path / "log", "-q"],
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
-    files = sorted(p.relative_to(EXAMPLE_LOG) for p in EXAMPLE_LOG.rglob("*") if p.is_file())
+    files = sorted(p.relative_to(example) for p in example.rglob("*") if p.is_file())
     assert files == sorted(p.relative_to(tmp_path / "log") for p in (tmp_path / "log").rglob("*") if p.is_file())
-    assert all(filecmp.cmp(EXAMPLE_LOG / f, tmp_path / "log" / f, shallow=False) for f in files)
+    assert all(filecmp.cmp(example / f, tmp_path / "log" / f, shallow=False) for f in files)
 
 
 def test_tum_folder_is_perceived_with_table_clustering(tmp_path, capfd):

@@ -149,14 +149,3 @@ def test_handles_are_hidden_from_the_camera(scene_name, seed):
     t_hit = raycasting([obj.mesh]).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
     seen = t_hit > 1 - 0.002 / np.linalg.norm(handle - camera, axis=1)  # first hit is the handle point itself
     assert len(handle) > 20 and seen.mean() < 0.05
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("scene", ["multi_object", "shallow_box"])
-def test_the_bundled_example_logs_are_what_their_commands_make(tmp_path, capfd, scene):
-    example = Path(__file__).resolve().parents[2] / "examples" / f"{scene}_log"
-    code, _, err = run_cli(["simulate", scene, "--seed", 0, "--out", tmp_path / "log", "-q"], capfd)
-    assert code == 0, err
-    files = sorted(p.relative_to(example) for p in example.rglob("*") if p.is_file())
-    assert files == sorted(p.relative_to(tmp_path / "log") for p in (tmp_path / "log").rglob("*") if p.is_file())
-    assert all(filecmp.cmp(example / f, tmp_path / "log" / f, shallow=False) for f in files)
