@@ -361,20 +361,24 @@ class ShapeDataset(torch.utils.data.Dataset):
         return self._voxelizers[shape_id]
 
     def _offset(self, block: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Grid index of the block's voxel (0, 0, 0): the front end's placement (nearest visible
-        voxel ``behind`` m + the visible depth before the grid's back, at least FRONT_MARGIN from
-        its front; centred in y; on the floor), shifted by up to ±translation in x and y and
-        clamped so that the whole block stays inside."""
+        """Grid index of the block's voxel (0, 0, 0): :func:`front_end_offset`, shifted by up to
+        ±translation in x and y and clamped so that the whole block stays inside."""
         cfg = self.config
-        R = cfg.resolution
-        depth, seen = first_hit(block)
-        near, far = depth[seen].min(), depth[seen].max()
-        behind = round(BEHIND / cfg.voxel)
-        x = max(FRONT_MARGIN, R - behind - 1 - (far - near)) - near
-        y = (R - block.shape[1]) // 2
+        x, y, _ = front_end_offset(block, cfg.resolution, cfg.voxel)
         shift = rng.integers(-cfg.max_shift, cfg.max_shift + 1, size=2)
-        room = R - np.array(block.shape)
+        room = cfg.resolution - np.array(block.shape)
         return np.array([np.clip(x + shift[0], 0, room[0]), np.clip(y + shift[1], 0, room[1]), 0])
+
+
+def front_end_offset(block: np.ndarray, resolution: int, voxel_size: float) -> np.ndarray:
+    """Grid index (3,) of a block's voxel (0, 0, 0) as the perception front end would place it:
+    ``BEHIND`` m of grid behind its farthest visible voxel (at least FRONT_MARGIN in front of its
+    nearest), centred in y, on the floor."""
+    depth, seen = first_hit(block)
+    near, far = depth[seen].min(), depth[seen].max()
+    behind = round(BEHIND / voxel_size)
+    x = max(FRONT_MARGIN, resolution - behind - 1 - (far - near)) - near
+    return np.array([x, (resolution - block.shape[1]) // 2, 0])
 
 
 _DATASETS: OrderedDict = OrderedDict()

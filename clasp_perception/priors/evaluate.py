@@ -16,7 +16,7 @@ import json
 import numpy as np
 import torch
 
-from clasp_perception.priors.data import DataConfig, make_batch, observe
+from clasp_perception.priors.data import DataConfig, box_block, front_end_offset, make_batch, observe, place
 from clasp_perception.priors.interface import load_prior
 
 
@@ -48,16 +48,17 @@ def held_out_iou(prior, data: DataConfig, views: int = 32, samples: int = 100, s
 
 @torch.no_grad()
 def face_on_spread(prior, resolution: int, boxes: int = 8, samples: int = 100, seed: int = 0) -> dict:
-    """Depth spread and face motion of sampled completions of boxes seen face-on (noise-free view)."""
+    """Depth spread and face motion of sampled completions of boxes seen face-on (noise-free view),
+    each placed where the training data and the front end place objects (data.front_end_offset)."""
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
     spreads, face_moves = [], []
     r = resolution
     for _ in range(boxes):
-        target = np.zeros((r, r, r), dtype=bool)
-        depth, width, height = (int(v) for v in rng.integers(r // 16, r // 3, size=3))
-        x0, y0 = r // 4, (r - width) // 2
-        target[x0 : x0 + depth, y0 : y0 + width, :height] = True
+        depth, width, height = (int(v) for v in rng.integers(max(1, r // 16), r // 3, size=3))
+        block = box_block((depth, width, height))
+        x0, y0, _ = (int(v) for v in front_end_offset(block, r, prior.voxel_size))
+        target = place(block, r, (x0, y0, 0))
         occ, free = observe(target, rng, noise_sigma=0.0, slit=False)
         dist = prior.encode(torch.as_tensor(occ)[None].float(), torch.as_tensor(free)[None].float())
         shapes = (prior.decode(dist.sample(samples, generator)[:, 0]) > 0.5).numpy()
