@@ -51,7 +51,9 @@ def _describe(obj) -> str:
             return "checkpoints: " + (", ".join(checkpoints()) or "none shipped")
         except Exception as exc:
             return f"checkpoints unavailable: {exc}"
-    doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
+    info = getattr(obj, "info", None)  # a typer.Typer sub-app: its help, not Typer's own docstring
+    text = info.help if info is not None and isinstance(getattr(info, "help", None), str) else obj.__doc__
+    doc = (text or "").strip().splitlines()
     return doc[0] if doc else ""
 
 

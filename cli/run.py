@@ -60,7 +60,7 @@ def command(
     log: Path = typer.Argument(..., help="Log folder (format v1, or a TUM RGB-D folder: vision only)."),
     prior: str = typer.Option("pssnet", "--prior", help="Shape-prior plugin (see `clasp plugins list`)."),
     checkpoint: Optional[str] = typer.Option(None, "--checkpoint", help="Shipped name or .safetensors path."),
-    method: str = typer.Option("clasp", "--method", help="clasp, an ablation or a baseline (listed below)."),
+    method: str = typer.Option("clasp", "--method", help="clasp, an ablation or a baseline (see the list above)."),
     particles: int = typer.Option(100, "--particles"),
     seed: int = typer.Option(0, "--seed"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
