@@ -119,6 +119,11 @@ class Recorder:
         for oid, pts in object_points.items():
             self.stream.log(f"{object_path(oid)}/points", rr.Points3D(pts, colors=object_color(oid), radii=0.002))
 
+    def log_frame_result(self, result) -> None:
+        """A frame and what the front end made of it (a perception.pipeline.FrameResult)."""
+        self.log_frame(result.frame)
+        self.log_segmentation(result.segmentation.labels, result.object_points)
+
     def log_observation(self, obs: ObjectObservation) -> None:
         """Known-occupied voxels as boxes and known-free voxel centres as points, in the grid frame
         placed by T_world_grid."""

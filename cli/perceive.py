@@ -60,8 +60,7 @@ def command(
         result = perception.add_frame(frame)
         n_frames += 1
         if recorder is not None:
-            recorder.log_frame(frame)
-            recorder.log_segmentation(result.segmentation.labels, result.object_points)
+            recorder.log_frame_result(result)
     elapsed = time.perf_counter() - started
     observations = perception.observations()
     if not observations:

@@ -217,18 +217,12 @@ def _read_objects(folder: Path) -> list:
 def _perceive(reader, quiet: bool) -> list:
     """Object grids of the log's frames from the perception front end (as `clasp perceive` with its
     defaults), in memory."""
-    from clasp_perception import registry
-    from clasp_perception.perception.pipeline import Perception
-    from clasp_perception.perception.segmentation import default_segmenter_name
+    from clasp_perception.perception.pipeline import perceive_log
 
-    segmenter = default_segmenter_name(reader)
-    perception = Perception(registry.load("segmenters", segmenter)())
-    for frame in progress(reader.frames(), "perceiving", total=len(reader), quiet=quiet):
-        perception.add_frame(frame)
-    observations = perception.observations()
-    if not observations:
-        raise ClaspError(f"no objects found in the frames (segmenter '{segmenter}'); pass --objects", reader.path)
-    return observations
+    def bar(frames):
+        return progress(frames, "perceiving", total=len(reader), quiet=quiet)
+
+    return perceive_log(reader, progress=bar)[0]
 
 
 def _stack(grids: list, shape: tuple[int, int, int]):

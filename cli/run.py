@@ -16,7 +16,7 @@ def _run(log: Path, settings, out: Path, rrd: Optional[Path], quiet: bool) -> di
     from clasp_perception.clasp.run import run_log
     from clasp_perception.recording import Recorder
 
-    settings.check()
+    settings.check()  # before a recording file is created
     recorder = Recorder(rrd) if rrd is not None else None
     try:
         summary = run_log(

@@ -31,8 +31,7 @@ def main() -> None:
     for frame in log.frames():  # in a live stack: each new RGBDFrame from the camera driver
         result = perception.add_frame(frame)
         if recorder:
-            recorder.log_frame(frame)
-            recorder.log_segmentation(result.segmentation.labels, result.object_points)
+            recorder.log_frame_result(result)
         print(f"t={frame.t:.2f}s: objects {result.segmentation.object_ids}")
     for obs in perception.observations():
         if recorder:

@@ -23,7 +23,6 @@ import numpy as np
 import open3d as o3d
 import torch
 
-from clasp_perception import registry
 from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import METHODS
@@ -32,8 +31,7 @@ from clasp_perception.clasp.projection import ProjectionConfig
 from clasp_perception.errors import ClaspError
 from clasp_perception.io import open_log
 from clasp_perception.io.atomic import atomic_directory, write_json, write_npz
-from clasp_perception.perception.pipeline import Perception
-from clasp_perception.perception.segmentation import default_segmenter_name
+from clasp_perception.perception.pipeline import perceive_log
 from clasp_perception.priors.interface import load_prior
 from clasp_perception.robot.sweep import load_log_robot
 from clasp_perception.types import VoxelGrid, transform_points
@@ -84,20 +82,6 @@ def occupancy_mesh(grid: VoxelGrid, level: float = 0.5) -> o3d.geometry.Triangle
     )
     mesh.compute_vertex_normals()
     return mesh
-
-
-def _perceive(reader, segmenter: str | None, recorder):
-    name = segmenter or default_segmenter_name(reader)
-    perception = Perception(registry.load("segmenters", name)())
-    for frame in reader.frames():
-        result = perception.add_frame(frame)
-        if recorder is not None:
-            recorder.log_frame(frame)
-            recorder.log_segmentation(result.segmentation.labels, result.object_points)
-    observations = perception.observations()
-    if not observations:
-        raise ClaspError(f"no objects found in the frames (segmenter '{name}')", reader.path)
-    return observations, name
 
 
 def _robot(reader, notes: list[str]):
@@ -152,7 +136,8 @@ def run_log(log: str | Path, settings: RunSettings, out: str | Path, recorder=No
     started = time.perf_counter()
     notes: list[str] = []
     reader = open_log(log)
-    observations, segmenter = _perceive(reader, settings.segmenter, recorder)
+    on_frame = None if recorder is None else recorder.log_frame_result
+    observations, segmenter = perceive_log(reader, settings.segmenter, on_frame)
     perceived = time.perf_counter()
     prior = load_prior(settings.prior, settings.checkpoint, settings.device).eval().requires_grad_(False)
     model, measurements = _robot(reader, notes)
@@ -169,14 +154,14 @@ def run_log(log: str | Path, settings: RunSettings, out: str | Path, recorder=No
     collected = _Observations(estimator, settings.method)
     collected.add(None, 0.0)
     if recorder is not None:
-        _log_scene(recorder, estimator, settings, 0.0, "after")
+        _log_scene(recorder, estimator, settings, 0.0, collected.means[-1])
     for m in measurements if progress is None else progress(measurements):
         t = float(m.contact.t if m.contact is not None else (m.free_t[-1] if len(m.free_t) else 0.0))
         if recorder is not None:
             recorder.set_time(t)
             if len(m.free_q):
                 recorder.log_robot(model, m.free_q, m.free_t)
-            _log_scene(recorder, estimator, settings, t, "before")
+            _log_scene(recorder, estimator, settings, t)
         report = estimator.add_measurement(m)
         if report.unexplained:
             notes.append(
@@ -185,7 +170,7 @@ def run_log(log: str | Path, settings: RunSettings, out: str | Path, recorder=No
             )
         collected.add(m.index, t, report)
         if recorder is not None:
-            _log_scene(recorder, estimator, settings, t, "after")
+            _log_scene(recorder, estimator, settings, t, collected.means[-1])
     notes += estimator.scene.notes
     summary = {
         "log": str(log),
@@ -230,13 +215,13 @@ def _write(out, collected: _Observations, summary: dict) -> None:
         write_json(tmp / "run.json", summary)
 
 
-def _log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: float, stage: str) -> None:
-    """Particles (``stage`` before/after the update), and after it the robot evidence and the
-    mean occupancy of every object."""
+def _log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: float, means: dict | None = None) -> None:
+    """Particles before an update (means None) or after it (means: the observation's mean
+    occupancy per object id), and after it the robot evidence and the mean occupancy."""
+    stage = "before" if means is None else "after"
     recorder.set_time(t)
     shapes, accepted = estimator.shapes(), estimator.accepted
     shown = min(settings.logged_particles, len(accepted))
-    means = estimator.mean_occupancy() if stage == "after" else {}
     for j, o in enumerate(estimator.scene.objects):
         for p in range(shown):
             occupied = VoxelGrid(shapes[p, j] > 0.5, o.voxel_size, o.T_world_grid)

@@ -87,4 +87,23 @@ def perceive_frames(frames, segmenter: Segmenter, config: PerceptionConfig | Non
     return observations
 
 
-__all__ = ["FrameResult", "Perception", "PerceptionConfig", "perceive_frames"]
+def perceive_log(reader, segmenter: str | None = None, on_frame=None, progress=lambda frames: frames):
+    """Observations of a log's frames with the front end's defaults and the named segmenter
+    (None: the log's default), and that name. on_frame(result) sees each FrameResult (e.g. to
+    record it); progress wraps the frame iteration. ClaspError naming the log if no object is found."""
+    from clasp_perception import registry
+    from clasp_perception.perception.segmentation import default_segmenter_name
+
+    name = segmenter or default_segmenter_name(reader)
+    perception = Perception(registry.load("segmenters", name)())
+    for frame in progress(reader.frames()):
+        result = perception.add_frame(frame)
+        if on_frame is not None:
+            on_frame(result)
+    observations = perception.observations()
+    if not observations:
+        raise ClaspError(f"no objects found in the frames (segmenter '{name}')", reader.path)
+    return observations, name
+
+
+__all__ = ["FrameResult", "Perception", "PerceptionConfig", "perceive_frames", "perceive_log"]
