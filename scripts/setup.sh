@@ -3,6 +3,7 @@
 #
 #   scripts/setup.sh          # the toolkit
 #   scripts/setup.sh --dev    # the toolkit and the test tools
+#   scripts/setup.sh --ray    # and Ray, for `clasp eval --ray` (combines with --dev)
 #
 # Works as root or as a user. It checks the one system library open3d needs (libusb-1.0-0) and
 # installs it with apt-get when run as root; otherwise it says what to install and stops.
@@ -13,11 +14,12 @@ set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="${CLASP_VENV:-$root/.venv}"
-extras=""
+extras=()
 for arg in "$@"; do
   case "$arg" in
-    --dev) extras="[dev]" ;;
-    *) echo "usage: scripts/setup.sh [--dev]   (CLASP_VENV=DIR picks the environment)" >&2; exit 2 ;;
+    --dev) extras+=(dev) ;;
+    --ray) extras+=(ray) ;;
+    *) echo "usage: scripts/setup.sh [--dev] [--ray]   (CLASP_VENV=DIR picks the environment)" >&2; exit 2 ;;
   esac
 done
 
@@ -47,5 +49,7 @@ if ! "$venv/bin/python" -c "import torch" 2>/dev/null; then
   fi
 fi
 
-"${pip[@]}" install -e "$root$extras"
+spec="$root"
+if [ ${#extras[@]} -gt 0 ]; then spec="$root[$(IFS=,; echo "${extras[*]}")]"; fi
+"${pip[@]}" install -e "$spec"
 echo "setup: ready; run $venv/bin/clasp --help"

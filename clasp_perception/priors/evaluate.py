@@ -3,9 +3,12 @@
 - best-of-N IoU: for held-out noisy views, the best IoU (threshold 0.5) among N sampled
   completions, averaged over views; and the IoU of the mean latent's completion;
 - face-on ambiguity: for boxes seen face-on, the spread (10th–90th percentile, voxels) of the
-  sampled depth along the viewing axis, and how far the sampled visible face moves.
+  sampled depth along the viewing axis, and how far the sampled visible face moves;
+- hidden-handle ambiguity (mugs): for mugs whose handle points away from the camera, the fraction
+  of samples with a handle behind the cup, the spread of the sampled back end along the view, and
+  how far the sampled visible front moves.
 
-    python -m clasp_perception.priors.evaluate PLUGIN CHECKPOINT [--dataset aab] [--views 32] [--samples 100]
+    python -m clasp_perception.priors.evaluate PLUGIN CHECKPOINT [--dataset aab|mugs] [--views 32] [--samples 100]
 """
 
 from __future__ import annotations
@@ -16,8 +19,17 @@ import json
 import numpy as np
 import torch
 
-from clasp_perception.priors.data import DataConfig, box_block, front_end_offset, make_batch, observe, place
+from clasp_perception.priors.data import (
+    DataConfig,
+    MeshVoxelizer,
+    box_block,
+    front_end_offset,
+    make_batch,
+    observe,
+    place,
+)
 from clasp_perception.priors.interface import load_prior
+from clasp_perception.simulation import shapes as shape_library
 
 
 def _iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -68,12 +80,58 @@ def face_on_spread(prior, resolution: int, boxes: int = 8, samples: int = 100, s
             continue
         front = np.argmax(column[filled], axis=1)
         back = r - np.argmax(column[filled][:, ::-1], axis=1)
-        spreads.append(float(np.percentile(back - front, 90) - np.percentile(back - front, 10)))
+        spreads.append(_spread(back - front))
         face_moves.append(float(np.percentile(np.abs(front - x0), 90)))
     return {
         "depth_spread_voxels": float(np.mean(spreads)) if spreads else 0.0,
         "face_motion_voxels": float(np.mean(face_moves)) if face_moves else float("nan"),
         "boxes": boxes,
+    }
+
+
+def _spread(values: np.ndarray) -> float:
+    return float(np.percentile(values, 90) - np.percentile(values, 10))
+
+
+@torch.no_grad()
+def hidden_handle_spread(prior, mugs: int = 8, samples: int = 100, seed: int = 0) -> dict:
+    """Sampled completions of mugs (drawn afresh from the shape library, not the training pool)
+    turned so that the handle (shape frame +y) points along +x, away from the orthographic view,
+    and seen noise-free. Along the rows through the cup's axis at the handle's height (a 3 × 3
+    bundle): the fraction of samples with occupancy more than one voxel behind the cup's back wall
+    (the true shape has its handle there), the 10th–90th percentile spread of the sampled back end,
+    and the 90th percentile of how far the sampled front moves (voxels)."""
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(seed)
+    r, voxel = prior.resolution, prior.voxel_size
+    turn = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # R_z(−90°): +y → +x
+    with_handle, back_spreads, front_moves = [], [], []
+    for i in range(mugs):
+        shape = shape_library.mug(np.random.default_rng([seed, 1000 + i]))
+        block = MeshVoxelizer(shape.mesh).block(voxel, turn)
+        offset = front_end_offset(block, r, voxel)
+        target = place(block, r, offset)
+        occ, free = observe(target, rng, noise_sigma=0.0, slit=False)
+        dist = prior.encode(torch.as_tensor(occ)[None].float(), torch.as_tensor(free)[None].float())
+        sampled = (prior.decode(dist.sample(samples, generator)[:, 0]) > 0.5).numpy()
+        y, z = offset[1] + block.shape[1] // 2, int(shape.params["handle_z"] / voxel)
+        wall = offset[0] + int(np.ceil(2 * shape.params["radius"] / voxel)) - 1  # last voxel of the body
+        rows = sampled[:, :, y - 1 : y + 2, z - 1 : z + 2].any(axis=(2, 3))  # (samples, x)
+        truth = target[:, y - 1 : y + 2, z - 1 : z + 2].any(axis=(1, 2))
+        if not truth[wall + 2 :].any():
+            continue  # this mug's handle does not reach two voxels behind the wall at this resolution
+        filled = rows.any(axis=1)
+        with_handle.append(float(rows[:, wall + 2 :].any(axis=1).mean()))
+        if filled.any():
+            back = r - 1 - np.argmax(rows[filled][:, ::-1], axis=1)
+            front = np.argmax(rows[filled], axis=1)
+            back_spreads.append(_spread(back))
+            front_moves.append(float(np.percentile(np.abs(front - np.argmax(truth)), 90)))
+    return {
+        "samples_with_handle": float(np.mean(with_handle)) if with_handle else float("nan"),
+        "back_spread_voxels": float(np.mean(back_spreads)) if back_spreads else 0.0,
+        "front_motion_voxels": float(np.mean(front_moves)) if front_moves else float("nan"),
+        "mugs": len(with_handle),
     }
 
 
@@ -90,6 +148,8 @@ def main() -> None:
     figures = {"held_out": held_out_iou(prior, data, args.views, args.samples)}
     if args.dataset == "aab":
         figures["face_on"] = face_on_spread(prior, prior.resolution, samples=args.samples)
+    if args.dataset == "mugs":
+        figures["hidden_handle"] = hidden_handle_spread(prior, samples=args.samples)
     print(json.dumps(figures, indent=2))
 
 

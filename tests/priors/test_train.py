@@ -174,3 +174,28 @@ def test_evaluation_figures_of_a_checkpoint(tmp_path):
     assert 0 <= held["mean_latent_iou"] <= 1 and 0 <= held["best_of_n_iou"] <= 1
     spread = face_on_spread(prior, prior.resolution, boxes=2, samples=4)
     assert spread["depth_spread_voxels"] >= 0
+
+
+def test_hidden_handle_figures_of_a_prior_that_samples_all_or_nothing():
+    """A stand-in prior whose samples are the whole grid (latent dim 0 > 0) or empty: half the
+    samples have a handle, the back end never moves (the grid's last voxel), and the front moves
+    from the grid's first voxel to the mug's true front."""
+    from clasp_perception.priors.evaluate import hidden_handle_spread
+    from clasp_perception.priors.interface import LatentDistribution
+
+    class AllOrNothing:
+        resolution, voxel_size = 32, 0.014
+
+        def encode(self, known_occupied, known_free):
+            self.front = int(np.argmax(known_occupied[0].numpy().any(axis=(1, 2))))
+            return LatentDistribution(torch.zeros(1, 4), torch.zeros(1, 4))
+
+        def decode(self, latent):
+            return (latent[:, :1, None, None] > 0).float().expand(-1, 32, 32, 32)
+
+    prior = AllOrNothing()
+    figures = hidden_handle_spread(prior, mugs=3, samples=400)
+    assert figures["mugs"] >= 1
+    assert figures["samples_with_handle"] == pytest.approx(0.5, abs=0.08)
+    assert figures["back_spread_voxels"] == 0.0
+    assert figures["front_motion_voxels"] == pytest.approx(prior.front, abs=1)

@@ -1,0 +1,169 @@
+"""`clasp eval`'s sweep: job bookkeeping, resuming, failures, workers and Ray, on the bundled example
+log (a simulated shallow box with ground truth) and on fake jobs."""
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from clitools import run_cli
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.experiments import sweep as sw
+
+REPO = Path(__file__).resolve().parents[2]
+EXAMPLE = REPO / "examples" / "shallow_box_log"
+
+
+def settings(tmp_path, methods=("rejection",), seeds=(0,), particles=2, **kwargs) -> sw.EvalSettings:
+    """Settings whose (shallow_box, seed) logs are copies of the example log (which is seed 0)."""
+    logs = tmp_path / "logs"
+    for seed in seeds:
+        if not (logs / f"shallow_box_{seed}").exists():
+            shutil.copytree(EXAMPLE, logs / f"shallow_box_{seed}")
+    return sw.EvalSettings(
+        ["shallow_box"],
+        list(methods),
+        list(seeds),
+        particles,
+        checkpoints={"shallow_box": "pssnet_aab"},
+        bf16=True,
+        logs=str(logs),
+        **kwargs,
+    )
+
+
+def fake_result(s: sw.EvalSettings, job: sw.Job, status="done") -> dict:
+    record = {**vars(job), **s.job_settings(job), "status": status, "error": None if status == "done" else "boom"}
+    rows = [[job.scene, str(job.seed), job.method, "p", "0", "vision", str(p), "1", "0.01", "100"] for p in range(2)]
+    return {"record": record, "rows": rows if status == "done" else []}
+
+
+def test_seeds_and_checkpoints_parse_and_bad_values_name_themselves():
+    assert sw.parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert sw.parse_seeds("0,3-4,7") == [0, 3, 4, 7]
+    for bad in ("a", "2-x", "1,1", ""):
+        with pytest.raises(ClaspError, match="--seeds"):
+            sw.parse_seeds(bad)
+    scenes = ["shallow_box", "mug"]
+    assert sw.parse_checkpoints("x", scenes, "pssnet") == {"shallow_box": "x", "mug": "x"}
+    assert sw.parse_checkpoints("mug=m.safetensors", scenes, "pssnet")["mug"] == "m.safetensors"
+    assert sw.parse_checkpoints(None, scenes, "pssnet")["shallow_box"] == "pssnet_aab"
+    with pytest.raises(ClaspError, match="SCENE=NAME with SCENE one of shallow_box, mug"):
+        sw.parse_checkpoints("cup=x", scenes, "pssnet")
+
+
+def test_unknown_scene_or_method_lists_the_valid_names(tmp_path, capfd):
+    code, _, err = run_cli(["eval", "--out", tmp_path, "--scenes", "shallow_box,cereal"], capfd)
+    assert code == 2 and "unknown scene 'cereal'; valid: shallow_box, deep_box, mug" in err
+    code, _, err = run_cli(["eval", "--out", tmp_path, "--methods", "clasp,magic"], capfd)
+    assert code == 2 and "unknown method 'magic'; valid: clasp, direct_edit, rejection" in err
+    assert "Traceback" not in err and not (tmp_path / "results.csv").exists()
+
+
+def test_results_table_is_in_sweep_order_whatever_order_jobs_finish_in(tmp_path):
+    s = settings(tmp_path, methods=("clasp", "rejection"), seeds=(0, 1))
+    forward, backward = sw.Sweep(s, tmp_path / "a"), sw.Sweep(s, tmp_path / "b")
+    for job in forward.jobs:
+        forward.save(fake_result(s, job))
+    for job in reversed(backward.jobs):
+        backward.save(fake_result(s, job))
+    table = (tmp_path / "a" / "results.csv").read_text()
+    assert table == (tmp_path / "b" / "results.csv").read_text()
+    rows = list(csv.reader(table.splitlines()))
+    assert tuple(rows[0]) == sw.RESULT_COLUMNS
+    assert [(r[1], r[2]) for r in rows[1::2]] == [
+        ("0", "clasp"),
+        ("0", "rejection"),
+        ("1", "clasp"),
+        ("1", "rejection"),
+    ]
+    assert forward.todo() == []
+
+
+def test_failed_jobs_are_run_again_and_jobs_of_other_settings_are_refused(tmp_path):
+    s = settings(tmp_path, seeds=(0, 1))
+    sweep = sw.Sweep(s, tmp_path / "out")
+    sweep.save(fake_result(s, sweep.jobs[0]))
+    sweep.save(fake_result(s, sweep.jobs[1], status="failed"))
+    assert sweep.todo() == [sweep.jobs[1]]
+    assert [r["status"] for r in json.loads((tmp_path / "out" / "jobs.json").read_text())] == ["done", "failed"]
+    other = sw.Sweep(settings(tmp_path, seeds=(0, 1), particles=5), tmp_path / "out")
+    with pytest.raises(ClaspError, match=r"particles 2 \(now 5\)"):
+        other.todo()
+
+
+def test_a_worker_that_dies_fails_its_job_and_the_sweep_goes_on(tmp_path):
+    from jobfakes import crash_on_seed_1
+
+    s = settings(tmp_path, seeds=(0, 1, 2))
+    results = []
+    sw.run_in_processes(s.jobs(), s, tmp_path, 2, results.append, target=crash_on_seed_1)
+    by_seed = {r["record"]["seed"]: r["record"] for r in results}
+    assert sorted(by_seed) == [0, 1, 2]
+    assert by_seed[1]["status"] == "failed" and by_seed[1]["error"] == "worker process died (exit code 3)"
+    assert by_seed[0]["status"] == by_seed[2]["status"] == "done"
+
+
+def test_a_job_that_raises_is_failed_with_its_error(tmp_path):
+    s = settings(tmp_path)
+    (Path(s.logs) / "shallow_box_0" / "meta.json").write_text("{ not json")
+    result = sw.execute(sw.Job("shallow_box", 0, "rejection"), s, str(tmp_path))
+    assert result["rows"] == [] and result["record"]["status"] == "failed"
+    assert "meta.json" in result["record"]["error"]
+
+
+def test_a_job_collects_metrics_events_and_likelihood_of_its_run(tmp_path):
+    s = settings(tmp_path)
+    result = sw.execute(sw.Job("shallow_box", 0, "rejection"), s, str(tmp_path))
+    assert result["record"]["status"] == "done", result["record"]["error"]
+    rows = result["rows"]
+    assert len(rows) == 2 * 6  # 2 particles × (vision + 5 measurements)
+    events = [r[5] for r in rows[::2]]
+    assert events == ["vision", "free", "contact", "free", "contact", "free"]
+    with open(tmp_path / "runs" / "shallow_box_0_rejection" / "metrics.csv") as f:
+        metrics = list(csv.DictReader(f))
+    assert [r[8] for r in rows] == [m["chamfer_m"] for m in metrics]
+    for k in range(6):  # A.4: mean over accepted particles of 1 / CD
+        accepted = [float(m["chamfer_m"]) for m in metrics if m["observation"] == str(k) and m["accepted"] == "1"]
+        expected = sum(1 / c for c in accepted) / len(accepted) if accepted else 0.0
+        assert float(rows[2 * k][9]) == pytest.approx(expected, rel=1e-4)  # metrics.csv rounds CD to 1 µm
+
+
+@pytest.mark.slow
+def test_an_interrupted_eval_resumes_to_the_same_results(tmp_path):
+    """Kill `clasp eval` after its first job, rerun it, and compare with an uninterrupted run."""
+    args = ["--scenes", "shallow_box", "--seeds", "0", "--methods", "rejection,direct_edit,clasp"]
+    args += ["--particles", "2", "--bf16", "--no-report", "-q"]
+    for name in ("whole", "interrupted"):
+        shutil.copytree(EXAMPLE, tmp_path / name / "logs" / "shallow_box_0")
+    clasp = [Path(sys.executable).parent / "clasp"]
+    subprocess.run([*clasp, "eval", "--out", tmp_path / "whole", *args], check=True, timeout=600)
+    first = subprocess.Popen([*clasp, "eval", "--out", tmp_path / "interrupted", *args])
+    jobs = tmp_path / "interrupted" / "jobs"
+    while not list(jobs.glob("*.json")) and first.poll() is None:
+        time.sleep(0.2)
+    first.kill()
+    first.wait()
+    finished = sorted(p.name for p in jobs.glob("*.json"))
+    assert 1 <= len(finished) < 3  # killed part-way
+    subprocess.run([*clasp, "eval", "--out", tmp_path / "interrupted", *args], check=True, timeout=600)
+    whole = (tmp_path / "whole" / "results.csv").read_text()
+    assert (tmp_path / "interrupted" / "results.csv").read_text() == whole
+    assert len(whole.splitlines()) == 1 + 3 * 2 * 6
+
+
+@pytest.mark.slow
+def test_ray_tasks_give_the_same_rows_as_worker_processes(tmp_path):
+    pytest.importorskip("ray", reason="the [ray] extra is not installed")
+    s = settings(tmp_path, methods=("rejection", "direct_edit"))
+    by_ray, by_process = [], []
+    sw.run_on_ray(s.jobs(), s, tmp_path / "ray", "local", by_ray.append)
+    sw.run_in_processes(s.jobs(), s, tmp_path / "processes", 1, by_process.append)
+    key = lambda r: r["record"]["method"]  # noqa: E731
+    assert [r["rows"] for r in sorted(by_ray, key=key)] == [r["rows"] for r in sorted(by_process, key=key)]
+    assert all(r["record"]["status"] == "done" for r in by_ray)
