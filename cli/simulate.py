@@ -31,7 +31,9 @@ def command(
     if list_scenes:
         for name, build in SCENES.items():
             typer.echo(f"{name:14s} {build.__doc__.strip().splitlines()[0]}")
-        typer.echo(f"{'mesh':14s} Your own mesh (--mesh FILE [--scale sx,sy,sz]) on the table.")
+        typer.echo(
+            f"{'mesh':14s} Your own mesh (--mesh FILE [--scale sx,sy,sz]) placed with its most informative side hidden."
+        )
         return
     if scene is None or out is None:
         raise ClaspError("give a SCENE and --out LOG (or --list)")

@@ -4,13 +4,16 @@ The robot's base is the world origin (z up). A 1.2 × 1.2 m table has its top at
 objects stand on it about 0.6–0.7 m in front of the robot; the camera sits at the robot's head,
 (0, 0, 0.5), at about the objects' height, looking at them, so that it sees their front faces
 (shallow_box and deep_box give nearly the same image). Objects with a handle (shape frame +y)
-are turned so that the handle points away from the camera. Each seed jitters positions (±1 cm)
-and yaw (±5°) and samples the random shapes' dimensions.
+are turned so that the handle points away from the camera; the user's mesh (scene "mesh") is
+turned so that its most informative side is hidden (:func:`hidden_side_yaw`). Each seed jitters
+positions (±1 cm) and yaw (±5°) and samples the random shapes' dimensions.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -18,8 +21,8 @@ import open3d as o3d
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.simulation import shapes
-from clasp_perception.simulation.render import look_at
-from clasp_perception.simulation.tabletop import SceneObject, TabletopScene
+from clasp_perception.simulation.render import look_at, render_depth_and_labels
+from clasp_perception.simulation.tabletop import DEFAULT_CAMERA, SceneObject, TabletopScene
 from clasp_perception.types import make_transform, transform_points
 
 TABLE_TOP = 0.25
@@ -40,8 +43,13 @@ def _place(rng: np.random.Generator, shape: shapes.Shape, label: int, xy, yaw: f
     if yaw is None:  # object +y along the horizontal direction from the camera to the object
         yaw = math.atan2(y - HEAD_CAMERA[1], x - HEAD_CAMERA[0]) - math.pi / 2
     yaw += math.radians(rng.uniform(-5.0, 5.0))
+    return _standing(shape, label, (x, y), yaw)
+
+
+def _standing(shape: shapes.Shape, label: int, xy, yaw: float) -> SceneObject:
+    """``shape`` on the table, its object frame at world (x, y, TABLE_TOP) m turned by ``yaw`` rad about z."""
     c, s = math.cos(yaw), math.sin(yaw)
-    T = make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), [x, y, TABLE_TOP])
+    T = make_transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), [xy[0], xy[1], TABLE_TOP])
     mesh = o3d.geometry.TriangleMesh(shape.mesh).transform(T)
     handle = None if shape.handle_points is None else transform_points(T, shape.handle_points)
     return SceneObject(label, shape.name, mesh, shape.object_class, T, handle)
@@ -89,6 +97,74 @@ SCENES: dict[str, Callable[[np.random.Generator], list[SceneObject]]] = {
 
 
 MESH_SCENE = "mesh"
+MESH_SCENE_PREFIX = "mesh:"
+MESH_SUFFIXES = (".obj", ".ply", ".stl")
+MESH_XY = (0.65, 0.0)
+HIDDEN_SIDE_YAWS = np.radians(np.arange(0.0, 360.0, 15.0))
+SILHOUETTE_CAMERA = replace(  # DEFAULT_CAMERA at a quarter of its resolution (the same field of view)
+    DEFAULT_CAMERA,
+    width=DEFAULT_CAMERA.width // 4,
+    height=DEFAULT_CAMERA.height // 4,
+    fx=DEFAULT_CAMERA.fx / 4,
+    fy=DEFAULT_CAMERA.fy / 4,
+    cx=(DEFAULT_CAMERA.cx + 0.5) / 4 - 0.5,
+    cy=(DEFAULT_CAMERA.cy + 0.5) / 4 - 0.5,
+)
+
+
+def hidden_side_yaw(shape: shapes.Shape, xy) -> float:
+    """The yaw (rad, about world z, one of 0°, 15°, ..., 345°) at which ``shape``, standing with its
+    object frame at world ``xy`` (m) on the table, hides its most informative side from the head
+    camera (aimed by :func:`camera_pose` at the placed object, as in the scene).
+
+    The view axis is the one with the smallest silhouette: object pixels in SILHOUETTE_CAMERA,
+    summed over the yaw and its opposite (which see the same outline but for perspective). Of its
+    two yaws, the one that turns the object's volume centroid towards the camera, so that what
+    sticks out (a mug's handle) is behind the rest; then (a symmetric object) the smaller
+    silhouette; then the smaller yaw.
+    """
+    pixels = np.array([_silhouette(_standing(shape, 1, xy, yaw)) for yaw in HIDDEN_SIDE_YAWS])
+    axis = pixels + np.roll(pixels, -len(pixels) // 2)
+    cx, cy = _volume_centroid(shape.mesh)[:2]  # from the object frame's origin (m)
+    centroid_distance = np.zeros(len(pixels))
+    if math.hypot(cx, cy) >= 1e-3:
+        c, s = np.cos(HIDDEN_SIDE_YAWS), np.sin(HIDDEN_SIDE_YAWS)
+        centroid = np.stack([xy[0] + c * cx - s * cy, xy[1] + s * cx + c * cy], axis=1)
+        centroid_distance = np.linalg.norm(centroid - HEAD_CAMERA[:2], axis=1)
+    return float(HIDDEN_SIDE_YAWS[np.lexsort((HIDDEN_SIDE_YAWS, pixels, centroid_distance, axis))[0]])
+
+
+def _silhouette(obj: SceneObject) -> int:
+    """Pixels of ``obj`` alone in SILHOUETTE_CAMERA at the head camera aimed at it."""
+    _, labels = render_depth_and_labels([(obj.label, obj.mesh)], SILHOUETTE_CAMERA, camera_pose([obj]))
+    return int(np.count_nonzero(labels))
+
+
+def _volume_centroid(mesh: o3d.geometry.TriangleMesh) -> np.ndarray:
+    """(3,) centroid of the solid bounded by a closed, consistently oriented mesh (mesh frame)."""
+    corners = np.asarray(mesh.vertices)[np.asarray(mesh.triangles)]  # (T, 3, 3)
+    volumes = np.linalg.det(corners)  # 6 × the signed volumes of the tetrahedra (origin, triangle)
+    return (volumes @ corners.sum(axis=1)) / (4 * volumes.sum())
+
+
+def mesh_folder_scenes(folder) -> list[tuple[str, Path]]:
+    """The mesh files (.obj, .ply, .stl) directly in ``folder``, sorted by name, as
+    ("mesh:<stem>", path) pairs. Raises ClaspError naming the folder if it is missing, is not a
+    folder, holds no mesh file or holds two with the same stem."""
+    folder = Path(folder)
+    if not folder.exists():
+        raise ClaspError("mesh folder not found", folder)
+    if not folder.is_dir():
+        raise ClaspError("not a folder (expected a folder of .obj, .ply or .stl meshes)", folder)
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
+    if not files:
+        raise ClaspError("the folder holds no mesh file (.obj, .ply or .stl)", folder)
+    seen: dict[str, Path] = {}
+    for path in files:
+        if path.stem in seen:
+            raise ClaspError(f"two mesh files have the name '{path.stem}': {seen[path.stem].name}, {path.name}", folder)
+        seen[path.stem] = path
+    return [(MESH_SCENE_PREFIX + path.stem, path) for path in files]
 
 
 def build_scene(
@@ -97,13 +173,15 @@ def build_scene(
     """The named scene and its camera pose T_world_camera (4, 4) looking at the objects.
 
     name "mesh": one object from the user's mesh file ``mesh`` (obj/ply/stl, scaled by ``scale``
-    per axis), standing at (0.65, 0) with a random yaw.
+    per axis), standing at MESH_XY with its most informative side hidden (:func:`hidden_side_yaw`,
+    then the seed's jitter).
     """
     rng = np.random.default_rng(seed)
     if name == MESH_SCENE:
         if mesh is None:
             raise ClaspError("scene 'mesh' needs a mesh file (--mesh FILE)")
-        objects = [_place(rng, shapes.mesh_file(mesh, scale), 1, (0.65, 0.0), rng.uniform(-math.pi, math.pi))]
+        shape = shapes.mesh_file(mesh, scale)
+        objects = [_place(rng, shape, 1, MESH_XY, hidden_side_yaw(shape, MESH_XY))]
     elif name in SCENES:
         objects = SCENES[name](rng)
     else:

@@ -167,3 +167,22 @@ def test_ray_tasks_give_the_same_rows_as_worker_processes(tmp_path):
     key = lambda r: r["record"]["method"]  # noqa: E731
     assert [r["rows"] for r in sorted(by_ray, key=key)] == [r["rows"] for r in sorted(by_process, key=key)]
     assert all(r["record"]["status"] == "done" for r in by_ray)
+
+
+def test_eval_on_a_folder_of_meshes_simulates_one_scene_per_mesh(tmp_path, capfd):
+    import open3d as o3d
+
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    o3d.io.write_triangle_mesh(str(meshes / "cereal.ply"), o3d.geometry.TriangleMesh.create_box(0.06, 0.16, 0.21))
+    out = tmp_path / "out"
+    args = ["eval", "--objects", meshes, "--methods", "rejection", "--seeds", "0", "--particles", 2, "--out", out]
+    code, stdout, err = run_cli([*args, "--bf16"], capfd)
+    assert code == 0, err
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["scene"] for r in rows} == {"mesh:cereal"} and len(rows) == 2 * len({r["observation"] for r in rows})
+    assert json.loads((out / "eval.json").read_text())["meshes"] == {"mesh:cereal": str(meshes / "cereal.ply")}
+    (truth,) = json.loads((out / "logs" / "mesh_cereal_0" / "groundtruth" / "objects.json").read_text())
+    assert truth["name"] == "cereal" and truth["class"] == "mesh"
+    assert (out / "figures" / "mesh_cereal_chamfer.png").is_file() and "mesh:cereal" in (out / "report.md").read_text()
