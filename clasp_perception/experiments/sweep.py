@@ -27,6 +27,9 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import platform
+import signal
+import sys
+import threading
 import time
 import traceback
 from collections import deque
@@ -274,6 +277,10 @@ def run_in_processes(
     pending = deque(jobs)
     busy: dict[int, tuple] = {}  # worker id → (process, connection, job)
     next_id = 0
+    # a terminated sweep stops its workers too (the finally below), instead of orphaning their jobs
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    if in_main_thread:
+        previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
         while pending or busy:
             while pending and len(busy) < workers:
@@ -310,6 +317,8 @@ def run_in_processes(
                     del busy[wid]
                 on_result(result)
     finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
         for process, _, _ in busy.values():
             process.kill()
 
