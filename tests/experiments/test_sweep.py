@@ -147,8 +147,16 @@ def test_an_interrupted_eval_resumes_to_the_same_results(tmp_path):
     jobs = tmp_path / "interrupted" / "jobs"
     while not list(jobs.glob("*.json")) and first.poll() is None:
         time.sleep(0.2)
-    first.kill()
-    first.wait()
+    children = [
+        Path(f"/proc/{pid}")
+        for f in Path(f"/proc/{first.pid}/task").glob("*/children")
+        for pid in f.read_text().split()
+    ]
+    workers = [c for c in children if b"spawn_main" in (c / "cmdline").read_bytes()]
+    first.terminate()  # SIGTERM: the sweep stops its workers as it exits
+    assert first.wait(timeout=60) != 0
+    time.sleep(1)
+    assert len(workers) == 1 and not workers[0].exists()
     finished = sorted(p.name for p in jobs.glob("*.json"))
     assert 1 <= len(finished) < 3  # killed part-way
     subprocess.run([*clasp, "eval", "--out", tmp_path / "interrupted", *args], check=True, timeout=600)
