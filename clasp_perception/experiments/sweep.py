@@ -169,7 +169,7 @@ def execute(job: Job, settings: EvalSettings, out: str) -> dict:
     """Run ``job``; never raises. Returns {"record": the job's record, "rows": results.csv rows
     (lists of strings)}; a failed job has status "failed", its error and no rows."""
     started = time.perf_counter()
-    record = {**asdict(job), **settings.job_settings(job), "status": "failed", "error": None}
+    record = failed(job, settings, None)["record"]
     try:
         log = ensure_log(job.scene, job.seed, settings, Path(out))
         summary, rows = _run(job, settings, log, Path(out) / "runs" / job.name)
@@ -346,7 +346,8 @@ def run_on_ray(
         on_result(result)
 
 
-def failed(job: Job, settings: EvalSettings, error: str) -> dict:
+def failed(job: Job, settings: EvalSettings, error: str | None) -> dict:
+    """The result of a job that failed with ``error``: its record and no rows."""
     record = {**asdict(job), **settings.job_settings(job), "status": "failed", "error": error, "seconds": None}
     return {"record": record, "rows": []}
 
