@@ -17,7 +17,9 @@ def command(
     scenes: Optional[str] = typer.Option(
         None, "--scenes", help="Comma-separated scenes (default: all simulator scenes, or only --objects')."
     ),
-    methods: Optional[str] = typer.Option(None, "--methods", help="Comma-separated methods (default: all)."),
+    methods: Optional[str] = typer.Option(
+        None, "--methods", help="Comma-separated methods (default: all); clasp:hinge = CLASP with that L_prior."
+    ),
     seeds: str = typer.Option("0-4", "--seeds", help="Seeds: 0-4 or 0,2,5."),
     particles: int = typer.Option(100, "--particles"),
     workers: int = typer.Option(1, "--workers", help="Local worker processes (torch threads are split)."),
@@ -50,8 +52,6 @@ def command(
     scene_list += [name for name in meshes if name not in scene_list]
     method_list = _split(methods) if methods else list(METHODS)
     sw.check_names(scene_list, method_list, meshes)
-    if particles < 1:
-        raise ClaspError(f"--particles must be at least 1, got {particles}")
     try:
         scale = tuple(float(v) for v in mesh_scale.split(","))
     except ValueError:
@@ -72,7 +72,7 @@ def command(
         meshes=meshes,
         mesh_scale=scale,
     )
-    _check_run_settings(settings)
+    settings.check()
     sweep = sw.Sweep(settings, out, shlex.join(["clasp", *sys.argv[1:]]), workers, ray)
     todo = sweep.todo()
     if not quiet:
@@ -100,16 +100,6 @@ def command(
 
 def _split(text: str) -> list[str]:
     return [item.strip() for item in text.split(",") if item.strip()]
-
-
-def _check_run_settings(settings) -> None:
-    """The per-run settings checks of `clasp run`, before any job starts."""
-    from clasp_perception.clasp.run import RunSettings
-
-    for method in settings.methods:
-        RunSettings(
-            settings.prior, None, method, settings.particles, 0, settings.device, prior_term=settings.prior_term
-        ).check()
 
 
 def _describe(result: dict) -> str:

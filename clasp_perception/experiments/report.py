@@ -28,6 +28,7 @@ from matplotlib.patches import Patch
 from clasp_perception.clasp.methods import METHODS
 from clasp_perception.errors import ClaspError
 from clasp_perception.experiments.sweep import RESULT_COLUMNS as COLUMNS
+from clasp_perception.experiments.sweep import split_method
 from clasp_perception.io.atomic import atomic_file, write_json
 
 HEADER = ",".join(COLUMNS)
@@ -305,7 +306,8 @@ def checks(out_dir: Path) -> dict[str, dict]:
 
 # -- figures -----------------------------------------------------------------------------------------------------
 def _label(method: str) -> str:
-    return method + "†" if getattr(METHODS.get(method), "privileged", False) else method
+    """The method's name, with † if it is privileged (a "method:prior_term" variant as its method)."""
+    return method + "†" if getattr(METHODS.get(split_method(method)[0]), "privileged", False) else method
 
 
 def _colour(method: str):

@@ -56,8 +56,6 @@ RESULT_COLUMNS = (
 DEFAULT_CHECKPOINT = "pssnet_aab"
 # Scenes whose object class has its own prior; used when that checkpoint ships, else the default.
 CLASS_CHECKPOINTS = {"mug": "pssnet_mugs"}
-# Settings a finished job must share with the sweep to count as finished.
-JOB_SETTINGS = ("prior", "checkpoint", "particles", "bf16", "prior_term", "device")
 
 
 @dataclass(frozen=True)
@@ -70,7 +68,14 @@ class Job:
 
     @property
     def name(self) -> str:
-        return f"{log_name(self.scene, self.seed)}_{self.method}"
+        return f"{log_name(self.scene, self.seed)}_{self.method.replace(':', '-')}"
+
+
+def split_method(label: str) -> tuple[str, str | None]:
+    """A sweep's method label → (method, prior term): "clasp" → ("clasp", None: the sweep's prior
+    term); "clasp:hinge" → ("clasp", "hinge"), CLASP with that L_prior."""
+    method, _, prior_term = label.partition(":")
+    return method, prior_term or None
 
 
 def log_name(scene: str, seed: int) -> str:
@@ -80,9 +85,10 @@ def log_name(scene: str, seed: int) -> str:
 @dataclass
 class EvalSettings:
     """scenes: simulator scene names and "mesh:<stem>" scenes (their files in ``meshes``); methods:
-    names of clasp.methods.METHODS; seeds; particles per method; prior: the plugin; checkpoints:
-    scene → checkpoint name or path; bf16, prior_term, device: as ``clasp run``; logs: folder of
-    the (scene, seed) logs (None: OUT/logs); mesh_scale: scale of the mesh files per axis."""
+    names of clasp.methods.METHODS, each optionally with a prior term (:func:`split_method`);
+    seeds; particles per method; prior: the plugin; checkpoints: scene → checkpoint name or path;
+    bf16, prior_term, device: as ``clasp run``; logs: folder of the (scene, seed) logs (None:
+    OUT/logs); mesh_scale: scale of the mesh files per axis."""
 
     scenes: list[str]
     methods: list[str]
@@ -97,6 +103,15 @@ class EvalSettings:
     meshes: dict[str, str] = field(default_factory=dict)
     mesh_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
+    def check(self) -> None:
+        """ClaspError for a setting no job could run with, before any starts."""
+        from clasp_perception.clasp.projection import PRIOR_TERMS
+        from clasp_perception.clasp.run import RunSettings
+
+        if self.prior_term not in PRIOR_TERMS:
+            raise ClaspError(f"--prior-term must be one of {', '.join(PRIOR_TERMS)}, got {self.prior_term!r}")
+        RunSettings(self.prior, None, "clasp", self.particles, 0, self.device).check()
+
     def jobs(self) -> list[Job]:
         return [Job(s, seed, m) for s in self.scenes for seed in self.seeds for m in self.methods]
 
@@ -107,7 +122,7 @@ class EvalSettings:
             "checkpoint": self.checkpoints[job.scene],
             "particles": self.particles,
             "bf16": self.bf16,
-            "prior_term": self.prior_term,
+            "prior_term": split_method(job.method)[1] or self.prior_term,
             "device": self.device,
         }
 
@@ -149,15 +164,19 @@ def parse_checkpoints(text: str | None, scenes: list[str], prior: str) -> dict[s
 def check_names(scenes: list[str], methods: list[str], meshes: dict[str, str]) -> None:
     """ClaspError listing the valid names for an unknown scene or method."""
     from clasp_perception.clasp.methods import METHODS
+    from clasp_perception.clasp.projection import PRIOR_TERMS
     from clasp_perception.simulation.scenes import SCENES
 
     for scene in scenes:
         if scene not in SCENES and scene not in meshes:
             valid = [*SCENES, *meshes] if meshes else [*SCENES, "(or --objects DIR for your meshes)"]
             raise ClaspError(f"unknown scene {scene!r}; valid: {', '.join(valid)}")
-    for method in methods:
+    for label in methods:
+        method, prior_term = split_method(label)
         if method not in METHODS:
             raise ClaspError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+        if prior_term is not None and prior_term not in PRIOR_TERMS:
+            raise ClaspError(f"method {label!r}: unknown prior term {prior_term!r}; valid: {', '.join(PRIOR_TERMS)}")
     if not scenes or not methods:
         raise ClaspError("the sweep needs at least one scene and one method")
 
@@ -207,12 +226,12 @@ def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[di
     run = RunSettings(
         settings.prior,
         settings.checkpoints[job.scene],
-        job.method,
+        split_method(job.method)[0],
         settings.particles,
         job.seed,
         settings.device,
         settings.bf16,
-        settings.prior_term,
+        settings.job_settings(job)["prior_term"],
     )
     summary = run_log(log, run, run_dir)
     metrics = run_dir / "metrics.csv"

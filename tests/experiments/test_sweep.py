@@ -194,3 +194,14 @@ def test_eval_on_a_folder_of_meshes_simulates_one_scene_per_mesh(tmp_path, capfd
     (truth,) = json.loads((out / "logs" / "mesh_cereal_0" / "groundtruth" / "objects.json").read_text())
     assert truth["name"] == "cereal" and truth["class"] == "mesh"
     assert (out / "figures" / "mesh_cereal_chamfer.png").is_file() and "mesh:cereal" in (out / "report.md").read_text()
+
+
+def test_a_method_label_can_carry_its_prior_term(tmp_path, capfd):
+    s = settings(tmp_path, methods=("clasp", "clasp:hinge"))
+    plain, hinge = s.jobs()
+    assert s.job_settings(plain)["prior_term"] == "paper" and s.job_settings(hinge)["prior_term"] == "hinge"
+    assert hinge.name == "shallow_box_0_clasp-hinge"
+    code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", "clasp:strong"], capfd)
+    assert code == 2 and "method 'clasp:strong': unknown prior term 'strong'; valid: paper, hinge, none" in err
+    code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--prior-term", "soft"], capfd)
+    assert code == 2 and "--prior-term must be one of paper, hinge, none, got 'soft'" in err
