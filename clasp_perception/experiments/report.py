@@ -311,10 +311,14 @@ def _label(method: str) -> str:
 
 
 def _colour(method: str):
-    """The same colour for a method in every figure: its place in the registry (a hash for others)."""
-    palette = colormaps["tab10"].colors
+    """The same colour for a method in every figure: its place in the registry, a lighter shade of
+    its method's colour for a "method:prior_term" variant, and a hash of the name for others."""
     names = list(METHODS)
-    return palette[(names.index(method) if method in names else zlib.crc32(method.encode())) % len(palette)]
+    method_name, variant = split_method(method)
+    if method_name not in names:
+        return colormaps["Dark2"].colors[zlib.crc32(method.encode()) % 8]
+    i = names.index(method_name)
+    return colormaps["tab10"].colors[i % 10] if variant is None else colormaps["tab20"].colors[(2 * i + 1) % 20]
 
 
 def _file_stem(scene: str) -> str:

@@ -32,13 +32,18 @@ def test_shipped_checkpoint_loads_and_has_a_model_card(plugin, checkpoint):
     assert (WEIGHTS_DIR / f"{checkpoint}.safetensors").stat().st_size < 20 * 2**20
 
 
-def test_shipped_aab_prior_beats_an_untrained_one():
+def test_something_is_shipped_for_mugs():
+    assert ("pssnet", "pssnet_mugs") in SHIPPED
+
+
+@pytest.mark.parametrize("checkpoint, dataset", [("pssnet_aab", "aab"), ("pssnet_mugs", "mugs")])
+def test_shipped_prior_beats_an_untrained_one_on_its_data(checkpoint, dataset):
     from clasp_perception.plugins.pssnet import PSSNet
 
-    trained = load_prior("pssnet", "pssnet_aab").eval()
+    trained = load_prior("pssnet", checkpoint).eval()
     torch.manual_seed(0)
     untrained = PSSNet(trained.config).eval()
-    data = DataConfig(dataset="aab", resolution=trained.resolution, voxel_size=trained.voxel_size)
+    data = DataConfig(dataset=dataset, resolution=trained.resolution, voxel_size=trained.voxel_size)
     ours = held_out_iou(trained, data, views=8, samples=10)
     baseline = held_out_iou(untrained, data, views=8, samples=10)
     assert ours["mean_latent_iou"] > 0.4 > baseline["mean_latent_iou"] + 0.2
