@@ -4,11 +4,12 @@
   completions, averaged over views; and the IoU of the mean latent's completion;
 - face-on ambiguity: for boxes seen face-on, the spread (10th–90th percentile, voxels) of the
   sampled depth along the viewing axis, and how far the sampled visible face moves;
-- hidden-handle ambiguity (mugs): for mugs whose handle points away from the camera, the fraction
-  of samples with a handle behind the cup, the spread of the sampled back end along the view, and
-  how far the sampled visible front moves.
+- hidden-handle ambiguity (mugs, pitchers): for shapes whose handle points away from the camera,
+  the fraction of samples with a handle behind the body, the spread of the sampled back end along
+  the view, and how far the sampled visible front moves.
 
-    python -m clasp_perception.priors.evaluate PLUGIN CHECKPOINT [--dataset aab|mugs] [--views 32] [--samples 100]
+    python -m clasp_perception.priors.evaluate PLUGIN CHECKPOINT [--dataset aab|mugs|pitchers]
+        [--views 32] [--samples 100]
 """
 
 from __future__ import annotations
@@ -94,20 +95,22 @@ def _spread(values: np.ndarray) -> float:
 
 
 @torch.no_grad()
-def hidden_handle_spread(prior, mugs: int = 8, samples: int = 100, seed: int = 0) -> dict:
-    """Sampled completions of mugs (drawn afresh from the shape library, not the training pool)
-    turned so that the handle (shape frame +y) points along +x, away from the orthographic view,
-    and seen noise-free. Along the rows through the cup's axis at the handle's height (a 3 × 3
-    bundle): the fraction of samples with occupancy more than one voxel behind the cup's back wall
-    (the true shape has its handle there), the 10th–90th percentile spread of the sampled back end,
-    and the 90th percentile of how far the sampled front moves (voxels)."""
+def hidden_handle_spread(prior, shapes: str = "mugs", count: int = 8, samples: int = 100, seed: int = 0) -> dict:
+    """Sampled completions of ``count`` mugs or pitchers (``shapes``; drawn afresh from the shape
+    library, not the training pool) turned so that the handle (shape frame +y) points along +x,
+    away from the orthographic view, and seen noise-free. Along the rows through the body's axis at
+    the handle's height (a 3 × 3 bundle): the fraction of samples with occupancy more than one
+    voxel behind the body's back wall (the true shape has its handle there), the 10th–90th
+    percentile spread of the sampled back end, and the 90th percentile of how far the sampled front
+    moves (voxels)."""
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
     r, voxel = prior.resolution, prior.voxel_size
     turn = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # R_z(−90°): +y → +x
     with_handle, back_spreads, front_moves = [], [], []
-    for i in range(mugs):
-        shape = shape_library.mug(np.random.default_rng([seed, 1000 + i]))
+    factory = {"mugs": shape_library.mug, "pitchers": shape_library.pitcher}[shapes]
+    for i in range(count):
+        shape = factory(np.random.default_rng([seed, 1000 + i]))
         block = MeshVoxelizer(shape.mesh).block(voxel, turn)
         offset = front_end_offset(block, r, voxel)
         target = place(block, r, offset)
@@ -115,7 +118,9 @@ def hidden_handle_spread(prior, mugs: int = 8, samples: int = 100, seed: int = 0
         dist = prior.encode(torch.as_tensor(occ)[None].float(), torch.as_tensor(free)[None].float())
         sampled = (prior.decode(dist.sample(samples, generator)[:, 0]) > 0.5).numpy()
         y, z = offset[1] + block.shape[1] // 2, int(shape.params["handle_z"] / voxel)
-        wall = offset[0] + int(np.ceil(2 * shape.params["radius"] / voxel)) - 1  # last voxel of the body
+        p = shape.params  # the body tapers from radius at the bottom to top_radius at the rim
+        body = p["radius"] + p["radius"] + (p["top_radius"] - p["radius"]) * p["handle_z"] / p["height"]
+        wall = offset[0] + int(np.ceil(body / voxel)) - 1  # the body's last voxel at the handle's height
         rows = sampled[:, :, y - 1 : y + 2, z - 1 : z + 2].any(axis=(2, 3))  # (samples, x)
         truth = target[:, y - 1 : y + 2, z - 1 : z + 2].any(axis=(1, 2))
         if not truth[wall + 2 :].any():
@@ -131,7 +136,7 @@ def hidden_handle_spread(prior, mugs: int = 8, samples: int = 100, seed: int = 0
         "samples_with_handle": float(np.mean(with_handle)) if with_handle else float("nan"),
         "back_spread_voxels": float(np.mean(back_spreads)) if back_spreads else 0.0,
         "front_motion_voxels": float(np.mean(front_moves)) if front_moves else float("nan"),
-        "mugs": len(with_handle),
+        "shapes": len(with_handle),
     }
 
 
@@ -148,8 +153,8 @@ def main() -> None:
     figures = {"held_out": held_out_iou(prior, data, args.views, args.samples)}
     if args.dataset == "aab":
         figures["face_on"] = face_on_spread(prior, prior.resolution, samples=args.samples)
-    if args.dataset == "mugs":
-        figures["hidden_handle"] = hidden_handle_spread(prior, samples=args.samples)
+    if args.dataset in ("mugs", "pitchers"):
+        figures["hidden_handle"] = hidden_handle_spread(prior, args.dataset, samples=args.samples)
     print(json.dumps(figures, indent=2))
 
 

@@ -194,8 +194,8 @@ def test_hidden_handle_figures_of_a_prior_that_samples_all_or_nothing():
             return (latent[:, :1, None, None] > 0).float().expand(-1, 32, 32, 32)
 
     prior = AllOrNothing()
-    figures = hidden_handle_spread(prior, mugs=3, samples=400)
-    assert figures["mugs"] >= 1
+    figures = hidden_handle_spread(prior, "mugs", count=3, samples=400)
+    assert figures["shapes"] >= 1
     assert figures["samples_with_handle"] == pytest.approx(0.5, abs=0.08)
     assert figures["back_spread_voxels"] == 0.0
     assert figures["front_motion_voxels"] == pytest.approx(prior.front, abs=1)
