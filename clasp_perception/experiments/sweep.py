@@ -55,7 +55,7 @@ RESULT_COLUMNS = (
 )
 DEFAULT_CHECKPOINT = "pssnet_aab"
 # Scenes whose object class has its own prior; used when that checkpoint ships, else the default.
-CLASS_CHECKPOINTS = {"mug": "pssnet_mugs"}
+CLASS_CHECKPOINTS = {"mug": "pssnet_mugs", "pitcher": "pssnet_pitchers"}
 
 
 @dataclass(frozen=True)

@@ -112,7 +112,7 @@ def hidden_handle_spread(prior, shapes: str = "mugs", count: int = 8, samples: i
     for i in range(count):
         shape = factory(np.random.default_rng([seed, 1000 + i]))
         block = MeshVoxelizer(shape.mesh).block(voxel, turn)
-        offset = front_end_offset(block, r, voxel)
+        offset = np.minimum(front_end_offset(block, r, voxel), r - np.array(block.shape))  # inside, as in training
         target = place(block, r, offset)
         occ, free = observe(target, rng, noise_sigma=0.0, slit=False)
         dist = prior.encode(torch.as_tensor(occ)[None].float(), torch.as_tensor(free)[None].float())

@@ -36,7 +36,9 @@ def test_something_is_shipped_for_mugs():
     assert ("pssnet", "pssnet_mugs") in SHIPPED
 
 
-@pytest.mark.parametrize("checkpoint, dataset", [("pssnet_aab", "aab"), ("pssnet_mugs", "mugs")])
+@pytest.mark.parametrize(
+    "checkpoint, dataset", [("pssnet_aab", "aab"), ("pssnet_mugs", "mugs"), ("pssnet_pitchers", "pitchers")]
+)
 def test_shipped_prior_beats_an_untrained_one_on_its_data(checkpoint, dataset):
     from clasp_perception.plugins.pssnet import PSSNet
 
