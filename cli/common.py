@@ -24,3 +24,16 @@ def progress(items: Iterable[T], description: str, total: int | None = None, qui
         for item in items:
             yield item
             bar.advance(task)
+
+
+def parse_scale(text: str, option: str) -> tuple[float, float, float]:
+    """ "sx,sy,sz" → three positive floats; ClaspError naming ``option`` otherwise."""
+    from clasp_perception.errors import ClaspError
+
+    try:
+        scale = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        scale = ()
+    if len(scale) != 3 or min(scale) <= 0:
+        raise ClaspError(f"{option} must be three positive numbers sx,sy,sz, got {text!r}")
+    return scale

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from clasp_perception.cli.common import QuietOption
+from clasp_perception.cli.common import QuietOption, parse_scale
 
 
 def command(
@@ -41,7 +41,6 @@ def command(
     OUT/results.csv; finished jobs are kept, so rerunning the command resumes a sweep. Then write
     the figures and OUT/report.md / report.html."""
     from clasp_perception.clasp.methods import METHODS
-    from clasp_perception.errors import ClaspError
     from clasp_perception.experiments import sweep as sw
     from clasp_perception.simulation import scenes as simulated
 
@@ -51,13 +50,6 @@ def command(
     scene_list = _split(scenes) if scenes else ([] if meshes else list(simulated.SCENES))
     scene_list += [name for name in meshes if name not in scene_list]
     method_list = _split(methods) if methods else list(METHODS)
-    sw.check_names(scene_list, method_list, meshes)
-    try:
-        scale = tuple(float(v) for v in mesh_scale.split(","))
-    except ValueError:
-        scale = ()
-    if len(scale) != 3 or min(scale) <= 0:
-        raise ClaspError(f"--mesh-scale must be three positive numbers sx,sy,sz, got {mesh_scale!r}")
     settings = sw.EvalSettings(
         scenes=scene_list,
         methods=method_list,
@@ -70,7 +62,7 @@ def command(
         device=device,
         logs=str(logs) if logs else None,
         meshes=meshes,
-        mesh_scale=scale,
+        mesh_scale=parse_scale(mesh_scale, "--mesh-scale"),
     )
     settings.check()
     sweep = sw.Sweep(settings, out, shlex.join(["clasp", *sys.argv[1:]]), workers, ray)
@@ -103,12 +95,17 @@ def _split(text: str) -> list[str]:
 
 
 def _describe(result: dict) -> str:
+    from clasp_perception.experiments.sweep import RESULT_COLUMNS
+
     record, rows = result["record"], result["rows"]
     name = f"{record['scene']} seed {record['seed']} {record['method']}"
     if record["status"] != "done":
         return f"{name}: FAILED: {record['error']}"
-    last = max(int(r[4]) for r in rows)
-    accepted = [float(r[8]) for r in rows if int(r[4]) == last and r[7] == "1"]
-    total = sum(int(r[4]) == last for r in rows)
+    column = {name: i for i, name in enumerate(RESULT_COLUMNS)}
+    observation, accepted_, chamfer = column["observation"], column["accepted"], column["chamfer_m"]
+    last = max(int(r[observation]) for r in rows)
+    at_last = [r for r in rows if int(r[observation]) == last]
+    accepted = [float(r[chamfer]) for r in at_last if r[accepted_] == "1"]
+    total = len(at_last)
     mean = f"{100 * sum(accepted) / len(accepted):.2f} cm" if accepted else "no valid particle"
     return f"{name}: {record['seconds']:.0f} s; last observation {mean} ({len(accepted)}/{total} accepted)"

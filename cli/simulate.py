@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from clasp_perception.cli.common import QuietOption
+from clasp_perception.cli.common import QuietOption, parse_scale
 
 from clasp_perception.errors import ClaspError
 
@@ -42,10 +42,7 @@ def command(
     from clasp_perception.simulation.simulator import SimulationConfig, simulate
 
     config = SimulationConfig(seed=seed, noise_sigma=None if no_noise else noise_sigma, motions=motions)
-    try:
-        scale_xyz = [float(v) for v in scale.split(",")]
-    except ValueError:
-        raise ClaspError(f"--scale must be three numbers sx,sy,sz, got '{scale}'") from None
+    scale_xyz = parse_scale(scale, "--scale")
     summary = simulate(scene, out, config, rrd, mesh=None if mesh is None else str(mesh), scale=scale_xyz)
     if not quiet:
         contacts = sum(m["kind"] == "contact" for m in summary["motions"])

@@ -104,10 +104,12 @@ class EvalSettings:
     mesh_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def check(self) -> None:
-        """ClaspError for a setting no job could run with, before any starts."""
+        """ClaspError for a setting no job could run with, before any starts: an unknown scene,
+        method or prior term lists the valid ones."""
         from clasp_perception.clasp.projection import PRIOR_TERMS
         from clasp_perception.clasp.run import RunSettings
 
+        check_names(self.scenes, self.methods, self.meshes)
         if self.prior_term not in PRIOR_TERMS:
             raise ClaspError(f"--prior-term must be one of {', '.join(PRIOR_TERMS)}, got {self.prior_term!r}")
         RunSettings(self.prior, None, "clasp", self.particles, 0, self.device).check()
@@ -188,7 +190,7 @@ def execute(job: Job, settings: EvalSettings, out: str) -> dict:
     """Run ``job``; never raises. Returns {"record": the job's record, "rows": results.csv rows
     (lists of strings)}; a failed job has status "failed", its error and no rows."""
     started = time.perf_counter()
-    record = failed(job, settings, None)["record"]
+    record = _record(job, settings, None)
     try:
         log = ensure_log(job.scene, job.seed, settings, Path(out))
         summary, rows = _run(job, settings, log, Path(out) / "runs" / job.name)
@@ -365,10 +367,14 @@ def run_on_ray(
         on_result(result)
 
 
-def failed(job: Job, settings: EvalSettings, error: str | None) -> dict:
+def _record(job: Job, settings: EvalSettings, error: str | None) -> dict:
+    """A job's record, as failed with ``error`` until the job says otherwise."""
+    return {**asdict(job), **settings.job_settings(job), "status": "failed", "error": error, "seconds": None}
+
+
+def failed(job: Job, settings: EvalSettings, error: str) -> dict:
     """The result of a job that failed with ``error``: its record and no rows."""
-    record = {**asdict(job), **settings.job_settings(job), "status": "failed", "error": error, "seconds": None}
-    return {"record": record, "rows": []}
+    return {"record": _record(job, settings, error), "rows": []}
 
 
 # --- the sweep --------------------------------------------------------------------------------------
@@ -384,17 +390,26 @@ class Sweep:
             raise ClaspError(f"--workers must be at least 1, got {workers}")
         self.settings, self.out, self.command = settings, Path(out), command
         self.workers, self.ray = workers, ray
+        self._records: dict[str, dict | None] = {}  # job name → its record, read once
+        self._rows: dict[str, str] = {}  # job name → its rows of results.csv (CSV text), read once
         self.jobs = settings.jobs()
         (self.out / "jobs").mkdir(parents=True, exist_ok=True)
 
     def record(self, job: Job) -> dict | None:
-        path = self.out / "jobs" / f"{job.name}.json"
-        if not path.is_file():
-            return None
-        try:
-            return json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ClaspError(f"unreadable job record ({exc}); delete it to rerun the job", path) from None
+        """The job's record (None: never run), read from OUT/jobs once."""
+        if job.name not in self._records:
+            path = self.out / "jobs" / f"{job.name}.json"
+            try:
+                self._records[job.name] = json.loads(path.read_text()) if path.is_file() else None
+            except json.JSONDecodeError as exc:
+                raise ClaspError(f"unreadable job record ({exc}); delete it to rerun the job", path) from None
+        return self._records[job.name]
+
+    def rows(self, job: Job) -> str:
+        """A finished job's rows of results.csv (CSV text), read from OUT/jobs once."""
+        if job.name not in self._rows:
+            self._rows[job.name] = (self.out / "jobs" / f"{job.name}.csv").read_text()
+        return self._rows[job.name]
 
     def finished(self, job: Job) -> bool:
         """Done with the sweep's settings; ClaspError if done with other settings."""
@@ -418,9 +433,13 @@ class Sweep:
         record = result["record"]
         name = Job(record["scene"], record["seed"], record["method"]).name
         if record["status"] == "done":
+            text = io.StringIO()
+            csv.writer(text, lineterminator="\n").writerows(result["rows"])
             with atomic_file(self.out / "jobs" / f"{name}.csv") as f:
-                csv.writer(f, lineterminator="\n").writerows(result["rows"])
+                f.write(text.getvalue())
+            self._rows[name] = text.getvalue()
         write_json(self.out / "jobs" / f"{name}.json", record)
+        self._records[name] = record
         self.write_tables()
 
     def write_tables(self, finished: bool = False) -> None:
@@ -435,7 +454,7 @@ class Sweep:
                 continue
             records.append(record)
             if record["status"] == "done":
-                buffer.write((self.out / "jobs" / f"{job.name}.csv").read_text())
+                buffer.write(self.rows(job))
         with atomic_file(self.out / "results.csv") as f:
             f.write(buffer.getvalue())
         write_json(self.out / "jobs.json", records)
