@@ -23,6 +23,8 @@ The CLI and the library log through :class:`Recorder`; nothing else imports reru
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +32,7 @@ import rerun as rr
 import torch
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.io.atomic import current_umask
 from clasp_perception.types import ObjectObservation, RGBDFrame, VoxelGrid
 
 TIMELINE = "frame_time"
@@ -67,22 +70,41 @@ def object_path(object_id: int) -> str:
 
 
 class Recorder:
-    """A rerun recording written to a .rrd file and/or streamed to a spawned viewer."""
+    """A rerun recording written to a .rrd file and/or streamed to a spawned viewer.
+
+    The file is written under a temporary name beside ``rrd`` and renamed into place by
+    :meth:`close`; :meth:`discard` (or leaving a ``with`` block by an exception) removes it, so a
+    failed command leaves no partial recording and an earlier one at ``rrd`` stays as it was.
+    """
 
     def __init__(self, rrd: str | Path | None = None, spawn: bool = False, application_id: str = "clasp_perception"):
         self.stream = rr.RecordingStream(application_id)
         self.path = Path(rrd) if rrd is not None else None
+        self._partial: Path | None = None
         if self.path is not None:
             try:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
-                self.stream.save(str(self.path))
+                fd, partial = tempfile.mkstemp(prefix=f".{self.path.name}.tmp-", suffix=".rrd", dir=self.path.parent)
+                os.close(fd)
+                self._partial = Path(partial)
+                self.stream.save(str(self._partial))
             except Exception as exc:
+                self.discard()
                 raise ClaspError(f"cannot write recording ({exc})", self.path) from None
         if spawn:
             self.stream.spawn(connect=True)
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._annotated: set[int] = set()
         self._robot_meshes: set[str] = set()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.discard()
 
     def set_time(self, t: float) -> None:
         self.stream.set_time(TIMELINE, duration=float(t))
@@ -227,8 +249,20 @@ class Recorder:
         return base
 
     def close(self) -> None:
+        """Finish the recording: the .rrd file appears at its path, complete."""
         self.stream.flush()
         self.stream.disconnect()
+        if self._partial is not None:
+            os.chmod(self._partial, 0o666 & ~current_umask())  # mkstemp makes it private
+            os.replace(self._partial, self.path)
+            self._partial = None
+
+    def discard(self) -> None:
+        """Stop recording and remove the unfinished file; the path keeps what it held before."""
+        self.stream.disconnect()
+        if self._partial is not None:
+            self._partial.unlink(missing_ok=True)
+            self._partial = None
 
 
 def _centres(grid: VoxelGrid) -> np.ndarray:

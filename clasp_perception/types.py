@@ -45,6 +45,22 @@ def as_transform(value, name: str = "transform") -> np.ndarray:
     return T
 
 
+MAX_WORLD_COORDINATE = 1e4
+"""Metres a camera may lie from the world origin along each axis (float32 points keep about a
+millimetre at 10 km)."""
+
+
+def check_camera_pose(T_world_camera: np.ndarray, name: str = "T_world_camera") -> np.ndarray:
+    """``T_world_camera`` (4, 4), refused (ClaspError naming ``name``) if the camera lies beyond
+    ±MAX_WORLD_COORDINATE along an axis."""
+    position = T_world_camera[:3, 3]
+    if not np.all(np.abs(position) <= MAX_WORLD_COORDINATE):
+        raise ClaspError(
+            f"{name} puts the camera at {position.tolist()}, beyond ±{MAX_WORLD_COORDINATE:g} m of the world origin"
+        )
+    return T_world_camera
+
+
 def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(4, 4) transform from a (3, 3) rotation and a (3,) translation."""
     T = np.eye(4)
@@ -120,6 +136,14 @@ def tum_from_transform(T: np.ndarray) -> list[float]:
 # --------------------------------------------------------------------------------------------
 
 
+MAX_IMAGE_SIDE = 100_000
+"""Largest camera width or height, pixels."""
+MAX_FOCAL_LENGTH = 1e6
+"""Largest fx, fy, pixels (the smallest is 1)."""
+DEPTH_SCALE_RANGE = (65535 / 1000.0, 1e4)
+"""depth_scale bounds: the largest 16-bit value is at most 1000 m, one step at least 0.1 mm."""
+
+
 @dataclass(frozen=True)
 class CameraIntrinsics:
     """Pinhole model of a depth camera, OpenCV optical frame.
@@ -127,6 +151,10 @@ class CameraIntrinsics:
     A pixel (u, v) (u along the width, v down the height, pixel centres at integers) sees the ray
     ``((u - cx) / fx, (v - cy) / fy, 1)`` in the camera frame. ``depth_scale`` converts the
     16-bit depth PNG values to metres: ``metres = value / depth_scale``.
+
+    Construction refuses implausible values: width and height must be integers (integral floats
+    are converted) in 1..MAX_IMAGE_SIDE, fx and fy in 1..MAX_FOCAL_LENGTH pixels, cx and cy within
+    10 image widths / heights of 0, depth_scale within DEPTH_SCALE_RANGE.
     """
 
     width: int
@@ -142,12 +170,34 @@ class CameraIntrinsics:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool):
                 raise ClaspError(f"camera {name} must be a number, got {value!r}")
+            if isinstance(value, int) and abs(value) > 2**53:  # 10**400 would overflow a float
+                raise ClaspError(f"camera {name} is a {value.bit_length()}-bit integer, far out of range")
             if not math.isfinite(value):
                 raise ClaspError(f"camera {name} is {value} (must be finite)")
             if name not in ("cx", "cy") and value <= 0:
                 raise ClaspError(f"camera {name} must be positive, got {value}")
-        if int(self.width) != self.width or int(self.height) != self.height:
-            raise ClaspError(f"camera width/height must be integers, got {self.width}x{self.height}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if int(value) != value or not 1 <= value <= MAX_IMAGE_SIDE:
+                raise ClaspError(f"camera {name} must be an integer in 1..{MAX_IMAGE_SIDE}, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        for name in ("fx", "fy", "cx", "cy", "depth_scale"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("fx", "fy"):
+            if not 1.0 <= getattr(self, name) <= MAX_FOCAL_LENGTH:
+                raise ClaspError(f"camera {name} {getattr(self, name)!r} is outside 1..{MAX_FOCAL_LENGTH:g} pixels")
+        for name, side in (("cx", self.width), ("cy", self.height)):
+            if abs(getattr(self, name)) > 10 * side:
+                raise ClaspError(
+                    f"camera {name} {getattr(self, name)!r} is more than 10 image sizes ({10 * side} pixels) "
+                    "from the image"
+                )
+        lo, hi = DEPTH_SCALE_RANGE
+        if not lo <= self.depth_scale <= hi:
+            raise ClaspError(
+                f"camera depth_scale {self.depth_scale!r} is outside {lo:g}..{hi:g} (one 16-bit depth step "
+                "must be at least 0.1 mm and 65535 steps at most 1000 m)"
+            )
 
     @property
     def K(self) -> np.ndarray:
@@ -209,13 +259,15 @@ class JointSample:
     """Joint state at time t, in the order of the log's ``robot.joints``.
 
     positions: (n,) radians. tau_ext: (n,) estimated external torques in N·m, or None when the log
-    has none. contact: the robot's own contact flag, or None when the log has none.
+    has none. contact: the robot's own contact flag, or None when the log has none. line: the
+    sample's joints.csv line, None when it was not read from a file.
     """
 
     t: float
     positions: np.ndarray
     tau_ext: np.ndarray | None = None
     contact: bool | None = None
+    line: int | None = None
 
 
 # --------------------------------------------------------------------------------------------

@@ -56,10 +56,9 @@ def command(
     from clasp_perception.calib.charuco import CharucoBoard
     from clasp_perception.calib.session import calibrate
 
-    from clasp_perception.io.atomic import write_json
+    from clasp_perception.io.atomic import check_output, write_json
 
-    if out.is_dir():
-        raise ClaspError("output is a folder, expected a JSON file name", out)
+    check_output(out, folder=False, inputs=[images, robot_poses, intrinsics], suffix=".json")
     board = CharucoBoard(squares_x, squares_y, square_length, marker_length, dictionary)
     calibration = calibrate(
         images,

@@ -11,6 +11,24 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 T = TypeVar("T")
 
 QuietOption = typer.Option(False, "--quiet", "-q", help="No progress bars or summaries.")
+ForceOption = typer.Option(
+    False, "--force", help="Replace an existing --out folder even if it is not a previous clasp output."
+)
+
+
+def check_recording(rrd, inputs, out=None) -> None:
+    """Refuse an ``--rrd`` path that is no .rrd file, touches an input, or lies inside the folder
+    ``out``, which is replaced as a whole (ClaspError naming it); before any work is done."""
+    from pathlib import Path
+
+    from clasp_perception.errors import ClaspError
+    from clasp_perception.io.atomic import check_output
+
+    if rrd is None:
+        return
+    check_output(rrd, folder=False, inputs=inputs, option="--rrd", suffix=".rrd")
+    if out is not None and Path(rrd).resolve().is_relative_to(Path(out).resolve()):
+        raise ClaspError("--rrd lies inside --out, which is replaced as a whole: put the recording beside it", rrd)
 
 
 def progress(items: Iterable[T], description: str, total: int | None = None, quiet: bool = False) -> Iterator[T]:

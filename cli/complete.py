@@ -8,8 +8,6 @@ from typing import Optional
 import typer
 from clasp_perception.cli.common import QuietOption
 
-from clasp_perception.errors import ClaspError
-
 
 def command(
     obj: Path = typer.Argument(..., help="An object file from `clasp perceive` (objects/obj_<id>.npz)."),
@@ -22,19 +20,25 @@ def command(
     quiet: bool = QuietOption,
 ) -> None:
     """Encode OBJ's view with the prior, sample latents, decode them into occupancy probabilities on
-    the prior's grid (same frame T_world_grid as OBJ; OBJ is resampled if its grid differs)."""
+    the prior's grid: OBJ's grid resampled to the prior's voxels if it differs, and moved by whole
+    voxels to where the prior expects the object (the output's T_world_grid is that grid's frame)."""
     import numpy as np
     import torch
 
-    from clasp_perception.io.atomic import write_npz
+    from clasp_perception import checks
+    from clasp_perception.io.atomic import check_output, write_npz
     from clasp_perception.io.objects import read_object
-    from clasp_perception.priors.interface import load_prior
+    from clasp_perception.priors.interface import checkpoint_file, load_prior
+    from clasp_perception.priors.placement import prior_placement
     from clasp_perception.priors.resample import orthographic_view, view_to_prior
 
-    if samples < 1:
-        raise ClaspError(f"--samples must be at least 1, got {samples}")
+    checks.count(samples, "--samples")
+    checks.seed(seed)
+    check_output(out, folder=False, inputs=[obj, checkpoint_file(checkpoint)], suffix=".npz")
     observation = read_object(obj)
     model = load_prior(prior, checkpoint, device).eval()
+    # float32 occupancies, written out, plus the decoder's widest layer (about 8 grids a sample)
+    checks.memory(36 * samples * model.resolution**3, f"--samples {samples} ({model.resolution}³)")
     occ, _ = view_to_prior(
         observation.known_occupied.values,
         observation.known_free.values,
@@ -43,6 +47,8 @@ def command(
         model.voxel_size,
     )
     occ, free = orthographic_view(occ)  # the view as the prior was trained to read it
+    placement = prior_placement(model, occ)  # and where it was trained to find it
+    occ, free = orthographic_view(placement.apply(occ))
     with torch.no_grad():
         distribution = model.encode(occ[None].float().to(device), free[None].float().to(device))
         latents = distribution.sample(samples, torch.Generator().manual_seed(seed))[:, 0]
@@ -51,7 +57,7 @@ def command(
         out,
         occupancy=occupancy.astype(np.float32),
         voxel_size=np.float64(model.voxel_size),
-        T_world_grid=observation.T_world_grid,
+        T_world_grid=placement.frame(observation.T_world_grid, model.voxel_size),
         latents=latents.cpu().numpy().astype(np.float32),
     )
     if not quiet:

@@ -65,6 +65,7 @@ def command(
         mesh_scale=parse_scale(mesh_scale, "--mesh-scale"),
     )
     settings.check()
+    _check_folders(out, logs, objects, settings)
     sweep = sw.Sweep(settings, out, shlex.join(["clasp", *sys.argv[1:]]), workers, ray)
     todo = sweep.todo()
     if not quiet:
@@ -86,8 +87,28 @@ def command(
         if not quiet:
             typer.echo(f"-> {out / 'results.csv'}, {path}")
     if failures:
-        typer.echo(f"{len(failures)} job(s) failed; rerun the same command to retry them", err=True)
+        first = failures[0]
+        typer.echo(
+            f"{len(failures)} job(s) failed, the first ({first['scene']} seed {first['seed']} {first['method']}) "
+            f"with: {first['error']}; rerun the same command to retry them",
+            err=True,
+        )
         raise typer.Exit(1)
+
+
+def _check_folders(out: Path, logs: Optional[Path], objects: Optional[Path], settings) -> None:
+    """Refuse, before any job: an --out that is a file, touches an input, or holds files of
+    something other than a clasp output; a --logs that is not a folder."""
+    from clasp_perception.errors import ClaspError
+    from clasp_perception.io.atomic import check_output
+    from clasp_perception.priors.interface import checkpoint_file
+
+    inputs = [objects, *(checkpoint_file(c) for c in settings.checkpoints.values())]
+    check_output(out, folder=True, inputs=inputs)
+    if logs is not None:
+        if logs.exists() and not logs.is_dir():
+            raise ClaspError("--logs exists and is not a folder of logs", logs)
+        check_output(logs, folder=True, inputs=inputs, option="--logs", force=True)
 
 
 def _split(text: str) -> list[str]:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from pathlib import Path
 
 import typer
-from clasp_perception.cli.common import QuietOption, progress
+from clasp_perception.cli.common import ForceOption, QuietOption, check_recording, progress
 
 from clasp_perception.errors import ClaspError
 
@@ -28,12 +29,13 @@ def command(
         "auto", "--segmenter", help="Segmenter plugin name; auto = masks if the log has them, else table_clusters."
     ),
     device: str = typer.Option("cpu", "--device", help="Torch device for the grids (cpu or cuda)."),
+    force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
     """Segment every frame of LOG into objects and fuse each object's known-occupied and known-free
     voxels, in a grid placed in the robot's frame."""
-    from clasp_perception import registry
-    from clasp_perception.io.atomic import atomic_directory, write_json
+    from clasp_perception import checks, registry
+    from clasp_perception.io.atomic import atomic_directory, check_output, write_json
     from clasp_perception.io.log_v1 import open_log
     from clasp_perception.io.objects import write_object
     from clasp_perception.perception.pipeline import Perception, PerceptionConfig
@@ -45,6 +47,9 @@ def command(
         raise ClaspError(f"--voxel-size must be positive, got {voxel_size}")
     if resolution < 2:
         raise ClaspError(f"--resolution must be at least 2, got {resolution}")
+    checks.memory(16 * resolution**3, f"--resolution {resolution} (per object grid)")
+    check_output(out, folder=True, inputs=[log], force=force)
+    check_recording(rrd, [log], out)
     reader = open_log(log)
     if segmenter == "auto":
         segmenter = default_segmenter_name(reader)
@@ -52,8 +57,45 @@ def command(
         registry.load("segmenters", segmenter)(),
         PerceptionConfig(grid=GridConfig(resolution, voxel_size, behind), device=device),
     )
-    recorder = Recorder(rrd, spawn) if (rrd is not None or spawn) else None
+    with Recorder(rrd, spawn) if (rrd is not None or spawn) else contextlib.nullcontext() as recorder:
+        observations, n_frames, elapsed = _perceive(reader, perception, recorder, quiet)
+        if not observations:
+            raise ClaspError(f"no objects found in the scene (segmenter '{segmenter}', {n_frames} frames)", log)
+        with atomic_directory(out, [log], force) as tmp:
+            (tmp / "objects").mkdir()
+            summary_objects = []
+            for obs in observations:
+                write_object(tmp / "objects" / f"obj_{obs.object_id}.npz", obs)
+                summary_objects.append(
+                    {
+                        "id": obs.object_id,
+                        "file": f"objects/obj_{obs.object_id}.npz",
+                        "known_occupied_voxels": int(obs.known_occupied.values.sum()),
+                        "known_free_voxels": int(obs.known_free.values.sum()),
+                        "points": int(len(obs.points_world)),
+                        "T_world_grid": obs.T_world_grid.tolist(),
+                    }
+                )
+                if recorder is not None:
+                    recorder.log_observation(obs)
+            write_json(
+                tmp / "summary.json",
+                {
+                    "log": str(Path(log).resolve()),
+                    "frames": n_frames,
+                    "segmenter": segmenter,
+                    "config": perception.config.to_dict(),
+                    "seconds": round(elapsed, 4),
+                    "objects": summary_objects,
+                },
+            )
+    if not quiet:
+        typer.echo(f"{len(observations)} objects from {n_frames} frames in {elapsed:.2f} s -> {out}")
 
+
+def _perceive(reader, perception, recorder, quiet: bool) -> tuple[list, int, float]:
+    """Every frame of ``reader`` through ``perception`` (and into ``recorder``): the observations,
+    the frame count and the seconds it took."""
     started = time.perf_counter()
     n_frames = 0
     for frame in progress(reader.frames(), "perceiving", total=len(reader), quiet=quiet):
@@ -61,40 +103,4 @@ def command(
         n_frames += 1
         if recorder is not None:
             recorder.log_frame_result(result)
-    elapsed = time.perf_counter() - started
-    observations = perception.observations()
-    if not observations:
-        raise ClaspError(f"no objects found in the scene (segmenter '{segmenter}', {n_frames} frames)", log)
-
-    with atomic_directory(out) as tmp:
-        (tmp / "objects").mkdir()
-        summary_objects = []
-        for obs in observations:
-            write_object(tmp / "objects" / f"obj_{obs.object_id}.npz", obs)
-            summary_objects.append(
-                {
-                    "id": obs.object_id,
-                    "file": f"objects/obj_{obs.object_id}.npz",
-                    "known_occupied_voxels": int(obs.known_occupied.values.sum()),
-                    "known_free_voxels": int(obs.known_free.values.sum()),
-                    "points": int(len(obs.points_world)),
-                    "T_world_grid": obs.T_world_grid.tolist(),
-                }
-            )
-            if recorder is not None:
-                recorder.log_observation(obs)
-        write_json(
-            tmp / "summary.json",
-            {
-                "log": str(Path(log).resolve()),
-                "frames": n_frames,
-                "segmenter": segmenter,
-                "config": perception.config.to_dict(),
-                "seconds": round(elapsed, 4),
-                "objects": summary_objects,
-            },
-        )
-    if recorder is not None:
-        recorder.close()
-    if not quiet:
-        typer.echo(f"{len(observations)} objects from {n_frames} frames in {elapsed:.2f} s -> {out}")
+    return perception.observations(), n_frames, time.perf_counter() - started

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from clasp_perception.cli.common import QuietOption, progress
+from clasp_perception.cli.common import ForceOption, QuietOption, check_recording, progress
 
 from clasp_perception.errors import ClaspError
 
@@ -20,6 +20,8 @@ app = typer.Typer(
 )
 
 UrdfArgument = typer.Argument(..., help="URDF file, or the name of a robot the package ships (e.g. iiwa14).")
+Q_TOLERANCE = 1e-6
+"""Radians (or metres) a --q value may lie outside its joint's limits (rounding when typed)."""
 SearchPathOption = typer.Option(
     None, "--search-path", help="Folder to resolve package:// and relative mesh paths against (repeatable)."
 )
@@ -88,7 +90,7 @@ def fk(
     import numpy as np
 
     model = _load(urdf, search_path)
-    values = _parse_q(q, model.joint_names)
+    values = _parse_q(q, model)
     poses = model.forward_kinematics(np.asarray(values, dtype=np.float64))
     matrices = {link: T[0].tolist() for link, T in poses.items()}
     if as_json:
@@ -112,13 +114,14 @@ def voxelize(
     multiple of the voxel size: their world-frame centres."""
     import numpy as np
 
-    from clasp_perception.io.atomic import write_npz
+    from clasp_perception.io.atomic import check_output, write_npz
     from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
 
     if not (voxel_size > 0 and math.isfinite(voxel_size)):
         raise ClaspError(f"--voxel-size must be positive, got {voxel_size}")
+    check_output(out, folder=False, inputs=[Path(urdf) if Path(urdf).exists() else None], suffix=".npz")
     model = _load(urdf, search_path)
-    values = np.asarray([_parse_q(q, model.joint_names)])
+    values = np.asarray([_parse_q(q, model)])
     voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=voxel_size))
     shape, T_world_grid = voxelizer.covering_grid(values, voxelizer.link_names)
     occupied = voxelizer.occupancy(values, shape, T_world_grid)[0]
@@ -138,16 +141,20 @@ def sweep(
     no_restrict: bool = typer.Option(
         False, "--no-restrict", help="CHS from every link, not only those the most distal contact joint moves."
     ),
+    force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
     """Per object grid: the free space the robot swept (cumulative over measurements, paper eq. 1)
     and the collision hypothesis set of each contact (eq. 2)."""
     import numpy as np
 
-    from clasp_perception.io.atomic import atomic_directory, write_json, write_npz
+    from clasp_perception.io.atomic import atomic_directory, check_output, write_json, write_npz
     from clasp_perception.io.log_v1 import LogReader
     from clasp_perception.robot.sweep import load_log_robot, sweep_objects
 
+    inputs = [log, objects]
+    check_output(out, folder=True, inputs=inputs, force=force)
+    check_recording(rrd, inputs, out)
     reader = LogReader(log)
     model, measurements = load_log_robot(reader)
     observations = _read_objects(objects) if objects is not None else _perceive(reader, quiet)
@@ -162,7 +169,7 @@ def sweep(
     events = [m for m in measurements if m.contact is not None]
 
     summary_objects = []
-    with atomic_directory(out) as tmp:
+    with atomic_directory(out, inputs, force) as tmp:
         for obs in observations:
             swept, chs = results[obs.object_id].swept_free, results[obs.object_id].chs
             n = obs.known_free.shape
@@ -250,29 +257,29 @@ def _record(rrd: Path, model, measurements, observations, results, max_poses: in
 
     from clasp_perception.recording import Recorder
 
-    recorder = Recorder(rrd)
-    recorder.set_time(measurements[0].free_t[0] if len(measurements[0].free_t) else measurements[0].contact.t)
-    for obs in observations:
-        recorder.log_observation(obs)
-    event = 0
-    for k, m in enumerate(measurements):
-        q, t = m.free_q, m.free_t
-        if m.contact is not None:
-            q, t = np.concatenate([q, m.contact.q[None]]), np.append(t, m.contact.t)
-        keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), max_poses)).round().astype(int))
-        recorder.log_robot(model, q[keep], t[keep])
-        recorder.set_time(t[-1])
+    with Recorder(rrd) as recorder:
+        recorder.set_time(measurements[0].free_t[0] if len(measurements[0].free_t) else measurements[0].contact.t)
         for obs in observations:
-            swept, chs = results[obs.object_id].swept_free, results[obs.object_id].chs
-            recorder.log_swept_free(obs.object_id, swept[k], obs.voxel_size, obs.T_world_grid)
+            recorder.log_observation(obs)
+        event = 0
+        for k, m in enumerate(measurements):
+            q, t = m.free_q, m.free_t
             if m.contact is not None:
-                recorder.log_chs(obs.object_id, event, chs[event], obs.voxel_size, obs.T_world_grid)
-        event += m.contact is not None
-    recorder.close()
+                q, t = np.concatenate([q, m.contact.q[None]]), np.append(t, m.contact.t)
+            keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), max_poses)).round().astype(int))
+            recorder.log_robot(model, q[keep], t[keep])
+            recorder.set_time(t[-1])
+            for obs in observations:
+                swept, chs = results[obs.object_id].swept_free, results[obs.object_id].chs
+                recorder.log_swept_free(obs.object_id, swept[k], obs.voxel_size, obs.T_world_grid)
+                if m.contact is not None:
+                    recorder.log_chs(obs.object_id, event, chs[event], obs.voxel_size, obs.T_world_grid)
+            event += m.contact is not None
 
 
-def _parse_q(text: str, joint_names: list[str]) -> list[float]:
-    """Joint values of a comma-separated --q; ClaspError on a wrong count or a non-finite value."""
+def _parse_q(text: str, model) -> list[float]:
+    """Joint values of a comma-separated --q for ``model``; ClaspError on a wrong count, a
+    non-finite value or one outside its joint's limits (beyond Q_TOLERANCE)."""
     parts = [p.strip() for p in text.split(",")]
     values = []
     for i, part in enumerate(parts):
@@ -283,8 +290,10 @@ def _parse_q(text: str, joint_names: list[str]) -> list[float]:
         if not math.isfinite(value):
             raise ClaspError(f"--q value {i + 1} is '{part}': joint values must be finite")
         values.append(value)
+    joint_names = model.joint_names
     if len(values) != len(joint_names):
         raise ClaspError(
             f"--q has {len(values)} values, the robot has {len(joint_names)} joints: {', '.join(joint_names)}"
         )
+    model.check_configurations(values, "--q", Q_TOLERANCE)
     return values

@@ -7,28 +7,32 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from clasp_perception.cli.common import QuietOption, progress
+from clasp_perception.cli.common import ForceOption, QuietOption, check_recording, progress
 
 EXAMPLE_LOG = Path(__file__).resolve().parents[1] / "examples" / "shallow_box_log"
 
 
-def _run(log: Path, settings, out: Path, rrd: Optional[Path], quiet: bool) -> dict:
+def _run(log: Path, settings, out: Path, rrd: Optional[Path], quiet: bool, force: bool) -> dict:
+    import contextlib
+
     from clasp_perception.clasp.run import run_log
+    from clasp_perception.io.atomic import check_output
+    from clasp_perception.priors.interface import checkpoint_file
     from clasp_perception.recording import Recorder
 
     settings.check()  # before a recording file is created
-    recorder = Recorder(rrd) if rrd is not None else None
-    try:
+    inputs = (log, checkpoint_file(settings.checkpoint))
+    check_output(out, folder=True, inputs=inputs, force=force)
+    check_recording(rrd, inputs, out)
+    with Recorder(rrd) if rrd is not None else contextlib.nullcontext() as recorder:
         summary = run_log(
             log,
             settings,
             out,
             recorder,
             progress=lambda items: progress(items, f"{settings.method} updates", total=len(items), quiet=quiet),
+            force=force,
         )
-    finally:
-        if recorder is not None:
-            recorder.close()
     if not quiet:
         _print_summary(summary, out, rrd)
     return summary
@@ -70,6 +74,7 @@ def command(
     out: Path = typer.Option(..., "--out", help="Output folder: metrics.csv, run.json, observation_<k>/."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
     logged_particles: int = typer.Option(8, "--logged-particles", help="Particles drawn in the recording."),
+    force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
     """Perceive LOG, sample each object's shape from the prior, and update the belief at every robot
@@ -80,18 +85,19 @@ def command(
     settings = RunSettings(
         prior, checkpoint, method, particles, seed, device, bf16, prior_term, segmenter, logged_particles
     )
-    _run(log, settings, out, rrd, quiet)
+    _run(log, settings, out, rrd, quiet, force)
 
 
 def demo(
     out: Path = typer.Option(Path("out/demo"), "--out", help="Output folder."),
-    rrd: Path = typer.Option(Path("out/demo.rrd"), "--rrd", help="The rerun recording."),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", help="The rerun recording (default: OUT.rrd beside OUT)."),
     particles: int = typer.Option(8, "--particles"),
     bf16: bool = typer.Option(True, "--bf16/--no-bf16", help="bfloat16 autocast (fast on CPUs with AMX)."),
+    force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
     """CLASP on the bundled example (a box seen face-on, probed twice) with the shipped box prior:
-    writes OUT and a recording, and prints the Chamfer distance per observation."""
+    writes OUT and a recording beside it, and prints the Chamfer distance per observation."""
     from clasp_perception.clasp.run import RunSettings
     from clasp_perception.errors import ClaspError
 
@@ -100,4 +106,4 @@ def demo(
             "the bundled example log is not here (run from a source checkout, or `clasp run LOG`)", EXAMPLE_LOG
         )
     settings = RunSettings("pssnet", "pssnet_aab", "clasp", particles, 0, "cpu", bf16)
-    _run(EXAMPLE_LOG, settings, out, rrd, quiet)
+    _run(EXAMPLE_LOG, settings, out, rrd if rrd is not None else Path(f"{out}.rrd"), quiet, force)

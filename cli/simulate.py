@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from clasp_perception.cli.common import QuietOption, parse_scale
+from clasp_perception.cli.common import ForceOption, QuietOption, parse_scale
 
 from clasp_perception.errors import ClaspError
 
@@ -22,6 +22,7 @@ def command(
     scale: str = typer.Option("1,1,1", "--scale", help="Scene 'mesh': scale per axis, sx,sy,sz."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
     list_scenes: bool = typer.Option(False, "--list", help="List the scenes and exit."),
+    force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
     """Render SCENE from the robot's head camera, plan probing motions with exact contact, and write
@@ -37,13 +38,11 @@ def command(
         return
     if scene is None or out is None:
         raise ClaspError("give a SCENE and --out LOG (or --list)")
-    if motions < 1:
-        raise ClaspError(f"--motions must be at least 1, got {motions}")
     from clasp_perception.simulation.simulator import SimulationConfig, simulate
 
     config = SimulationConfig(seed=seed, noise_sigma=None if no_noise else noise_sigma, motions=motions)
     scale_xyz = parse_scale(scale, "--scale")
-    summary = simulate(scene, out, config, rrd, mesh=None if mesh is None else str(mesh), scale=scale_xyz)
+    summary = simulate(scene, out, config, rrd, mesh=None if mesh is None else str(mesh), scale=scale_xyz, force=force)
     if not quiet:
         contacts = sum(m["kind"] == "contact" for m in summary["motions"])
         typer.echo(f"{scene} (seed {seed}): {len(summary['motions'])} motions, {contacts} contacts -> {out}")

@@ -13,7 +13,10 @@ oriented box keeps the same order of its own edges.
 
 Training interface (``TrainablePrior``): ``configure_optimizers(lr)`` gives the optimizers and
 ``training_step(batch, optimizers)`` runs forward, backward and steps on a batch with keys
-"known_occupied", "known_free", "target" (B, R, R, R) float and "box_corners" (B, 8, 3);
+"known_occupied", "known_free", "target" (B, R, R, R) float and "box_corners" (B, 8, 3); a prior
+with the best-of-many objective (PSSNet) also takes ``samples_per_view`` (K posterior samples
+decoded per view, the reconstruction term of the best) and ``hidden_weight`` (the weight of
+target-occupied voxels the view leaves unknown), whose defaults 1 and 1.0 give the plain loss;
 ``validation_metrics(batch, n_samples)`` gives IoU of the mean-latent decode and best-of-n IoU;
 ``save(path, extra)`` writes a checkpoint.
 
@@ -272,10 +275,12 @@ class TrainablePrior(ShapePrior):
     def decode(self, latent: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.decoder(latent))
 
-    def bce(self, latent: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """(B,) binary cross-entropy of the decode of latents (B, D), summed over voxels."""
+    def bce(self, latent: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,) binary cross-entropy of the decode of latents (B, D) against target (B, R, R, R),
+        summed over voxels, each voxel's term scaled by ``weight`` (B, R, R, R) if given."""
         logits = self.decode_logits(latent)
-        return nn.functional.binary_cross_entropy_with_logits(logits, target, reduction="none").flatten(1).sum(-1)
+        terms = nn.functional.binary_cross_entropy_with_logits(logits, target, weight=weight, reduction="none")
+        return terms.flatten(1).sum(-1)
 
     # --- training interface -------------------------------------------------------------------
 
@@ -323,15 +328,15 @@ class TrainablePrior(ShapePrior):
     @classmethod
     def load(cls, checkpoint: str | Path, device: str | torch.device = "cpu") -> TrainablePrior:
         """The prior of a ``.safetensors`` path (JSON config beside it) or a shipped name; ClaspError
-        naming the file when it is missing, of another plugin, not safetensors, or its config does
-        not match its tensors."""
+        naming the file when it is missing, of another plugin, not safetensors, its config does
+        not match its tensors or a tensor holds NaN or infinite values."""
         path = _resolve_checkpoint(cls, checkpoint)
         json_path = path.with_suffix(".json")
         if not json_path.is_file():
             raise ClaspError("checkpoint config missing (expected beside the .safetensors)", json_path)
         try:
             meta = json.loads(json_path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # ValueError: bad UTF-8 or JSON, an over-long integer
             raise ClaspError(f"not a readable JSON config ({exc})", json_path) from None
         if not isinstance(meta, dict) or meta.get("plugin") != cls.name:
             found = meta.get("plugin") if isinstance(meta, dict) else None
@@ -356,6 +361,9 @@ class TrainablePrior(ShapePrior):
         if problems:
             shown = "; ".join(problems[:3]) + (f"; … {len(problems) - 3} more" if len(problems) > 3 else "")
             raise ClaspError(f"tensors do not match the config in {json_path.name}: {shown}", path)
+        non_finite = [k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+        if non_finite:
+            raise ClaspError(f"tensor '{non_finite[0]}' holds NaN or infinite values ({len(non_finite)} such)", path)
         prior.load_state_dict(tensors)
         return prior.to(device).eval()
 

@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.io.native import read_triangle_mesh
 from clasp_perception.priors.data import SURFACE_BAND
 from clasp_perception.types import ObjectObservation, invert_transform, transform_points
 
@@ -56,10 +57,7 @@ def _load_object(entry: dict) -> GroundTruthObject:
     """A GroundTruthObject from one entry of LogReader.groundtruth(); ClaspError naming the mesh
     file if it cannot be read or has no triangles."""
     path = Path(entry["mesh"])
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        mesh = o3d.io.read_triangle_mesh(str(path))
-    if len(mesh.triangles) == 0:
-        raise ClaspError("cannot read a triangle mesh from the file, or it has no triangles", path)
+    mesh = read_triangle_mesh(path)
     vertices = np.asarray(mesh.vertices) * np.asarray(entry.get("scale", (1.0, 1.0, 1.0)), dtype=np.float64)
     if not np.all(np.isfinite(vertices)):
         raise ClaspError("mesh file has non-finite vertices", path)

@@ -23,6 +23,7 @@ import numpy as np
 import open3d as o3d
 import torch
 
+from clasp_perception import checks
 from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import METHODS
@@ -30,9 +31,9 @@ from clasp_perception.clasp.metrics import likelihood
 from clasp_perception.clasp.projection import ProjectionConfig
 from clasp_perception.errors import ClaspError
 from clasp_perception.io import open_log
-from clasp_perception.io.atomic import atomic_directory, write_json, write_npz
+from clasp_perception.io.atomic import atomic_directory, check_output, write_json, write_npz
 from clasp_perception.perception.pipeline import perceive_log
-from clasp_perception.priors.interface import load_prior
+from clasp_perception.priors.interface import checkpoint_file, load_prior
 from clasp_perception.robot.sweep import load_log_robot
 from clasp_perception.types import VoxelGrid, transform_points
 
@@ -57,8 +58,9 @@ class RunSettings:
     def check(self) -> None:
         if self.method not in METHODS:
             raise ClaspError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
-        if self.particles < 1:
-            raise ClaspError(f"--particles must be at least 1, got {self.particles}")
+        checks.count(self.particles, "--particles")
+        checks.seed(self.seed)
+        checks.count(self.logged_particles, "--logged-particles", minimum=0)
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ClaspError(f"--device must be cpu or cuda, got {self.device!r}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
@@ -129,10 +131,16 @@ class _Observations:
         return out.getvalue()
 
 
-def run_log(log: str | Path, settings: RunSettings, out: str | Path, recorder=None, progress=None) -> dict:
+def run_log(
+    log: str | Path, settings: RunSettings, out: str | Path, recorder=None, progress=None, force: bool = False
+) -> dict:
     """Run ``settings.method`` on ``log`` and write ``out``; returns run.json's content.
-    recorder: a recording.Recorder or None; progress: wraps the measurement iteration."""
+    recorder: a recording.Recorder or None; progress: wraps the measurement iteration. ``out``
+    follows io.atomic's rules (never an input; an existing folder that is no previous output is
+    replaced only with ``force``), checked before any work."""
     settings.check()
+    inputs = (log, checkpoint_file(settings.checkpoint))
+    check_output(out, folder=True, inputs=inputs, force=force)
     started = time.perf_counter()
     notes: list[str] = []
     reader = open_log(log)
@@ -140,6 +148,9 @@ def run_log(log: str | Path, settings: RunSettings, out: str | Path, recorder=No
     observations, segmenter = perceive_log(reader, settings.segmenter, on_frame)
     perceived = time.perf_counter()
     prior = load_prior(settings.prior, settings.checkpoint, settings.device).eval().requires_grad_(False)
+    # a particle holds one float32 grid per object, about six times over in the update
+    grids = settings.particles * len(observations) * prior.resolution**3
+    checks.memory(24 * grids, f"--particles {settings.particles} ({len(observations)} objects, {prior.resolution}³)")
     model, measurements = _robot(reader, notes)
     groundtruth = GroundTruth.from_log(reader)
     if groundtruth is None:
@@ -188,12 +199,12 @@ def run_log(log: str | Path, settings: RunSettings, out: str | Path, recorder=No
         },
         "notes": notes,
     }
-    _write(out, collected, summary)
+    _write(out, collected, summary, inputs, force)
     return summary
 
 
-def _write(out, collected: _Observations, summary: dict) -> None:
-    with atomic_directory(out) as tmp:
+def _write(out, collected: _Observations, summary: dict, inputs, force: bool) -> None:
+    with atomic_directory(out, inputs, force) as tmp:
         if collected.rows:
             (tmp / "metrics.csv").write_text(collected.metrics_csv())
         for k, means in enumerate(collected.means):

@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.io.atomic import atomic_file, write_json
+from clasp_perception.io.atomic import atomic_file, mark_output, write_json
 
 RESULT_COLUMNS = (
     "scene",
@@ -394,6 +394,7 @@ class Sweep:
         self._rows: dict[str, str] = {}  # job name → its rows of results.csv (CSV text), read once
         self.jobs = settings.jobs()
         (self.out / "jobs").mkdir(parents=True, exist_ok=True)
+        mark_output(self.out)  # a sweep's folder is written in place, and marked from the start
 
     def record(self, job: Job) -> dict | None:
         """The job's record (None: never run), read from OUT/jobs once."""

@@ -31,6 +31,7 @@ from clasp_perception.types import (
     JointSample,
     RGBDFrame,
     as_transform,
+    check_camera_pose,
     transform_from_tum,
     tum_from_transform,
 )
@@ -42,6 +43,12 @@ CALIBRATION_VERSION = 1
 CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "depth_scale")
 POSE_COLUMNS = ("tx", "ty", "tz", "qx", "qy", "qz", "qw")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+MAX_PNG_PIXELS = 100_000_000
+"""Most pixels a PNG may claim (each is also checked against the camera's size where known)."""
+_PNG_BIT_DEPTHS = {0: (1, 2, 4, 8, 16), 2: (8, 16), 4: (8, 16), 6: (8, 16)}  # by colour type
+_PNG_SAMPLES = {0: 1, 2: 3, 4: 2, 6: 4}
+_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
+_INFLATE_BLOCK = 1 << 20
 
 # --------------------------------------------------------------------------------------------
 # Helpers shared with the TUM reader: PNG decoding, frame images, paths, numbers
@@ -59,11 +66,11 @@ def located(path: Path, line: int | None = None) -> Iterator[None]:
         raise ClaspError(str(exc), path, line) from None
 
 
-def _check_png_stream(data: bytes, path: Path) -> None:
-    """Walk the chunks after the signature: each must be complete with a matching CRC, IEND must
-    come, and the IDAT chunks must hold one complete zlib stream."""
-    pos, chunk_type, image_data = len(PNG_SIGNATURE), b"", bytearray()
-    while chunk_type != b"IEND":
+def _png_chunks(data: bytes, path: Path) -> list[tuple[bytes, bytes]]:
+    """(type, payload) of each chunk after the signature, up to IEND; each must be complete with a
+    matching CRC, and IHDR (13 bytes) must come first."""
+    pos, chunks = len(PNG_SIGNATURE), []
+    while not chunks or chunks[-1][0] != b"IEND":
         if pos + 12 > len(data):
             raise ClaspError("truncated PNG (file ends before the IEND chunk)", path)
         (length,) = struct.unpack(">I", data[pos : pos + 4])
@@ -75,24 +82,75 @@ def _check_png_stream(data: bytes, path: Path) -> None:
         (crc,) = struct.unpack(">I", data[end : end + 4])
         if zlib.crc32(data[pos + 4 : end]) != crc:
             raise ClaspError(f"corrupt PNG (CRC mismatch in a {name} chunk)", path)
-        if chunk_type == b"IDAT":
-            image_data += data[pos + 8 : end]
+        if (chunk_type == b"IHDR") != (not chunks) or (chunk_type == b"IHDR" and length != 13):
+            raise ClaspError("corrupt PNG (it must start with one 13-byte IHDR chunk)", path)
+        chunks.append((chunk_type, data[pos + 8 : end]))
         pos = end + 4
-    stream = zlib.decompressobj()
+    return chunks
+
+
+def _png_layout(ihdr: bytes, size: tuple[int, int] | None, path: Path) -> tuple[np.ndarray, int]:
+    """Check an IHDR payload and the image size it gives against ``size`` (width, height), or
+    against MAX_PNG_PIXELS without one. Returns the offsets of the rows' filter bytes in the
+    inflated image data and that data's total length."""
+    width, height, bit_depth, colour, compression, filtering, interlace = struct.unpack(">IIBBBBB", ihdr)
+    if colour == 3:
+        raise ClaspError("palette PNGs are not supported (store grey or RGB(A) samples)", path)
+    if bit_depth not in _PNG_BIT_DEPTHS.get(colour, ()) or (compression, filtering) != (0, 0) or interlace > 1:
+        raise ClaspError(f"corrupt PNG (invalid IHDR: {bit_depth}-bit colour type {colour})", path)
+    if size is not None and (width, height) != tuple(size):
+        raise ClaspError(f"image is {width}x{height} but the camera is {size[0]}x{size[1]}", path)
+    if not 0 < width * height <= MAX_PNG_PIXELS:
+        raise ClaspError(f"image is {width}x{height} (PNGs may hold 1 to {MAX_PNG_PIXELS} pixels)", path)
+    bits_per_pixel = bit_depth * _PNG_SAMPLES[colour]
+    starts, offset = [], 0
+    for x0, y0, dx, dy in _ADAM7 if interlace else ((0, 0, 1, 1),):
+        w, h = max(0, (width - x0 + dx - 1) // dx), max(0, (height - y0 + dy - 1) // dy)
+        if w and h:
+            stride = 1 + (w * bits_per_pixel + 7) // 8
+            starts.append(offset + stride * np.arange(h, dtype=np.int64))
+            offset += stride * h
+    return np.concatenate(starts), offset
+
+
+def _check_image_data(image_data: bytes, row_starts: np.ndarray, size: int, path: Path) -> None:
+    """Inflate the IDAT data a block at a time (never more than ``size`` bytes, the length the
+    header gives): one complete zlib stream of exactly ``size`` bytes, each row's filter byte
+    (at ``row_starts``) a valid filter type."""
+    stream, offset, pending = zlib.decompressobj(), 0, image_data
     try:
-        stream.decompress(image_data)
+        while not stream.eof:
+            block = stream.decompress(pending, _INFLATE_BLOCK)
+            pending = stream.unconsumed_tail
+            if offset + len(block) > size:
+                raise ClaspError(f"corrupt PNG (more image data than the {size} bytes its header gives)", path)
+            lo, hi = np.searchsorted(row_starts, [offset, offset + len(block)])
+            if np.any(np.frombuffer(block, np.uint8)[row_starts[lo:hi] - offset] > 4):
+                raise ClaspError("corrupt PNG (invalid row filter type)", path)
+            offset += len(block)
+            if not block and not pending:
+                break
     except zlib.error as exc:
         raise ClaspError(f"corrupt PNG (image data: {exc})", path) from None
-    if not stream.eof:
+    if not stream.eof or offset != size:
         raise ClaspError("corrupt PNG (image data ends early)", path)
+    if stream.unused_data:
+        raise ClaspError("corrupt PNG (data after the end of the image data)", path)
 
 
-def read_png(path: Path) -> np.ndarray:
-    """Strictly decode the PNG file at ``path``.
+def _png_chunk(chunk_type: bytes, payload: bytes) -> bytes:
+    return struct.pack(">I", len(payload)) + chunk_type + payload + struct.pack(">I", zlib.crc32(chunk_type + payload))
+
+
+def read_png(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
+    """Strictly decode the PNG file at ``path``, of ``size`` (width, height) pixels if given.
 
     Returns (H, W) grey or (H, W, 3 | 4) RGB(A), uint8 or uint16 as stored. A missing file, a
-    file without the PNG signature and a truncated or corrupt one are refused with a ClaspError
-    naming the file; broken data never reaches libpng (which would print to stderr).
+    file without the PNG signature, a truncated or corrupt one and one of another size are
+    refused with a ClaspError naming the file. The size is read from the IHDR chunk before
+    anything is inflated, and the image data is inflated in bounded blocks, so that a small file
+    claiming a huge image costs nothing. libpng (which prints to stderr) only sees a rebuilt file
+    of the checked IHDR and image data: ancillary chunks are dropped.
     """
     try:
         data = path.read_bytes()
@@ -102,8 +160,14 @@ def read_png(path: Path) -> np.ndarray:
         raise ClaspError(f"cannot read image file ({exc.strerror})", path) from None
     if not data.startswith(PNG_SIGNATURE):
         raise ClaspError("not a PNG file (bad 8-byte signature)", path)
-    _check_png_stream(data, path)
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if len(data) < len(PNG_SIGNATURE) + 25 or data[12:16] != b"IHDR":
+        raise ClaspError("truncated PNG (no IHDR chunk)" if len(data) < 33 else "corrupt PNG (no IHDR chunk)", path)
+    row_starts, raw_size = _png_layout(data[16:29], size, path)
+    chunks = _png_chunks(data, path)
+    image_data = b"".join(payload for chunk_type, payload in chunks if chunk_type == b"IDAT")
+    _check_image_data(image_data, row_starts, raw_size, path)
+    checked = PNG_SIGNATURE + _png_chunk(b"IHDR", chunks[0][1]) + _png_chunk(b"IDAT", image_data)
+    image = cv2.imdecode(np.frombuffer(checked + _png_chunk(b"IEND", b""), np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise ClaspError("corrupt PNG (cannot be decoded)", path)
     if image.ndim == 3:
@@ -116,12 +180,6 @@ def _describe(image: np.ndarray) -> str:
     return f"{image.dtype.itemsize * 8}-bit with {channels} channel(s)"
 
 
-def _check_size(image: np.ndarray, intrinsics: CameraIntrinsics, path: Path) -> None:
-    h, w = image.shape[:2]
-    if (w, h) != (intrinsics.width, intrinsics.height):
-        raise ClaspError(f"image is {w}x{h} but the camera is {intrinsics.width}x{intrinsics.height}", path)
-
-
 def read_frame_images(
     intrinsics: CameraIntrinsics, depth_path: Path, rgb_path: Path, mask_path: Path | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -132,26 +190,24 @@ def read_frame_images(
     single-channel with at least one reading, rgb 8-bit colour (an alpha channel is dropped), the
     mask 8- or 16-bit single-channel; all of the camera's size.
     """
-    raw = read_png(depth_path)
+    size = (intrinsics.width, intrinsics.height)
+    raw = read_png(depth_path, size)
     if raw.dtype != np.uint16 or raw.ndim != 2:
         raise ClaspError(f"depth image must be 16-bit single-channel, got {_describe(raw)}", depth_path)
-    _check_size(raw, intrinsics, depth_path)
     if not raw.any():
         raise ClaspError("no valid depth reading (every pixel is 0)", depth_path)
     depth = (raw / intrinsics.depth_scale).astype(np.float32)
 
-    rgb = read_png(rgb_path)
+    rgb = read_png(rgb_path, size)
     if rgb.dtype != np.uint8 or rgb.ndim != 3:
         raise ClaspError(f"rgb image must be 8-bit colour, got {_describe(rgb)}", rgb_path)
-    _check_size(rgb, intrinsics, rgb_path)
     rgb = np.ascontiguousarray(rgb[:, :, :3])
 
     mask = None
     if mask_path is not None:
-        mask = read_png(mask_path)
+        mask = read_png(mask_path, size)
         if mask.ndim != 2:
             raise ClaspError(f"mask image must be single-channel labels, got {_describe(mask)}", mask_path)
-        _check_size(mask, intrinsics, mask_path)
         mask = mask.astype(np.uint16)
     return depth, rgb, mask
 
@@ -161,10 +217,16 @@ def resolve_inside(root: Path, name: str, listed_in: Path, line: int | None) -> 
     absolute path and one that leaves ``root`` (through ``..`` or a symlink)."""
     if not name:
         raise ClaspError("empty file name", listed_in, line)
+    if "\0" in name:
+        raise ClaspError(f"path {name!r} holds a NUL character", listed_in, line)
     relative = Path(name)
     if relative.is_absolute():
         raise ClaspError(f"absolute path {name!r} (paths must be relative to {root})", listed_in, line)
-    if not (root / relative).resolve().is_relative_to(root.resolve()):
+    try:
+        inside = (root / relative).resolve().is_relative_to(root.resolve())
+    except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop
+        raise ClaspError(f"path {name!r} cannot be resolved ({exc})", listed_in, line) from None
+    if not inside:
         raise ClaspError(f"path {name!r} leaves the folder {root}", listed_in, line)
     return root / relative
 
@@ -192,7 +254,7 @@ def load_json(path: Path):
         return json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ClaspError(f"cannot read file ({exc.strerror})", path) from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (UnicodeDecodeError, ValueError) as exc:  # ValueError: JSONDecodeError, or an over-long integer
         raise ClaspError(f"invalid JSON ({exc})", path) from None
 
 
@@ -263,10 +325,7 @@ def _parse_meta(path: Path) -> tuple[CameraIntrinsics, np.ndarray, RobotMeta | N
         raise ClaspError("missing 'T_world_camera'", path)
     with located(path):
         intrinsics = CameraIntrinsics(**{k: camera[k] for k in CAMERA_KEYS})
-        intrinsics = CameraIntrinsics(
-            **{**intrinsics.to_dict(), "width": int(intrinsics.width), "height": int(intrinsics.height)}
-        )
-        T_world_camera = as_transform(meta["T_world_camera"], "T_world_camera")
+        T_world_camera = check_camera_pose(as_transform(meta["T_world_camera"], "T_world_camera"))
         robot = meta.get("robot")
         if robot is not None:
             if not isinstance(robot, dict) or not {"urdf", "joints"} <= robot.keys():
@@ -299,7 +358,7 @@ def _parse_calibration(path: Path) -> np.ndarray | None:
     if mode != "eye_to_hand":
         raise ClaspError(f"mode is {mode!r}, expected 'eye_to_hand' or 'eye_in_hand'", path)
     with located(path):
-        return as_transform(calib.get("T_world_camera"), "T_world_camera")
+        return check_camera_pose(as_transform(calib.get("T_world_camera"), "T_world_camera"))
 
 
 def _parse_objects(raw, groundtruth_dir: Path, path: Path) -> list[dict]:
@@ -479,7 +538,7 @@ class LogReader:
             if has_pose:
                 pose = [parse_number(cells[col[c]], c, path, line) for c in POSE_COLUMNS]
                 with located(path, line):
-                    T_world_camera = transform_from_tum(*pose)
+                    T_world_camera = check_camera_pose(transform_from_tum(*pose), "pose")
             files = {
                 name: resolve_inside(self.path, cells[col[name]], path, line)
                 for name in ("depth", "rgb", "mask")
@@ -521,7 +580,7 @@ class LogReader:
                 if flag not in (0.0, 1.0):
                     raise ClaspError(f"contact must be 0 or 1, got {cells[col['contact']]!r}", path, line)
                 contact = flag == 1.0
-            yield JointSample(t=t, positions=positions, tau_ext=tau, contact=contact)
+            yield JointSample(t=t, positions=positions, tau_ext=tau, contact=contact, line=line)
 
     def groundtruth(self) -> list[dict] | None:
         """groundtruth/objects.json as a list of dicts (see :func:`_parse_objects`), or None."""
@@ -587,6 +646,7 @@ class _CsvStream:
 class LogWriter:
     """Write a version-1 log atomically: everything goes to a temporary folder beside ``path``
     that replaces ``path`` on a clean exit of the ``with`` block (nothing is left on an error).
+    ``path`` follows io.atomic's rules, with ``inputs`` (paths it must not touch) and ``force``.
 
     >>> with LogWriter(out, intrinsics, T_world_camera) as log:   # doctest: +SKIP
     ...     log.add_frame(frame)
@@ -598,8 +658,11 @@ class LogWriter:
         intrinsics: CameraIntrinsics,
         T_world_camera: np.ndarray,
         robot: RobotMeta | None = None,
+        inputs=(),
+        force: bool = False,
     ):
         self.path = Path(path)
+        self.inputs, self.force = tuple(inputs), force  # io.atomic's output rules
         self.intrinsics = intrinsics
         self.T_world_camera = as_transform(T_world_camera, "T_world_camera")
         self.robot = robot
@@ -610,7 +673,7 @@ class LogWriter:
 
     def __enter__(self) -> LogWriter:
         with contextlib.ExitStack() as stack:
-            self._root = stack.enter_context(atomic_directory(self.path))
+            self._root = stack.enter_context(atomic_directory(self.path, self.inputs, self.force))
             meta = {
                 "format": LOG_FORMAT,
                 "version": LOG_VERSION,

@@ -17,7 +17,7 @@ import numpy as np
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.log_v1 import check_time_order, located, parse_number, read_frame_images, resolve_inside
-from clasp_perception.types import CameraIntrinsics, RGBDFrame, transform_from_tum
+from clasp_perception.types import CameraIntrinsics, RGBDFrame, check_camera_pose, transform_from_tum
 
 TUM_DEPTH_SCALE = 5000.0
 TUM_INTRINSICS = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5, depth_scale=TUM_DEPTH_SCALE)
@@ -130,7 +130,7 @@ class TumReader:
         for entry in entries:
             values = [parse_number(v, "pose value", path, entry.line) for v in entry.fields]
             with located(path, entry.line):
-                trajectory.append(transform_from_tum(*values))
+                trajectory.append(check_camera_pose(transform_from_tum(*values), "pose"))
         poses = []
         for t in times:
             k = int(np.searchsorted(stamps, t))

@@ -7,9 +7,10 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.io.log_v1 import located
 from clasp_perception.perception.segmentation import Segmentation, Segmenter
 from clasp_perception.perception.voxelize import GridConfig, ObjectVolume, carve_limits, place_object_grid
-from clasp_perception.types import ObjectObservation, RGBDFrame
+from clasp_perception.types import ObjectObservation, RGBDFrame, check_camera_pose
 
 
 @dataclass
@@ -49,6 +50,9 @@ class Perception:
         self.volumes: dict[int, ObjectVolume] = {}
 
     def add_frame(self, frame: RGBDFrame) -> FrameResult:
+        """Segment one frame and fuse its objects; ClaspError naming the frame if its camera lies
+        too far out (types.check_camera_pose) or its rays through an object grid are not finite."""
+        check_camera_pose(frame.T_world_camera, f"frame {frame.index}: T_world_camera")
         segmentation = self.segmenter.segment(frame)
         labels = segmentation.labels
         pts_world, pixels = frame.points_world(labels > 0)
@@ -65,7 +69,10 @@ class Perception:
                     pts, frame.camera_position, self.config.grid, segmentation.support_height
                 )
                 volume = self.volumes[oid] = ObjectVolume(oid, T_world_grid, self.config.grid, self.config.device)
-            volume.integrate(limits, frame.intrinsics, frame.T_world_camera, pts)
+            try:
+                volume.integrate(limits, frame.intrinsics, frame.T_world_camera, pts)
+            except ClaspError as exc:
+                raise ClaspError(f"frame {frame.index}: {exc}", exc.path, exc.line) from None
         return FrameResult(frame, segmentation, object_points)
 
     def observations(self) -> list[ObjectObservation]:
@@ -90,14 +97,16 @@ def perceive_frames(frames, segmenter: Segmenter, config: PerceptionConfig | Non
 def perceive_log(reader, segmenter: str | None = None, on_frame=None, progress=lambda frames: frames):
     """Observations of a log's frames with the front end's defaults and the named segmenter
     (None: the log's default), and that name. on_frame(result) sees each FrameResult (e.g. to
-    record it); progress wraps the frame iteration. ClaspError naming the log if no object is found."""
+    record it); progress wraps the frame iteration. ClaspError naming the log if no object is
+    found or a frame is refused."""
     from clasp_perception import registry
     from clasp_perception.perception.segmentation import default_segmenter_name
 
     name = segmenter or default_segmenter_name(reader)
     perception = Perception(registry.load("segmenters", name)())
     for frame in progress(reader.frames()):
-        result = perception.add_frame(frame)
+        with located(reader.path):
+            result = perception.add_frame(frame)
         if on_frame is not None:
             on_frame(result)
     observations = perception.observations()

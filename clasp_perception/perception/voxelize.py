@@ -20,7 +20,10 @@ import cv2
 import numpy as np
 import torch
 
+from clasp_perception.errors import ClaspError
 from clasp_perception.types import CameraIntrinsics, VoxelGrid, invert_transform
+
+_MAX_PROJECTIVE = 1e30  # bound on the float32 projective coordinates of known_free_from_depth
 
 
 @dataclass
@@ -119,13 +122,19 @@ def known_free_from_depth(
     limits: (H + 2, W + 2) from :func:`carve_limits`. T_camera_grid: (4, 4) pose of the grid in the
     camera frame. The projective coordinates (fx·x + cx·z, fy·y + cy·z, z) of the voxel centres
     are affine in (i, j, k), so each is built from three broadcast sums of (N,) vectors instead of
-    a (N³, 3) matrix product; one division per coordinate gives the pixel.
+    a (N³, 3) matrix product; one division per coordinate gives the pixel. ClaspError if they
+    could leave the float32 range (a camera pose or intrinsics far out of range).
     """
     device = limits.device
     P = (
         np.array([[intrinsics.fx, 0, intrinsics.cx], [0, intrinsics.fy, intrinsics.cy], [0, 0, 1.0]])
         @ T_camera_grid[:3]
     )
+    reach = np.abs(P[:, 3]) + np.abs(P[:, :3]).sum(axis=1) * (resolution * voxel_size)
+    if not np.all(reach < _MAX_PROJECTIVE):  # NaN fails too
+        raise ClaspError(
+            "the camera rays through the object grid are not finite (intrinsics or camera pose out of range)"
+        )
     steps = torch.as_tensor(P[:, :3] * voxel_size, dtype=torch.float32, device=device)  # (3 rows, 3 axes)
     origin = P[:, :3].sum(axis=1) * 0.5 * voxel_size + P[:, 3]  # projective coords of voxel (0,0,0)
     n = torch.arange(resolution, dtype=torch.float32, device=device)

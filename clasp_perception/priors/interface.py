@@ -43,11 +43,14 @@ class LatentDistribution:
 class ShapePrior(abc.ABC, torch.nn.Module):
     """Base class of shape-prior plugins.
 
-    Class attributes a plugin sets: ``name``. Instance attributes: ``resolution`` (R),
-    ``voxel_size`` (m), ``latent_dim`` (D).
+    Class attributes a plugin sets: ``name``; ``placed_views``: True (the default) for a prior
+    trained with objects where priors.data places them, whose views are moved there before
+    encoding (priors.placement), False for one that completes views anywhere on its grid.
+    Instance attributes: ``resolution`` (R), ``voxel_size`` (m), ``latent_dim`` (D).
     """
 
     name: str = ""
+    placed_views: bool = True
     resolution: int
     voxel_size: float
     latent_dim: int
@@ -87,3 +90,13 @@ def load_prior(name: str, checkpoint: str | Path | None = None, device: str | to
             raise ClaspError(f"shape prior '{name}' ships no checkpoint: give one")
         checkpoint = shipped[0]
     return cls.load(checkpoint, device)
+
+
+def checkpoint_file(checkpoint: str | Path | None) -> Path | None:
+    """The file a ``--checkpoint`` value names, or None for a shipped name (or none given): a
+    path ending in .safetensors or with a folder in it, as the plugins resolve it. Commands treat
+    it as an input that no output may touch."""
+    if checkpoint is None:
+        return None
+    path = Path(checkpoint)
+    return path if path.suffix == ".safetensors" or len(path.parts) > 1 else None

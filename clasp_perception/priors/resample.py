@@ -14,6 +14,16 @@ import math
 import torch
 import torch.nn.functional as F
 
+from clasp_perception.errors import ClaspError
+
+
+def _cubic_side(grid: torch.Tensor, name: str) -> int:
+    """N of an (N, N, N) grid with N >= 1; ClaspError naming ``name`` for any other shape."""
+    n = grid.shape[0] if grid.ndim else 0
+    if tuple(grid.shape) != (n, n, n) or n < 1:
+        raise ClaspError(f"{name} must be a cubic (N, N, N) grid, got shape {tuple(grid.shape)}")
+    return n
+
 
 def _factor(n_from: int, size_from: float, n_to: int, size_to: float) -> int | None:
     k = n_from // n_to
@@ -38,7 +48,9 @@ def view_to_prior(
     known_occupied: torch.Tensor, known_free: torch.Tensor, voxel_size: float, resolution: int, prior_voxel_size: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(R, R, R) bool known-occupied / known-free on the prior's grid from (N, N, N) bool ones."""
-    n = known_occupied.shape[0]
+    n = _cubic_side(known_occupied, "known_occupied")
+    if known_free.shape != known_occupied.shape:
+        raise ClaspError(f"known_free {tuple(known_free.shape)} differs from known_occupied {(n, n, n)}")
     if n == resolution and math.isclose(voxel_size, prior_voxel_size, rel_tol=1e-6):
         return known_occupied, known_free
     k = _factor(n, voxel_size, resolution, prior_voxel_size)
@@ -63,7 +75,7 @@ def orthographic_view(known_occupied: torch.Tensor) -> tuple[torch.Tensor, torch
     sees nothing. The camera's own free space is not used: it is what the robot may check
     against, not what the prior was trained to read.
     """
-    R = known_occupied.shape[0]
+    R = _cubic_side(known_occupied, "known_occupied")
     i = torch.arange(R, device=known_occupied.device)[:, None, None]
     hit = known_occupied.any(0)
     first = torch.where(hit, known_occupied.to(torch.uint8).argmax(0), torch.full_like(hit, R, dtype=torch.long))

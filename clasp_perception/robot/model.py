@@ -34,6 +34,9 @@ ASSETS = Path(__file__).resolve().parent / "assets"
 # the 5 mm voxel the finest robot voxelization uses.
 TESSELLATION_TOLERANCE = 0.5e-3
 
+MAX_JOINT_VALUE = 1e3
+"""Largest |q| (rad or m) any joint may take, continuous joints included."""
+
 _MOVABLE = ("revolute", "continuous", "prismatic")
 _SUPPORTED_JOINTS = (*_MOVABLE, "fixed")
 
@@ -129,12 +132,9 @@ def _half_angle(radius: float) -> float:
 @functools.lru_cache(maxsize=64)
 def _read_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(V, 3) float64 vertices and (T, 3) int32 triangles of a mesh file, duplicate vertices merged."""
-    import open3d as o3d
+    from clasp_perception.io.native import read_triangle_mesh
 
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        mesh = o3d.io.read_triangle_mesh(str(path), enable_post_processing=False)
-    if len(mesh.triangles) == 0:
-        raise ClaspError("mesh file is unreadable or has no triangles (Open3D reads obj, stl, ply, off, gltf)", path)
+    mesh = read_triangle_mesh(path, post_processing=False)
     mesh.remove_duplicated_vertices()
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     if not np.all(np.isfinite(vertices)):
@@ -314,22 +314,39 @@ class RobotModel:
             raise ClaspError(f"{'; '.join(problems)} for robot {self.name} (its joints: {valid})", source)
         return np.array([names.index(n) for n in self.joint_names], dtype=np.int64)
 
-    def check_configurations(self, q, source: str) -> None:
-        """ClaspError naming ``source`` and the first offending row if q ((B, n) or (n,), numpy or
-        torch) has the wrong width or a NaN / infinite value."""
+    def check_configurations(self, q, source: str, tolerance: float | None = None, lines=None) -> None:
+        """ClaspError naming ``source``, the first offending row, joint and value if q ((B, n) or
+        (n,), numpy or torch) has the wrong width, a NaN / infinite value or one beyond
+        ±MAX_JOINT_VALUE; with ``tolerance`` (rad or m) also a value more than that outside its
+        joint's limits (continuous joints have none). ``lines``: (B,) line numbers of the rows in
+        ``source``, named instead of the row index."""
         values = q.detach().cpu().numpy() if isinstance(q, torch.Tensor) else np.asarray(q, dtype=np.float64)
         values = np.atleast_2d(values)
         if values.ndim != 2 or values.shape[1] != self.n_joints:
             raise ClaspError(f"configurations must have {self.n_joints} joint values, got shape {values.shape}", source)
-        bad_rows = np.flatnonzero(~np.all(np.isfinite(values), axis=1))
-        if len(bad_rows):
-            row = int(bad_rows[0])
-            joints = [self.joint_names[j] for j in np.flatnonzero(~np.isfinite(values[row]))]
-            raise ClaspError(
-                f"configuration row {row} (0-based) has non-finite values for {', '.join(joints)}"
-                f" ({len(bad_rows)} bad rows in all)",
-                source,
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(values) <= MAX_JOINT_VALUE)  # NaN too
+            if tolerance is not None:
+                limited = np.array([self.joints[j].type != "continuous" for j in self.joint_names])
+                bad |= limited & ((values < self.lower - tolerance) | (values > self.upper + tolerance))
+        bad_rows = np.flatnonzero(bad.any(axis=1))
+        if not len(bad_rows):
+            return
+        row = int(bad_rows[0])
+        j = int(np.flatnonzero(bad[row])[0])
+        name, value = self.joint_names[j], float(values[row, j])
+        if not math.isfinite(value):
+            problem = f"{name} is {value} (must be finite)"
+        elif abs(value) > MAX_JOINT_VALUE:
+            problem = f"{name} = {value:g} is beyond ±{MAX_JOINT_VALUE:g}"
+        else:
+            problem = (
+                f"{name} = {value:g} is outside its limits [{self.lower[j]:.6g}, {self.upper[j]:.6g}]"
+                f" (tolerance {tolerance:g})"
             )
+        where = f"configuration row {row} (0-based): " if lines is None and len(values) > 1 else ""
+        more = f" ({len(bad_rows)} bad rows in all)" if len(bad_rows) > 1 else ""
+        raise ClaspError(f"{where}{problem}{more}", source, None if lines is None else lines[row])
 
 
 # --------------------------------------------------------------------------------------------

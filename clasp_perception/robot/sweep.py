@@ -12,18 +12,26 @@ import numpy as np
 import torch
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.io.log_v1 import resolve_inside
 from clasp_perception.robot.chs import CollisionHypotheses
 from clasp_perception.robot.contact import ContactConfig, Measurement, split_measurements
 from clasp_perception.robot.model import RobotModel
 from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
 from clasp_perception.types import JointSample, ObjectObservation
 
+LOG_JOINT_TOLERANCE = 0.05
+"""Radians (or metres) a recorded joint value may lie outside its URDF limits (encoder and
+controller overshoot)."""
+
 
 def log_urdf(log: Path, urdf: str) -> str | Path:
-    """meta.json's robot.urdf: a file relative to the log, else the name of a shipped robot."""
-    candidate = Path(log) / urdf
+    """meta.json's robot.urdf: a file inside the log folder, else the name of a shipped robot.
+    ClaspError naming meta.json for a path that is absolute or leaves the log (``..``, symlinks)."""
+    log = Path(log)
     looks_like_name = "/" not in urdf and "\\" not in urdf and Path(urdf).suffix == ""
-    return urdf if looks_like_name and not candidate.is_file() else candidate
+    if looks_like_name and not (log / urdf).is_file():
+        return urdf
+    return resolve_inside(log, urdf, log / "meta.json", None)
 
 
 def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotModel, list[Measurement]]:
@@ -38,9 +46,12 @@ def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotMo
     model = RobotModel.load(log_urdf(log, robot.urdf), [log])
     idx = model.check_joint_names(robot.joints, str(log / "meta.json"))
     samples = [
-        JointSample(s.t, s.positions[idx], None if s.tau_ext is None else s.tau_ext[idx], s.contact)
+        JointSample(s.t, s.positions[idx], None if s.tau_ext is None else s.tau_ext[idx], s.contact, s.line)
         for s in reader.joints()
     ]
+    if samples:
+        q = np.stack([s.positions for s in samples])
+        model.check_configurations(q, log / "joints.csv", LOG_JOINT_TOLERANCE, [s.line for s in samples])
     measurements = split_measurements(
         samples, model.joint_names, robot.contact_torque_threshold, config, source=str(log / "joints.csv")
     )

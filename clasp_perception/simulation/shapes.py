@@ -21,6 +21,7 @@ import numpy as np
 import open3d as o3d
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.io.native import read_triangle_mesh
 
 CHEEZIT_SIZE = (0.06, 0.158, 0.21)  # YCB 003_cracker_box, (depth, width, height) in m
 
@@ -459,9 +460,7 @@ def mesh_file(path, scale=(1.0, 1.0, 1.0)) -> Shape:
         raise ClaspError("mesh file not found", path)
     if path.suffix.lower() not in (".obj", ".ply", ".stl"):
         raise ClaspError(f"unsupported mesh format {path.suffix!r} (use .obj, .ply or .stl)", path)
-    mesh = o3d.io.read_triangle_mesh(str(path))
-    if len(mesh.triangles) == 0:
-        raise ClaspError("cannot read a triangle mesh from the file, or it has no triangles", path)
+    mesh = read_triangle_mesh(path)
     mesh.remove_duplicated_vertices()  # .stl stores each triangle's corners separately
     mesh.vertices = o3d.utility.Vector3dVector(np.asarray(mesh.vertices) * s)
     non_manifold = len(mesh.get_non_manifold_edges(allow_boundary_edges=True))

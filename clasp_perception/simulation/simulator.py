@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
+from clasp_perception import checks
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.log_v1 import LogWriter, RobotMeta
 from clasp_perception.simulation.motions import ProbingConfig, motions_to_joint_samples, plan_probing_motions
@@ -26,6 +27,8 @@ from clasp_perception.types import invert_transform
 
 ROBOT = "iiwa14"
 MIN_VISIBLE_PIXELS = 100
+MAX_NOISE_SIGMA = 0.5
+"""Depth noise (m) beyond which a simulated view holds no shape: half a metre along the rays."""
 
 
 @dataclass
@@ -38,6 +41,12 @@ class SimulationConfig:
     motions: int = 3
     probing: ProbingConfig = field(default_factory=ProbingConfig)
 
+    def __post_init__(self):
+        checks.seed(self.seed)
+        if self.noise_sigma is not None:
+            checks.non_negative(self.noise_sigma, "--noise-sigma (m)", maximum=MAX_NOISE_SIGMA)
+        checks.count(self.motions, "--motions")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -49,14 +58,21 @@ def simulate(
     rrd: str | Path | None = None,
     mesh: str | None = None,
     scale=(1.0, 1.0, 1.0),
+    force: bool = False,
 ) -> dict:
-    """Write the log of ``scene_name`` to ``out`` (atomically); returns a summary. mesh, scale:
-    the user's mesh for the scene "mesh" (see :func:`build_scene`).
+    """Write the log of ``scene_name`` to ``out`` (atomically, under io.atomic's rules: ``force``
+    replaces a folder that is no previous output); returns a summary. mesh, scale: the user's
+    mesh for the scene "mesh" (see :func:`build_scene`).
 
     rrd: a rerun recording of the frame, the ground-truth meshes and the robot's motions, written
     once the log is complete.
     """
+    from clasp_perception.io.atomic import check_output
     from clasp_perception.robot.model import RobotModel
+
+    check_output(out, folder=True, inputs=[mesh], force=force)
+    if rrd is not None:
+        check_output(rrd, folder=False, inputs=[mesh, out], option="--rrd", suffix=".rrd")
 
     config = config or SimulationConfig()
     scene, T_world_camera = build_scene(scene_name, config.seed, mesh, scale)
@@ -76,7 +92,10 @@ def simulate(
     samples = motions_to_joint_samples(motions)
 
     robot = RobotMeta(urdf=ROBOT, joints=list(model.joint_names), contact_torque_threshold=2.0)
-    with LogWriter(out, DEFAULT_CAMERA, T_world_camera, robot=robot) as writer, tempfile.TemporaryDirectory() as tmp:
+    with (
+        LogWriter(out, DEFAULT_CAMERA, T_world_camera, robot=robot, inputs=[mesh], force=force) as writer,
+        tempfile.TemporaryDirectory() as tmp,
+    ):
         writer.add_frame(frame)
         for sample in samples:
             writer.add_joint_sample(sample)
@@ -100,12 +119,11 @@ def simulate(
     if rrd is not None:
         from clasp_perception.recording import Recorder
 
-        recorder = Recorder(rrd)
-        recorder.log_frame(frame)
-        recorder.log_groundtruth(scene.objects)
-        for motion in motions:
-            recorder.log_robot(model, motion.q[::10], motion.t[::10])
-        recorder.close()
+        with Recorder(rrd) as recorder:
+            recorder.log_frame(frame)
+            recorder.log_groundtruth(scene.objects)
+            for motion in motions:
+                recorder.log_robot(model, motion.q[::10], motion.t[::10])
     return {
         "scene": scene_name,
         "config": config.to_dict(),

@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 from clitools import assert_recording_holds, run_cli
 
+from clasp_perception.io.atomic import OUTPUT_MARKER
+
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE_LOG = REPO / "examples" / "multi_object_log"
 BIN = Path(sys.executable).parent
@@ -94,13 +96,14 @@ def test_bad_log_gives_one_line_error_and_keeps_the_output(tmp_path, capfd, case
     out = tmp_path / "out"
     (out / "objects").mkdir(parents=True)
     (out / "objects" / "earlier.npz").write_bytes(b"kept")
+    (out / OUTPUT_MARKER).write_text("a previous output\n")  # so a successful run may replace it
     code, _, err = run_cli(["perceive", log, "--out", out, "-q"], capfd)
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), err
     assert expected in lines[0]
     assert "Traceback" not in err
-    assert sorted(p.name for p in out.rglob("*")) == ["earlier.npz", "objects"]
+    assert sorted(p.name for p in out.rglob("*")) == [OUTPUT_MARKER, "earlier.npz", "objects"]
     assert (out / "objects" / "earlier.npz").read_bytes() == b"kept"
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out")] == []
 

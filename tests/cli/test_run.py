@@ -13,6 +13,8 @@ from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
 from clasp_perception.plugins.voxel_vae import save_checkpoint
 from clitools import assert_recording_holds, run_cli
 
+from clasp_perception.io.atomic import OUTPUT_MARKER
+
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "examples" / "shallow_box_log"
 FAST = ["--particles", 2, "--bf16", "-q"]
@@ -100,11 +102,12 @@ def test_bad_input_gives_one_line_error_and_leaves_out_untouched(tmp_path, capfd
     out = tmp_path / "out"
     out.mkdir()
     (out / "keep.txt").write_text("earlier results")
+    (out / OUTPUT_MARKER).write_text("a previous output\n")
     args = [str(tiny_prior(tmp_path)) if a == "{tiny}" else a for a in args]
     code, _, err = run([EXAMPLE, "--out", out, *args, "-q"], capfd)
     assert code == 2 and len(err.strip().splitlines()) == 1 and expected in err, err
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out")] == []
-    assert (out / "keep.txt").read_text() == "earlier results" and len(list(out.iterdir())) == 1
+    assert (out / "keep.txt").read_text() == "earlier results" and len(list(out.iterdir())) == 2
 
 
 def test_a_privileged_baseline_needs_ground_truth(tmp_path, capfd):

@@ -156,7 +156,12 @@ def test_complete_writes_samples_on_the_prior_grid(tmp_path, capfd):
     with np.load(tmp_path / "c.npz") as data:
         assert data["occupancy"].shape == (5, 16, 16, 16) and data["occupancy"].dtype == np.float32
         assert 0 <= data["occupancy"].min() and data["occupancy"].max() <= 1
-        assert np.allclose(data["T_world_grid"], T) and float(data["voxel_size"]) == pytest.approx(0.028)
+        assert float(data["voxel_size"]) == pytest.approx(0.028)
+        # pooled to 16³ the visible face is at x = 5; training puts it 5 voxels (0.15 m) + 1 in
+        # front of the back, at x = 10, and centres it in y (it is already): the grid moves 5 voxels
+        placed = T.copy()
+        placed[:3, 3] = [0.5 - 5 * 0.028, -0.2, 0.25]
+        assert np.allclose(data["T_world_grid"], placed)
 
 
 def test_evaluation_figures_of_a_checkpoint(tmp_path):
