@@ -1,8 +1,9 @@
 """What a belief is conditioned on: per object, vision and robot evidence on the prior's grid.
 
-Each object keeps its grid frame T_world_grid from perception but is moved onto the prior's
-resolution and voxel size (priors.resample), so decoded shapes, constraints and ground truth
-share one grid per object. Robot measurements arrive one at a time (paper eq. 1, 2): each adds
+Each object's grid is perception's, moved onto the prior's resolution and voxel size
+(priors.resample) and translated by whole voxels to where the prior expects the object
+(priors.placement), so decoded shapes, constraints and ground truth share one grid per object;
+its T_world_grid is that grid's frame. Robot measurements arrive one at a time (paper eq. 1, 2): each adds
 to the swept free space of every object and, if it ended in contact, adds one contact event with
 a collision hypothesis set (CHS) per object (empty where the object's grid cannot explain it).
 """
@@ -18,6 +19,7 @@ from clasp_perception.clasp.groundtruth import GroundTruth, contacted_voxels, ma
 from clasp_perception.clasp.metrics import occupied_centres
 from clasp_perception.errors import ClaspError
 from clasp_perception.priors.interface import ShapePrior
+from clasp_perception.priors.placement import prior_placement
 from clasp_perception.priors.resample import orthographic_view, view_to_prior
 from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.model import RobotModel
@@ -110,10 +112,13 @@ class Scene:
                 prior.voxel_size,
             )
             R = prior.resolution
+            placement = prior_placement(prior, orthographic_view(occ)[0])
+            occ, free = placement.apply(occ), placement.apply(free)
             view_occ, view_free = orthographic_view(occ)
+            T_world_grid = placement.frame(obs.T_world_grid, prior.voxel_size)
             evidence = ObjectEvidence(
                 obs.object_id,
-                obs.T_world_grid,
+                T_world_grid,
                 prior.voxel_size,
                 occ,
                 free,
@@ -123,7 +128,7 @@ class Scene:
             )
             if obs.object_id in matches:
                 gt_id = matches[obs.object_id]
-                evidence.groundtruth = groundtruth.voxels(gt_id, (R,) * 3, prior.voxel_size, obs.T_world_grid)
+                evidence.groundtruth = groundtruth.voxels(gt_id, (R,) * 3, prior.voxel_size, T_world_grid)
             self.objects.append(evidence)
         self.contacts: list[ContactRecord] = []
         self.measurements = 0

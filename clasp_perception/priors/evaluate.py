@@ -1,4 +1,5 @@
-"""Held-out figures of a trained prior (the figures of its model card).
+"""Held-out figures of a trained prior (the figures of its model card). Every view is encoded
+at the training placement and its completions mapped back (priors.placement), as in use.
 
 - best-of-N IoU: for held-out noisy views, the best IoU (threshold 0.5) among N sampled
   completions, averaged over views; and the IoU of the mean latent's completion;
@@ -6,7 +7,9 @@
   sampled depth along the viewing axis, and how far the sampled visible face moves;
 - hidden-handle ambiguity (mugs, pitchers): for shapes whose handle points away from the camera,
   the fraction of samples with a handle behind the body, the spread of the sampled back end along
-  the view, and how far the sampled visible front moves.
+  the view, and how far the sampled visible front moves; and for shapes turned with the handle
+  anywhere in the hidden half, seen through noisy views as in training, the fraction of samples
+  with a handle behind the body's silhouette and the spread of the sampled handle's angle.
 
     python -m clasp_perception.priors.evaluate PLUGIN CHECKPOINT [--dataset aab|mugs|pitchers]
         [--views 32] [--samples 100]
@@ -30,7 +33,19 @@ from clasp_perception.priors.data import (
     place,
 )
 from clasp_perception.priors.interface import load_prior
+from clasp_perception.priors.placement import placed_view
 from clasp_perception.simulation import shapes as shape_library
+
+
+def _complete(prior, known_occupied, known_free, samples: int, generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Completions of one orthographic view (R, R, R) (bool or 0/1), encoded at the training
+    placement (priors.placement) as clasp complete and the CLASP stage encode, mapped back onto
+    the view's voxels: ``samples`` sampled ones (samples, R, R, R) and the mean latent's
+    (1, R, R, R), occupancy probabilities."""
+    placement, occ, free = placed_view(prior, known_occupied > 0.5, known_free > 0.5)
+    dist = prior.encode(occ[None].float(), free[None].float())
+    sampled = placement.back(prior.decode(dist.sample(samples, generator)[:, 0]))
+    return sampled, placement.back(prior.decode(dist.mean))
 
 
 def _iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -46,11 +61,10 @@ def held_out_iou(prior, data: DataConfig, views: int = 32, samples: int = 100, s
     generator = torch.Generator().manual_seed(seed)
     best, mean_iou = [], []
     for i in range(views):
-        dist = prior.encode(batch["known_occupied"][i : i + 1], batch["known_free"][i : i + 1])
+        shapes, mean = _complete(prior, batch["known_occupied"][i], batch["known_free"][i], samples, generator)
         target = batch["target"][i] > 0.5
-        shapes = prior.decode(dist.sample(samples, generator)[:, 0]) > 0.5
-        best.append(_iou(shapes, target).max().item())
-        mean_iou.append(_iou(prior.decode(dist.mean) > 0.5, target[None]).item())
+        best.append(_iou(shapes > 0.5, target).max().item())
+        mean_iou.append(_iou(mean > 0.5, target[None]).item())
     return {
         "best_of_n_iou": float(np.mean(best)),
         "mean_latent_iou": float(np.mean(mean_iou)),
@@ -73,8 +87,7 @@ def face_on_spread(prior, resolution: int, boxes: int = 8, samples: int = 100, s
         x0, y0, _ = (int(v) for v in front_end_offset(block, r, prior.voxel_size))
         target = place(block, r, (x0, y0, 0))
         occ, free = observe(target, rng, noise_sigma=0.0, slit=False)
-        dist = prior.encode(torch.as_tensor(occ)[None].float(), torch.as_tensor(free)[None].float())
-        shapes = (prior.decode(dist.sample(samples, generator)[:, 0]) > 0.5).numpy()
+        shapes = (_complete(prior, torch.as_tensor(occ), torch.as_tensor(free), samples, generator)[0] > 0.5).numpy()
         column = shapes[:, :, y0 + width // 2, height // 2]  # (samples, x) through the face centre
         filled = column.any(axis=1)
         if not filled.any():
@@ -115,8 +128,7 @@ def hidden_handle_spread(prior, shapes: str = "mugs", count: int = 8, samples: i
         offset = np.minimum(front_end_offset(block, r, voxel), r - np.array(block.shape))  # inside, as in training
         target = place(block, r, offset)
         occ, free = observe(target, rng, noise_sigma=0.0, slit=False)
-        dist = prior.encode(torch.as_tensor(occ)[None].float(), torch.as_tensor(free)[None].float())
-        sampled = (prior.decode(dist.sample(samples, generator)[:, 0]) > 0.5).numpy()
+        sampled = (_complete(prior, torch.as_tensor(occ), torch.as_tensor(free), samples, generator)[0] > 0.5).numpy()
         y, z = offset[1] + block.shape[1] // 2, int(shape.params["handle_z"] / voxel)
         p = shape.params  # the body tapers from radius at the bottom to top_radius at the rim
         body = p["radius"] + p["radius"] + (p["top_radius"] - p["radius"]) * p["handle_z"] / p["height"]
@@ -140,6 +152,81 @@ def hidden_handle_spread(prior, shapes: str = "mugs", count: int = 8, samples: i
     }
 
 
+def handle_regions(params: dict, axis, resolution: int, voxel_size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For a cup of the shape library (``params``, m) whose body axis crosses the grid floor at
+    ``axis`` (2,) (grid x, y in voxel units, voxel centres at index + 0.5): ``behind`` (R, R, R)
+    bool, the voxels beyond the axis along the view (+x) at the handle's height range whose centre
+    is more than one voxel outside the body's radius at its height; ``hidden``, those of them
+    behind the body's silhouette (within half a voxel of its radius in y); and ``angle`` (R, R)
+    degrees, each column's direction about the axis (0 along +x, +90 along +y)."""
+    r, v = resolution, voxel_size
+    centres = np.arange(r) + 0.5
+    dx, dy = centres[:, None] - axis[0], centres[None, :] - axis[1]  # (R, R)
+    z = centres * v  # m
+    radius = (params["radius"] + (params["top_radius"] - params["radius"]) * z / params["height"]) / v  # (R,)
+    reach = params["handle_radius"] + params["handle_thickness"] / 2
+    level = np.abs(z - params["handle_z"]) <= reach + v / 2
+    behind = (np.hypot(dx, dy)[:, :, None] > radius + 1) & (dx[:, :, None] > 0) & level
+    hidden = behind & (np.abs(dy)[:, :, None] <= radius + 0.5)
+    return behind, hidden, np.degrees(np.arctan2(dy, dx))
+
+
+def handle_angles(sampled: np.ndarray, behind: np.ndarray, angle: np.ndarray, towards: float) -> np.ndarray:
+    """(S,) degrees about the body axis, relative to ``towards`` and wrapped to [−180, 180), of
+    the centroid of each sample's voxels in ``behind`` (sampled (S, R, R, R) bool; masks of
+    :func:`handle_regions`); NaN for a sample with none."""
+    columns = (sampled & behind).sum(axis=3).astype(float)  # (S, R, R) voxels per column
+    rad = np.radians(angle - towards)
+    x, y = (columns * np.cos(rad)).sum((1, 2)), (columns * np.sin(rad)).sum((1, 2))
+    found = columns.sum((1, 2)) > 0
+    return np.where(found, np.degrees(np.arctan2(y, x)), np.nan)
+
+
+@torch.no_grad()
+def hidden_handle_turned(
+    prior, shapes: str = "mugs", count: int = 8, samples: int = 100, max_yaw: float = 60.0, seed: int = 0
+) -> dict:
+    """Sampled completions of ``count`` fresh mugs or pitchers (``shapes``) turned so that the
+    handle points within ±``max_yaw`` degrees (uniform) of straight away from the view (+x), seen
+    through noisy views as in training (σ of DataConfig's default at the prior's grid). Per shape,
+    with the regions of :func:`handle_regions`: the fraction of samples with occupancy in the
+    hidden region ("samples_with_hidden_handle", averaged over the shapes whose true handle reaches
+    it) and, over those samples, the 10th–90th percentile spread of the sampled handle's angle
+    (:func:`handle_angles`; averaged over the shapes with two such samples or more)."""
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(seed)
+    r, voxel = prior.resolution, prior.voxel_size
+    sigma = DataConfig(dataset=shapes, resolution=r, voxel_size=voxel).sigma
+    factory = {"mugs": shape_library.mug, "pitchers": shape_library.pitcher}[shapes]
+    with_handle, spreads = [], []
+    for i in range(count):
+        shape = factory(np.random.default_rng([seed, 1000 + i]))
+        towards = float(rng.uniform(-max_yaw, max_yaw))
+        a = np.radians(towards - 90.0)  # R_z(a) turns the handle (+y) to ``towards``
+        turn = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        voxelizer = MeshVoxelizer(shape.mesh)
+        block = voxelizer.block(voxel, turn)
+        offset = np.minimum(front_end_offset(block, r, voxel), r - np.array(block.shape))  # inside, as in training
+        target = place(block, r, offset)
+        lo = (voxelizer.vertices @ turn.T).min(axis=0)  # the block's corner, shape frame (axis at 0)
+        behind, hidden, angle = handle_regions(shape.params, offset[:2] - lo[:2] / voxel, r, voxel)
+        if not (target & hidden).any():
+            continue  # this shape's handle does not reach behind the body's silhouette at this resolution
+        occ, free = observe(target, rng, noise_sigma=sigma, slit=False)
+        sampled = (_complete(prior, torch.as_tensor(occ), torch.as_tensor(free), samples, generator)[0] > 0.5).numpy()
+        handle = (sampled & hidden).any(axis=(1, 2, 3))
+        with_handle.append(float(handle.mean()))
+        if handle.sum() >= 2:
+            spreads.append(_spread(handle_angles(sampled[handle], behind, angle, towards)))
+    return {
+        "samples_with_hidden_handle": float(np.mean(with_handle)) if with_handle else float("nan"),
+        "handle_angle_spread_deg": float(np.mean(spreads)) if spreads else 0.0,
+        "noise_sigma_voxels": sigma,
+        "max_yaw_deg": max_yaw,
+        "shapes": len(with_handle),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("plugin")
@@ -155,6 +242,7 @@ def main() -> None:
         figures["face_on"] = face_on_spread(prior, prior.resolution, samples=args.samples)
     if args.dataset in ("mugs", "pitchers"):
         figures["hidden_handle"] = hidden_handle_spread(prior, args.dataset, samples=args.samples)
+        figures["hidden_handle_turned"] = hidden_handle_turned(prior, args.dataset, samples=args.samples)
     print(json.dumps(figures, indent=2))
 
 

@@ -21,6 +21,7 @@ def logit(p: float) -> float:
 
 class BoxPrior(ShapePrior):
     name = "test_box"
+    placed_views = False  # a box is completed wherever it sits
 
     def __init__(self, resolution: int = 16, sharpness: float = 4.0, depth_guess: float = 0.0):
         super().__init__()
