@@ -28,6 +28,15 @@ def command(
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
     bf16: bool = typer.Option(False, "--bf16", help="bfloat16 autocast (about 2x faster on CPUs with AMX)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/last.*."),
+    init: Optional[str] = typer.Option(
+        None, "--init", help="Start from this checkpoint (a .safetensors path or shipped name; same plugin and config)."
+    ),
+    samples_per_view: int = typer.Option(
+        1, "--samples-per-view", help="Best of many: posterior samples decoded per view, the best one trained."
+    ),
+    hidden_weight: float = typer.Option(
+        1.0, "--hidden-weight", help="BCE weight of target voxels the view leaves unknown (1: unweighted)."
+    ),
     quiet: bool = QuietOption,
 ) -> None:
     """Train PLUGIN on views simulated as in the paper's A.1; runs under `torchrun --nproc_per_node=N`
@@ -66,6 +75,9 @@ def command(
         checkpoint_every=checkpoint_every,
         device=device,
         bf16=bf16,
+        init=init,
+        samples_per_view=samples_per_view,
+        hidden_weight=hidden_weight,
     )
     if quiet:
         figures = train(settings, out, resume)

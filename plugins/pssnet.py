@@ -78,20 +78,39 @@ class PSSNet(TrainablePrior):
         return self.flow.to_box(latent[:, -self.config.box_dims :]).view(-1, 8, 3)
 
     def loss(
-        self, known_occupied: torch.Tensor, known_free: torch.Tensor, target: torch.Tensor, box_corners: torch.Tensor
+        self,
+        known_occupied: torch.Tensor,
+        known_free: torch.Tensor,
+        target: torch.Tensor,
+        box_corners: torch.Tensor,
+        samples_per_view: int = 1,
+        hidden_weight: float = 1.0,
     ) -> dict[str, torch.Tensor]:
         """Batch-mean loss terms: "bce" (summed over voxels, decoder fed the true box's flow code),
         "kl" (non-box dims vs N(0, I)), "box_nll" (true box's code under the encoder's box
         Gaussian), "flow_nll" (the flow's own −log p of the true box, grid units), and their
-        sum "loss". Views and target (B, R, R, R), box_corners (B, 8, 3) grid units."""
+        sum "loss". Views and target (B, R, R, R), box_corners (B, 8, 3) grid units.
+
+        Best of many: with ``samples_per_view`` K > 1, K posterior samples are decoded per view and
+        "bce" takes the least of their K BCEs per item, so samples may differ where the view is
+        ambiguous. ``hidden_weight`` scales the BCE of target-occupied voxels the view leaves
+        unknown (neither known-occupied nor known-free). K = 1, weight 1: the plain VAE loss."""
         k = self.config.box_dims
         dist = self.encode(known_occupied, known_free)
         code, log_det = self.flow.to_code(box_corners.reshape(-1, 8 * 3).to(dist.mean.dtype))
         flow_nll = gaussian_nll(code, torch.zeros_like(code), torch.zeros_like(code)) - log_det
         code = code.detach()  # the encoder and decoder learn the flow's code, not the other way round
         mean, log_var = dist.mean[:, :-k], dist.log_var[:, :-k]
-        shape = mean + torch.exp(0.5 * log_var) * torch.randn_like(mean)
-        bce = self.bce(torch.cat([shape, code], dim=-1), target.to(dist.mean.dtype))
+        noise = torch.randn((samples_per_view, *mean.shape), dtype=mean.dtype, device=mean.device)
+        shape = (mean + torch.exp(0.5 * log_var) * noise).flatten(0, 1)  # (K · B, D − box_dims), K-major
+        latent = torch.cat([shape, code.repeat(samples_per_view, 1)], dim=-1)
+        target = target.to(dist.mean.dtype)
+        weight = None
+        if hidden_weight != 1.0:
+            hidden = target * (1 - known_occupied.to(target.dtype)) * (1 - known_free.to(target.dtype))
+            weight = (1 + (hidden_weight - 1) * hidden).repeat(samples_per_view, 1, 1, 1)
+        bce = self.bce(latent, target.repeat(samples_per_view, 1, 1, 1), weight)
+        bce = bce.view(samples_per_view, -1).amin(0)
         kl = kl_to_standard(mean, log_var)
         box_nll = gaussian_nll(code, dist.mean[:, -k:], dist.log_var[:, -k:])
         terms = {"bce": bce.mean(), "kl": kl.mean(), "box_nll": box_nll.mean(), "flow_nll": flow_nll.mean()}
@@ -103,12 +122,24 @@ class PSSNet(TrainablePrior):
         return [torch.optim.Adam(self.parameters(), lr=lr)]
 
     def training_step(
-        self, batch: dict[str, torch.Tensor], optimizers: list[torch.optim.Optimizer]
+        self,
+        batch: dict[str, torch.Tensor],
+        optimizers: list[torch.optim.Optimizer],
+        samples_per_view: int = 1,
+        hidden_weight: float = 1.0,
     ) -> dict[str, float]:
+        """One Adam step on ``loss`` (best of ``samples_per_view``, hidden voxels weighted)."""
         self.train()
         (optimizer,) = optimizers
         optimizer.zero_grad(set_to_none=True)
-        terms = self.loss(batch["known_occupied"], batch["known_free"], batch["target"], batch["box_corners"])
+        terms = self.loss(
+            batch["known_occupied"],
+            batch["known_free"],
+            batch["target"],
+            batch["box_corners"],
+            samples_per_view=samples_per_view,
+            hidden_weight=hidden_weight,
+        )
         terms["loss"].backward()
         optimizer.step()
         return {name: float(v.detach()) for name, v in terms.items()}

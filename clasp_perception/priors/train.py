@@ -15,7 +15,9 @@ Output folder: ``last.safetensors`` + ``last.json`` (weights, config, step), ``l
 from __future__ import annotations
 
 import csv
+import inspect
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -36,7 +38,11 @@ class TrainConfig:
     """plugin: shape-prior entry-point name. model: the plugin's config dict (None: its default).
     steps, batch_size (per process), lr, seed. val_every / checkpoint_every: steps. val_size:
     held-out samples; val_samples: N of the best-of-N IoU. bf16: train under bfloat16 autocast
-    (about 2x faster on CPUs with AMX)."""
+    (about 2x faster on CPUs with AMX). init: a checkpoint (path or shipped name) of the same
+    plugin and model config to start from instead of the seed's weights. samples_per_view,
+    hidden_weight: the best-of-many objective of priors that have one (PSSNet): K posterior samples
+    decoded per view, the best one's reconstruction trained, and the weight of target-occupied
+    voxels the view leaves unknown; 1 and 1.0: the plain loss."""
 
     plugin: str = "pssnet"
     data: DataConfig = field(default_factory=DataConfig)
@@ -51,6 +57,28 @@ class TrainConfig:
     checkpoint_every: int = 250
     device: str = "cpu"
     bf16: bool = False
+    init: str | None = None
+    samples_per_view: int = 1
+    hidden_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.samples_per_view, bool) or not isinstance(self.samples_per_view, int):
+            raise ClaspError(f"samples_per_view must be an integer, got {self.samples_per_view!r}")
+        if self.samples_per_view < 1:
+            raise ClaspError(f"samples_per_view must be at least 1, got {self.samples_per_view}")
+        weight = self.hidden_weight
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) or weight <= 0:
+            raise ClaspError(f"hidden_weight must be a positive number, got {weight!r}")
+        self.hidden_weight = float(weight)
+        if self.init is not None:
+            self.init = str(self.init)
+
+    def objective(self) -> dict:
+        """The keyword arguments of ``training_step`` for the best-of-many objective ({} for the
+        plain loss, which every trainable prior has)."""
+        if (self.samples_per_view, self.hidden_weight) == (1, 1.0):
+            return {}
+        return {"samples_per_view": self.samples_per_view, "hidden_weight": self.hidden_weight}
 
     def to_dict(self) -> dict:
         settings = asdict(self)
@@ -77,13 +105,26 @@ class _AveragedGradients:
 
 
 def build_prior(config: TrainConfig):
-    """A freshly initialised prior of ``config.plugin`` (same weights for the same seed)."""
+    """A freshly initialised prior of ``config.plugin`` (same weights for the same seed); ClaspError
+    if it cannot be trained with ``config.objective()``."""
     cls = registry.load("shape_priors", config.plugin)
     if not hasattr(cls, "training_step"):
         raise ClaspError(f"shape prior '{config.plugin}' cannot be trained (no training_step)")
+    if missing := sorted(set(config.objective()) - set(inspect.signature(cls.training_step).parameters)):
+        raise ClaspError(f"shape prior '{config.plugin}' has no best-of-many objective ({', '.join(missing)})")
     torch.manual_seed(config.seed)
     model_config = cls.config_class.from_dict(config.model) if config.model is not None else None
     return cls(model_config) if model_config is not None else cls()
+
+
+def _start_from(prior, init: str) -> None:
+    """Load the weights of checkpoint ``init`` (path or shipped name) into ``prior``; ClaspError if
+    its model config differs."""
+    start = type(prior).load(init)
+    mine, theirs = prior.config.to_dict(), start.config.to_dict()
+    if differing := [k for k in mine if mine[k] != theirs.get(k)]:
+        raise ClaspError(f"init checkpoint {init!r} has another model config ({', '.join(differing)})")
+    prior.load_state_dict(start.state_dict())
 
 
 def _optimizer_tensors(optimizers) -> tuple[dict[str, torch.Tensor], list]:
@@ -129,12 +170,16 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
         torch.cuda.set_device(device)
 
-    prior = build_prior(config).to(device)
+    prior = build_prior(config)
+    if config.init is not None and not resume:
+        _start_from(prior, config.init)
+    prior = prior.to(device)
     optimizers = prior.configure_optimizers(config.lr)
     start = 0
     if resume:
         start = _resume(prior, optimizers, out, config)
     stepping = [_AveragedGradients(o, world_size) for o in optimizers] if world_size > 1 else optimizers
+    objective = config.objective()
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "train.json", {**config.to_dict(), "world_size": world_size})
@@ -150,7 +195,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
         # run continues exactly as an uninterrupted one
         torch.manual_seed(hash((config.seed, step, rank)) & 0x7FFFFFFF)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16):
-            logs = prior.training_step(batch, stepping)
+            logs = prior.training_step(batch, stepping, **objective)
         done = step + 1
         if rank == 0 and (done % config.val_every == 0 or done == config.steps):
             prior.eval()
@@ -198,7 +243,9 @@ def _resume(prior, optimizers, out: Path, config: TrainConfig) -> int:
     saved = json.loads((out / "train.json").read_text()) if (out / "train.json").is_file() else {}
     mine = json.loads(json.dumps(config.to_dict()))  # as written to train.json (tuples become lists)
     differing = [
-        k for k in ("plugin", "data", "model", "batch_size", "lr", "seed") if k in saved and saved[k] != mine[k]
+        k
+        for k in ("plugin", "data", "model", "batch_size", "lr", "seed", "samples_per_view", "hidden_weight")
+        if k in saved and saved[k] != mine[k]
     ]
     if differing:
         raise ClaspError(f"cannot resume with different settings: {', '.join(differing)}", out / "train.json")

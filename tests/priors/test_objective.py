@@ -1,0 +1,199 @@
+"""The best-of-many training objective (K posterior samples per view, the best one's BCE, hidden
+voxels weighted), starting from a checkpoint (--init), and the turned hidden-handle figures."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import safetensors.torch
+import torch
+from clasp_perception.plugins.voxel_vae import gaussian_nll, kl_to_standard
+from clitools import run_cli
+from test_train import tiny_config
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.priors.data import make_batch
+from clasp_perception.priors.train import build_prior, train
+
+
+def tiny_prior_and_batch(items: int = 3):
+    config = tiny_config("pssnet", 1)
+    prior = build_prior(config)
+    batch = make_batch(config.data, range(items), "train")
+    return prior, batch
+
+
+def plain_loss(prior, known_occupied, known_free, target, box_corners) -> dict[str, torch.Tensor]:
+    """PSSNet's loss before the best-of-many objective: one posterior sample, plain BCE."""
+    k = prior.config.box_dims
+    dist = prior.encode(known_occupied, known_free)
+    code, log_det = prior.flow.to_code(box_corners.reshape(-1, 8 * 3).to(dist.mean.dtype))
+    flow_nll = gaussian_nll(code, torch.zeros_like(code), torch.zeros_like(code)) - log_det
+    code = code.detach()
+    mean, log_var = dist.mean[:, :-k], dist.log_var[:, :-k]
+    shape = mean + torch.exp(0.5 * log_var) * torch.randn_like(mean)
+    bce = prior.bce(torch.cat([shape, code], dim=-1), target.to(dist.mean.dtype))
+    kl = kl_to_standard(mean, log_var)
+    box_nll = gaussian_nll(code, dist.mean[:, -k:], dist.log_var[:, -k:])
+    terms = {"bce": bce.mean(), "kl": kl.mean(), "box_nll": box_nll.mean(), "flow_nll": flow_nll.mean()}
+    terms["loss"] = sum(terms.values())
+    return terms
+
+
+def views(batch):
+    return batch["known_occupied"], batch["known_free"], batch["target"], batch["box_corners"]
+
+
+def test_one_sample_unweighted_is_the_plain_loss():
+    prior, batch = tiny_prior_and_batch()
+    torch.manual_seed(7)
+    expected = plain_loss(prior, *views(batch))
+    torch.manual_seed(7)
+    got = prior.loss(*views(batch), samples_per_view=1, hidden_weight=1.0)
+    assert got.keys() == expected.keys()
+    for name in got:
+        assert torch.equal(got[name], expected[name]), name
+
+
+def test_best_of_many_takes_the_least_bce_of_the_k_decodes():
+    prior, batch = tiny_prior_and_batch()
+    with torch.no_grad():  # a decoder whose decodes differ from sample to sample
+        for name, param in prior.decoder.named_parameters():
+            if name.endswith("weight"):
+                param.normal_(0.0, 0.5)
+    occ, free, target, corners = views(batch)
+    samples, weight = 4, 3.0
+    torch.manual_seed(3)
+    got = prior.loss(occ, free, target, corners, samples_per_view=samples, hidden_weight=weight)
+    # the same draws, decoded one sample at a time, the hidden voxels weighted by hand
+    torch.manual_seed(3)
+    k = prior.config.box_dims
+    dist = prior.encode(occ, free)
+    code = prior.flow.to_code(corners.reshape(-1, 24))[0]
+    mean, log_var = dist.mean[:, :-k], dist.log_var[:, :-k]
+    noise = torch.randn((samples, *mean.shape))
+    hidden = (target > 0.5) & (occ < 0.5) & (free < 0.5)
+    assert hidden.any()
+    per_voxel = torch.where(hidden, weight, 1.0)
+    bces = []
+    for s in range(samples):
+        logits = prior.decode_logits(torch.cat([mean + torch.exp(0.5 * log_var) * noise[s], code], dim=-1))
+        p = torch.sigmoid(logits).clamp(1e-12, 1 - 1e-12)
+        bce = -(target * torch.log(p) + (1 - target) * torch.log(1 - p)) * per_voxel
+        bces.append(bce.flatten(1).sum(-1))
+    bces = torch.stack(bces)
+    best = bces.amin(0)
+    assert torch.allclose(got["bce"], best.mean(), rtol=1e-6)
+    assert len(set(bces.argmin(0).tolist())) > 1 and (bces.mean(0) - best).min() > 0.01  # a real choice
+    assert torch.allclose(got["kl"], kl_to_standard(mean, log_var).mean())
+
+
+def test_best_of_many_steps_and_is_recorded(tmp_path):
+    config = tiny_config("pssnet", 2, samples_per_view=3, hidden_weight=2.0)
+    figures = train(config, tmp_path / "run")
+    assert 0 <= figures["iou"] <= 1
+    saved = json.loads((tmp_path / "run" / "train.json").read_text())
+    assert saved["samples_per_view"] == 3 and saved["hidden_weight"] == 2.0 and saved["init"] is None
+
+
+def test_objective_settings_are_validated():
+    with pytest.raises(ClaspError, match="samples_per_view must be at least 1"):
+        tiny_config("pssnet", 1, samples_per_view=0)
+    with pytest.raises(ClaspError, match="hidden_weight must be a positive number"):
+        tiny_config("pssnet", 1, hidden_weight=0.0)
+    with pytest.raises(ClaspError, match="no best-of-many objective"):
+        build_prior(tiny_config("vae_gan", 1, samples_per_view=2))
+
+
+def test_resume_refuses_another_samples_per_view(tmp_path):
+    train(tiny_config("pssnet", 2, samples_per_view=2), tmp_path / "run")
+    with pytest.raises(ClaspError, match="different settings: samples_per_view"):
+        train(tiny_config("pssnet", 4, samples_per_view=3), tmp_path / "run", resume=True)
+    train(tiny_config("pssnet", 4, samples_per_view=2), tmp_path / "run", resume=True)
+
+
+def test_init_starts_from_the_checkpoints_weights(tmp_path):
+    train(tiny_config("pssnet", 2, seed=5), tmp_path / "first")
+    start = safetensors.torch.load_file(str(tmp_path / "first" / "last.safetensors"))
+    # no steps after the start: step 0's checkpoint is not written, so train 1 step at lr 0
+    train(tiny_config("pssnet", 1, lr=0.0, init=str(tmp_path / "first" / "last.safetensors")), tmp_path / "second")
+    second = safetensors.torch.load_file(str(tmp_path / "second" / "last.safetensors"))
+    fresh = build_prior(tiny_config("pssnet", 1)).state_dict()
+    assert any(not torch.equal(start[k], fresh[k]) for k in start)
+    for key in start:
+        assert torch.equal(start[key], second[key]), key
+
+
+def test_init_refuses_another_config(tmp_path, capfd):
+    code, _, err = run_cli(
+        [
+            "train",
+            "pssnet",
+            "--dataset",
+            "mugs",
+            "--config",
+            "cpu",
+            "--init",
+            "pssnet_mugs",
+            "--steps",
+            1,
+            "--out",
+            tmp_path / "run",
+            "-q",
+        ],
+        capfd,
+    )
+    assert code != 0
+    assert "has another model config (resolution, voxel_size, channels)" in err
+    assert not (tmp_path / "run" / "last.json").exists()
+
+
+def test_handle_angles_of_blobs_about_the_axis():
+    from clasp_perception.priors.evaluate import handle_angles, handle_regions
+
+    params = {"radius": 0.042, "top_radius": 0.042, "height": 0.1, "handle_z": 0.05}
+    params.update(handle_radius=0.028, handle_thickness=0.01)
+    axis = np.array([14.0, 16.0])
+    behind, hidden, angle = handle_regions(params, axis, 32, 0.014)  # body radius 3 voxels
+    sampled = np.zeros((4, 32, 32, 32), dtype=bool)
+    for s, degrees in enumerate([0.0, 35.0, 80.0, 180.0]):
+        a = np.radians(degrees)
+        i, j = (axis + 5.0 * np.array([np.cos(a), np.sin(a)]) - 0.5).round().astype(int)
+        sampled[s, i, j, 3:5] = True  # at the handle's height
+        sampled[s, i, j, 20] = True  # above the handle's reach: not counted
+    got = handle_angles(sampled, behind, angle, towards=10.0)
+    assert got[:3] == pytest.approx([-10.0, 25.0, 70.0], abs=8) and np.isnan(got[3])  # the front is not behind
+    assert (sampled & hidden).any(axis=(1, 2, 3)).tolist() == [True, True, False, False]  # 80°: beside the body
+
+
+def test_turned_hidden_handle_figures_of_an_oracle(monkeypatch):
+    """A stand-in prior whose samples are the true shape (latent dim 0 > 0) or empty: half the
+    samples have the hidden handle, and the full ones all put it at the same angle."""
+    from clasp_perception.priors import evaluate
+    from clasp_perception.priors.interface import LatentDistribution
+
+    placed = []
+
+    def place(block, resolution, offset):
+        placed.append(evaluate.place.__wrapped__(block, resolution, offset))
+        return placed[-1]
+
+    place.__wrapped__ = evaluate.place
+    monkeypatch.setattr(evaluate, "place", place)
+
+    class Oracle:
+        resolution, voxel_size = 32, 0.014
+
+        def encode(self, known_occupied, known_free):
+            return LatentDistribution(torch.zeros(1, 4), torch.zeros(1, 4))
+
+        def decode(self, latent):
+            truth = torch.as_tensor(placed[-1]).float()
+            return (latent[:, :1, None, None] > 0).float() * truth
+
+    figures = evaluate.hidden_handle_turned(Oracle(), "mugs", count=4, samples=200)
+    assert figures["shapes"] >= 2 and figures["noise_sigma_voxels"] == 1.0
+    assert figures["samples_with_hidden_handle"] == pytest.approx(0.5, abs=0.08)
+    assert figures["handle_angle_spread_deg"] == 0.0
