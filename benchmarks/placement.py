@@ -1,7 +1,8 @@
 """Completion IoU of boxes moved on the grid floor, with and without priors.placement.
 
 Boxes of random sizes are seen as training sees them (orthographic, noise-free), once where
-training places objects and once moved by a random (dx, dy) that keeps them inside the grid. Each
+training places objects and once moved by a random (dx, dy) that keeps them inside the grid, dx
+away from the camera (priors.placement leaves objects nearer the camera where they are). Each
 view is completed by the shipped box prior (mean latent, and best of 100 samples) straight from the
 moved view (the baseline) and after moving it to the training placement and the samples back.
 Prints the mean IoU of each and their ratio.
@@ -51,7 +52,7 @@ def main() -> None:
         room = R - np.array(size)
         if home[0] > room[0]:
             continue  # does not fit where training puts it
-        shift = [int(rng.integers(-home[a], room[a] - home[a] + 1)) for a in range(2)]
+        shift = [int(rng.integers(0, room[0] - home[0] + 1)), int(rng.integers(-home[1], room[1] - home[1] + 1))]
         views = []
         for offset in (home, home + np.array([*shift, 0])):
             target = place(box_block(size), R, offset)

@@ -12,6 +12,12 @@ decoded there are already placed in the world, and ``Placement.back`` maps them 
 own voxels where a caller needs those. Heights are kept: every front end puts the grid floor on
 the supporting surface, and a view's lowest visible voxel is not the object's bottom when the
 table hides it.
+
+An object nearer the camera than that placement is not moved back. Training clamps a deep object
+(one that does not fit behind its placement) against the grid's back, so there a visible face
+near the camera means a deep object, and moving it back would cut off the depth it may have: on
+held-out box views, moving every view to the placement lowers the best-of-100 IoU of boxes deeper
+than 22 voxels from 0.91 to 0.72 (and raises that of shallower ones from 0.77 to 0.80).
 """
 
 from __future__ import annotations
@@ -55,8 +61,9 @@ class Placement:
 
 def training_placement(view_occupied: torch.Tensor, voxel_size: float) -> Placement:
     """The shift that moves a view's visible voxels (R, R, R) bool, as priors.resample's
-    orthographic_view gives them, to where training put objects on a grid of ``voxel_size``; no
-    shift for an empty view. The visible voxels stay inside the grid."""
+    orthographic_view gives them, to where training put objects on a grid of ``voxel_size``:
+    centred in y, and forward in x when they lie farther from the camera than training's
+    placement; no shift for an empty view. The visible voxels stay inside the grid."""
     R = view_occupied.shape[0]
     indices = view_occupied.nonzero()
     if not len(indices):
@@ -65,7 +72,7 @@ def training_placement(view_occupied: torch.Tensor, voxel_size: float) -> Placem
     depth = hi[0] - lo[0]
     near = max(FRONT_MARGIN, R - round(BEHIND / voxel_size) - 1 - depth)
     left = (R - (hi[1] - lo[1] + 1)) // 2
-    dx = min(max(near - lo[0], -lo[0]), R - 1 - hi[0])
+    dx = min(near - lo[0], 0)  # forward only: see the module's note on objects nearer the camera
     dy = min(max(left - lo[1], -lo[1]), R - 1 - hi[1])
     return Placement((int(dx), int(dy), 0))
 

@@ -46,17 +46,20 @@ def test_a_view_where_training_puts_objects_is_not_moved():
 def test_a_shifted_view_is_moved_back_to_the_training_placement_and_stays_inside():
     size = (10, 14, 12)
     home = front_end_offset(box_block(size), 64, 0.007)
-    _, occ = _box_view(size, home + np.array([-9, 7, 0]))
-    assert training_placement(occ, 0.007).shift == (9, -7, 0)
+    _, occ = _box_view(size, home + np.array([9, 7, 0]))
+    assert training_placement(occ, 0.007).shift == (-9, -7, 0)
+    _, nearer = _box_view(size, home + np.array([-9, 7, 0]))  # nearer the camera: kept in x
+    assert training_placement(nearer, 0.007).shift == (0, -7, 0)
     _, corner = _box_view((30, 30, 5), np.array([34, 34, 0]))  # as far back and left as fits
     placed = training_placement(corner, 0.007).apply(corner)
     assert placed.sum() == corner.sum()
 
 
-@pytest.mark.parametrize("shift", [(-8, 6), (5, -9), (-12, -12)])
+@pytest.mark.parametrize("shift", [(3, 6), (2, -9), (4, -12), (0, 14)])  # home x is 42
 def test_completion_does_not_depend_on_where_the_box_sits_on_the_floor(shift):
     """Mean-latent completions of boxes, mapped back onto each view's own voxels: the IoU with the
-    truth of a view moved by (dx, dy) voxels is within 0.05 of the unmoved one's."""
+    truth of a view moved by (dx, dy) voxels (away from the camera, or sideways) is within 0.05
+    of the unmoved one's."""
     prior = load_prior("pssnet", "pssnet_aab").eval()
     R = prior.resolution
 
@@ -81,12 +84,12 @@ def test_a_placed_view_equals_the_view_of_the_placed_shape():
     columns that enter the grid (free throughout or in front of their surface)."""
     size = (8, 12, 10)
     home = front_end_offset(box_block(size), 64, 0.007)
-    target = place(box_block(size), 64, home + np.array([-10, 9, 0]))
+    target = place(box_block(size), 64, home + np.array([10, 9, 0]))
     occ, free = observe(target)
     placement, placed_occ, placed_free = placed_view(
         load_prior("pssnet", "pssnet_aab"), torch.as_tensor(occ), torch.as_tensor(free)
     )
     expected_occ, expected_free = observe(place(box_block(size), 64, home))
-    assert placement.shift == (10, -9, 0)
+    assert placement.shift == (-10, -9, 0)
     assert torch.equal(placed_occ, torch.as_tensor(expected_occ))
     assert torch.equal(placed_free, torch.as_tensor(expected_free))

@@ -127,9 +127,9 @@ def test_complete_writes_samples_on_the_prior_grid(tmp_path, capfd):
 
     train(tiny_config("pssnet", 2), tmp_path / "run")
     occ = torch.zeros((32, 32, 32), dtype=torch.bool)
-    occ[10, 12:20, 0:8] = True
+    occ[28, 12:20, 0:8] = True
     free = torch.zeros_like(occ)
-    free[:10] = True
+    free[:28] = True
     T = np.eye(4)
     T[:3, 3] = [0.5, -0.2, 0.25]
     write_object(
@@ -157,10 +157,11 @@ def test_complete_writes_samples_on_the_prior_grid(tmp_path, capfd):
         assert data["occupancy"].shape == (5, 16, 16, 16) and data["occupancy"].dtype == np.float32
         assert 0 <= data["occupancy"].min() and data["occupancy"].max() <= 1
         assert float(data["voxel_size"]) == pytest.approx(0.028)
-        # pooled to 16³ the visible face is at x = 5; training puts it 5 voxels (0.15 m) + 1 in
-        # front of the back, at x = 10, and centres it in y (it is already): the grid moves 5 voxels
+        # pooled to 16³ the visible face is at x = 14; training puts it 5 voxels (0.15 m) + 1 in
+        # front of the back, at x = 10, and centres it in y (it is already): the grid moves 4
+        # voxels towards the camera
         placed = T.copy()
-        placed[:3, 3] = [0.5 - 5 * 0.028, -0.2, 0.25]
+        placed[:3, 3] = [0.5 + 4 * 0.028, -0.2, 0.25]
         assert np.allclose(data["T_world_grid"], placed)
 
 
