@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from clasp_perception.cli.common import QuietOption
+from clasp_perception.cli.common import ForceOption, QuietOption
 
 from clasp_perception.errors import ClaspError
 
@@ -37,12 +37,15 @@ def command(
     hidden_weight: float = typer.Option(
         1.0, "--hidden-weight", help="BCE weight of target voxels the view leaves unknown (1: unweighted)."
     ),
+    force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
     """Train PLUGIN on views simulated as in the paper's A.1; runs under `torchrun --nproc_per_node=N`
     too (DDP: gloo on CPU, nccl on GPU)."""
-    from clasp_perception import registry
+    from clasp_perception import checks, registry
+    from clasp_perception.io.atomic import check_output
     from clasp_perception.priors.data import DataConfig
+    from clasp_perception.priors.interface import checkpoint_file
     from clasp_perception.priors.train import TrainConfig, train
 
     cls = registry.load("shape_priors", plugin)
@@ -55,6 +58,15 @@ def command(
             raise ClaspError(f"cannot read the model configuration ({exc})", config) from None
     if steps < 1 or batch_size < 1:
         raise ClaspError(f"--steps and --batch-size must be positive, got {steps} and {batch_size}")
+    checks.seed(seed)
+    # OUT is filled in place (to resume): a previous training folder (train.json) or a clasp
+    # output is written into; any other folder of files only with --force
+    check_output(
+        out,
+        folder=True,
+        inputs=[mesh_folder, Path(config) if config not in ("cpu", "original") else None, checkpoint_file(init)],
+        force=force or (out / "train.json").is_file(),
+    )
     data = DataConfig(
         dataset=dataset,
         resolution=model.resolution,

@@ -29,7 +29,7 @@ import torch.distributed as dist
 
 from clasp_perception import registry
 from clasp_perception.errors import ClaspError
-from clasp_perception.io.atomic import atomic_file, write_json
+from clasp_perception.io.atomic import atomic_file, mark_output, write_json
 from clasp_perception.priors.data import DataConfig, make_batch
 
 
@@ -182,6 +182,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
     objective = config.objective()
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
+        mark_output(out)
         write_json(out / "train.json", {**config.to_dict(), "world_size": world_size})
     val_batch = _to(make_batch(config.data, range(config.val_size), "val"), device)
     figures: dict = {}

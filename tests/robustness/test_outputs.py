@@ -257,3 +257,19 @@ def test_atomic_directory_keeps_the_previous_output_when_writing_fails(tmp_path)
 def test_check_output_names_an_unusable_path():
     with pytest.raises(ClaspError, match="not a usable path"):
         check_output("bad\0name", folder=True)
+
+
+def test_train_refuses_an_out_over_its_inputs_or_a_foreign_folder(tmp_path, capfd):
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    (meshes / "cup.obj").write_text("v 0 0 0\n")
+    base = ["train", "pssnet", "--steps", "1", "--quiet"]
+    args = [*base, "--dataset", "meshes", "--mesh-folder", meshes, "--out", meshes / "run"]
+    assert_refused(args, capfd, inputs=[meshes], mentions=["lies inside the input"])
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    assert_refused([*base, "--out", foreign], capfd, inputs=[foreign], mentions=["--force"])
+    assert_refused(
+        [*base, "--seed", "-1", "--out", tmp_path / "run"], capfd, outputs=[tmp_path / "run"], mentions=["--seed"]
+    )
