@@ -70,6 +70,9 @@ def command(
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
     bf16: bool = typer.Option(False, "--bf16", help="Decode under bfloat16 autocast (fast on CPUs with AMX)."),
     prior_term: str = typer.Option("paper", "--prior-term", help="CLASP's L_prior: paper (α·−log p) or hinge."),
+    contact_term: str = typer.Option(
+        "log", "--contact-term", help="CLASP's L_occ: log (−log max W, the default) or paper (1 − max W)."
+    ),
     segmenter: Optional[str] = typer.Option(None, "--segmenter", help="Default: masks if the log has them."),
     out: Path = typer.Option(..., "--out", help="Output folder: metrics.csv, run.json, observation_<k>/."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
@@ -83,7 +86,7 @@ def command(
     from clasp_perception.clasp.run import RunSettings
 
     settings = RunSettings(
-        prior, checkpoint, method, particles, seed, device, bf16, prior_term, segmenter, logged_particles
+        prior, checkpoint, method, particles, seed, device, bf16, prior_term, segmenter, logged_particles, contact_term
     )
     _run(log, settings, out, rrd, quiet, force)
 

@@ -6,10 +6,18 @@ explain. Gradient steps on ψ (decoder fixed) minimise
 
     L = L_free + L_occ + L_prior,
     L_free = Σ_known-free max(W − δ, 0),          W = f_dec(ψ) ∈ [0, 1]^(R³)
-    L_occ  = Σ_assigned CHS (1 − max_CHS W),      (the gradient reaches the arg-max voxel only)
+    L_occ  = Σ_assigned CHS −log(max_CHS W)       ("log", the default), or
+             Σ_assigned CHS (1 − max_CHS W)       ("paper"); the gradient reaches the arg-max
+                                                  voxel only
     L_prior = α · (−log N(ψ | μ, σ))              ("paper", α = 0.01), or
               −clamp(log N(ψ | μ, σ), −1e4, q)/10  ("hinge", the original code; q = the 25th
               percentile of the log-densities of prior samples), or nothing ("none").
+
+The paper's 1 − max W has the gradient ∂W/∂ψ, which vanishes where the decoder is sure a CHS
+voxel is empty (W ≈ 0: a face far from the contact), so the prior term holds the row: on
+deep_box (seed 0) every projection of the first contact stalls or hits the step limit, with 100
+or 400 steps. −log max W has the gradient (∂W/∂ψ) / W, which grows as W shrinks, and explains
+that contact with all 16 particles (scripts in the session note of issue 13).
 
 A row stops, each on its own, when it is satisfied (max W over known-free ≤ δ and every assigned
 CHS has a voxel with W ≥ 0.5), when its loss stops changing, on NaN, or at the step limit. All
@@ -29,6 +37,7 @@ from clasp_perception.errors import ClaspError
 from clasp_perception.priors.interface import LatentDistribution, ShapePrior
 
 PRIOR_TERMS = ("paper", "hinge", "none")
+CONTACT_TERMS = ("log", "paper")
 
 
 @dataclass(frozen=True)
@@ -36,11 +45,13 @@ class ProjectionConfig:
     """delta: the known-free threshold δ; occupied: the CHS threshold; lr, max_steps: Adam's
     learning rate and the step limit; prior_term: "paper" (α·−log p), "hinge" (the original's
     clipped −log p / 10 with its floor at the hinge_quantile of hinge_samples prior samples) or
-    "none"; stall_tolerance: relative loss change below which a row has stopped changing;
+    "none"; contact_term: L_occ, "log" (−log max W) or "paper" (1 − max W); stall_tolerance:
+    relative loss change below which a row has stopped changing;
     bf16: decode under bfloat16 autocast."""
 
     delta: float = 0.4
     occupied: float = 0.5
+    contact_term: str = "log"
     lr: float = 0.01
     max_steps: int = 100
     prior_term: str = "paper"
@@ -54,6 +65,8 @@ class ProjectionConfig:
     def __post_init__(self) -> None:
         if self.prior_term not in PRIOR_TERMS:
             raise ClaspError(f"prior term {self.prior_term!r} is not one of {', '.join(PRIOR_TERMS)}")
+        if self.contact_term not in CONTACT_TERMS:
+            raise ClaspError(f"contact term {self.contact_term!r} is not one of {', '.join(CONTACT_TERMS)}")
         if not 0.0 < self.delta < 1.0 or not 0.0 < self.occupied <= 1.0:
             raise ClaspError(f"thresholds must lie in (0, 1): delta {self.delta}, occupied {self.occupied}")
         if self.max_steps < 0 or self.lr <= 0:
@@ -120,9 +133,11 @@ def hinge_floor(
     return torch.quantile(prior.log_prob(drawn, distribution).float(), quantile, dim=0)
 
 
-def constraint_terms(occupancy: torch.Tensor, constraints: Constraints, delta: float, occupied: float):
-    """For B rows of occupancy (B, N): L_free + L_occ (B,), and (B,) bool whether the free-space
-    and contact constraints hold."""
+def constraint_terms(
+    occupancy: torch.Tensor, constraints: Constraints, delta: float, occupied: float, contact_term: str = "log"
+):
+    """For B rows of occupancy (B, N): L_free + L_occ (B,) (L_occ as ``contact_term``), and (B,)
+    bool whether the free-space and contact constraints hold."""
     free = constraints.free[constraints.row_free].to(occupancy.dtype)
     free_loss = (torch.relu(occupancy - delta) * free).sum(-1)
     free_ok = (occupancy * free).amax(-1) <= delta
@@ -133,7 +148,8 @@ def constraint_terms(occupancy: torch.Tensor, constraints: Constraints, delta: f
         dim=-1,
     )  # (B, C)
     assigned = constraints.row_chs.to(occupancy.dtype)
-    occ_loss = ((1.0 - chs_max) * assigned).sum(-1)
+    miss = -torch.log(chs_max + 1e-6) if contact_term == "log" else 1.0 - chs_max
+    occ_loss = (miss * assigned).sum(-1)
     chs_ok = ((chs_max >= occupied) | ~constraints.row_chs).all(-1)
     return free_loss + occ_loss, free_ok & chs_ok
 
@@ -153,7 +169,9 @@ class _Objective:
         with torch.autocast(latents.device.type, dtype=torch.bfloat16, enabled=config.bf16):
             occupancy = self.prior.decode(latents)
         occupancy = occupancy.float().reshape(len(rows), -1)
-        loss, satisfied = constraint_terms(occupancy, self.constraints.rows(rows), config.delta, config.occupied)
+        loss, satisfied = constraint_terms(
+            occupancy, self.constraints.rows(rows), config.delta, config.occupied, config.contact_term
+        )
         if config.prior_term != "none":
             log_p = self.prior.log_prob(latents, LatentDistribution(self.mean[rows], self.log_var[rows])).float()
             if config.prior_term == "paper":

@@ -28,7 +28,7 @@ from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import METHODS
 from clasp_perception.clasp.metrics import likelihood
-from clasp_perception.clasp.projection import ProjectionConfig
+from clasp_perception.clasp.projection import CONTACT_TERMS, ProjectionConfig
 from clasp_perception.errors import ClaspError
 from clasp_perception.io import open_log
 from clasp_perception.io.atomic import atomic_directory, check_output, write_json, write_npz
@@ -42,7 +42,8 @@ from clasp_perception.types import VoxelGrid, transform_points
 class RunSettings:
     """prior/checkpoint: the shape prior; method: a name of METHODS; particles, seed; device:
     cpu or cuda; bf16: decode under bfloat16 autocast; prior_term: "paper" or "hinge" (CLASP's
-    L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun."""
+    L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun;
+    contact_term: "log" or "paper" (CLASP's L_occ, clasp.projection)."""
 
     prior: str = "pssnet"
     checkpoint: str | None = None
@@ -54,6 +55,7 @@ class RunSettings:
     prior_term: str = "paper"
     segmenter: str | None = None
     logged_particles: int = 8
+    contact_term: str = "log"
 
     def check(self) -> None:
         if self.method not in METHODS:
@@ -61,6 +63,8 @@ class RunSettings:
         checks.count(self.particles, "--particles")
         checks.seed(self.seed)
         checks.count(self.logged_particles, "--logged-particles", minimum=0)
+        if self.contact_term not in CONTACT_TERMS:
+            raise ClaspError(f"--contact-term must be one of {', '.join(CONTACT_TERMS)}, got {self.contact_term!r}")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ClaspError(f"--device must be cpu or cuda, got {self.device!r}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
@@ -155,7 +159,9 @@ def run_log(
     groundtruth = GroundTruth.from_log(reader)
     if groundtruth is None:
         notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
-    projection = ProjectionConfig(prior_term=settings.prior_term, bf16=settings.bf16)
+    projection = ProjectionConfig(
+        prior_term=settings.prior_term, bf16=settings.bf16, contact_term=settings.contact_term
+    )
     estimator = ShapeEstimator(
         observations, prior, settings.method, settings.particles, settings.seed, model, groundtruth, projection
     )

@@ -121,3 +121,20 @@ def test_bad_settings_are_refused():
         ProjectionConfig(prior_term="bogus")
     with pytest.raises(ClaspError, match="delta"):
         ProjectionConfig(delta=1.5)
+
+
+def test_the_log_contact_term_reaches_a_contact_the_paper_term_cannot():
+    """A face 2.3 voxels short of the contact, the prior (σ = 1 voxel) centred where it starts:
+    the paper's 1 − max W has the gradient S·W(1 − W) ≈ 4e-4, which the prior's pull α(ψ − μ)
+    balances within half a voxel; −log max W has S(1 − W) ≈ 4 and reaches the contact."""
+    chs = [[flat_index(R, 11, 5, 5)]]
+    outcomes = {}
+    for term in ("paper", "log"):
+        result, _ = run([box(9.2)], problem([0], [[True]], chs), lr=0.05, max_steps=200, contact_term=term)
+        outcomes[term] = result.outcome.tolist()[0]
+        if term == "log":
+            assert float(result.occupancy[0, chs[0][0]]) >= 0.5
+    assert outcomes["paper"] in (Outcome.STEP_LIMIT, Outcome.STALLED)
+    assert outcomes["log"] == Outcome.SATISFIED
+    with pytest.raises(ClaspError, match="contact term"):
+        ProjectionConfig(contact_term="bogus")
