@@ -18,7 +18,9 @@ def command(
         None, "--scenes", help="Comma-separated scenes (default: all simulator scenes, or only --objects')."
     ),
     methods: Optional[str] = typer.Option(
-        None, "--methods", help="Comma-separated methods (default: all); clasp:hinge = CLASP with that L_prior."
+        None,
+        "--methods",
+        help="Comma-separated methods (default: all); clasp:hinge = CLASP with that L_prior, clasp:occ=paper with that L_occ.",
     ),
     seeds: str = typer.Option("0-4", "--seeds", help="Seeds: 0-4 or 0,2,5."),
     particles: int = typer.Option(100, "--particles"),
@@ -32,6 +34,7 @@ def command(
     ),
     bf16: bool = typer.Option(False, "--bf16", help="Decode under bfloat16 autocast (fast on CPUs with AMX)."),
     prior_term: str = typer.Option("paper", "--prior-term", help="CLASP's L_prior: paper or hinge."),
+    contact_term: str = typer.Option("log", "--contact-term", help="CLASP's L_occ: log or paper (1 − max W)."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
     logs: Optional[Path] = typer.Option(None, "--logs", help="Folder of (scene, seed) logs to read or fill."),
     report: bool = typer.Option(True, "--report/--no-report", help="Write report.md/.html and figures at the end."),
@@ -59,6 +62,7 @@ def command(
         checkpoints=sw.parse_checkpoints(checkpoint, scene_list, prior),
         bf16=bf16,
         prior_term=prior_term,
+        contact_term=contact_term,
         device=device,
         logs=str(logs) if logs else None,
         meshes=meshes,

@@ -306,13 +306,13 @@ def checks(out_dir: Path) -> dict[str, dict]:
 
 # -- figures -----------------------------------------------------------------------------------------------------
 def _label(method: str) -> str:
-    """The method's name, with † if it is privileged (a "method:prior_term" variant as its method)."""
+    """The method's name, with † if it is privileged (a "method:variant" label as its method)."""
     return method + "†" if getattr(METHODS.get(split_method(method)[0]), "privileged", False) else method
 
 
 def _colour(method: str):
     """The same colour for a method in every figure: its place in the registry, a lighter shade of
-    its method's colour for a "method:prior_term" variant, and a hash of the name for others."""
+    its method's colour for a "method:variant" label, and a hash of the name for others."""
     names = list(METHODS)
     method_name, variant = split_method(method)
     if method_name not in names:
@@ -553,6 +553,7 @@ def _settings_blocks(settings: dict) -> list:
         "particles",
         "bf16",
         "prior_term",
+        "contact_term",
         "checkpoints",
         "workers",
         "machine",

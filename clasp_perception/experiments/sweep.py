@@ -72,10 +72,38 @@ class Job:
 
 
 def split_method(label: str) -> tuple[str, str | None]:
-    """A sweep's method label → (method, prior term): "clasp" → ("clasp", None: the sweep's prior
-    term); "clasp:hinge" → ("clasp", "hinge"), CLASP with that L_prior."""
-    method, _, prior_term = label.partition(":")
-    return method, prior_term or None
+    """A sweep's method label → (method, variant): "clasp" → ("clasp", None); "clasp:hinge" →
+    ("clasp", "hinge"); the variant's terms are read by :func:`label_terms`."""
+    method, _, variant = label.partition(":")
+    return method, variant or None
+
+
+def label_terms(label: str) -> dict[str, str]:
+    """The projection terms a method label sets, by RunSettings field: "clasp:hinge" (or
+    "clasp:prior=hinge") sets prior_term, "clasp:occ=paper" sets contact_term, and
+    "clasp:hinge:occ=paper" both; ClaspError naming the label and the valid names otherwise."""
+    from clasp_perception.clasp.projection import CONTACT_TERMS, PRIOR_TERMS
+
+    kinds = {"prior": ("prior_term", "prior term", PRIOR_TERMS), "occ": ("contact_term", "contact term", CONTACT_TERMS)}
+    terms: dict[str, str] = {}
+    variant = split_method(label)[1]
+    for part in variant.split(":") if variant else []:
+        key, eq, name = part.partition("=")
+        if not eq:
+            key, name = "prior", key
+        if key not in kinds:
+            raise ClaspError(f"method {label!r}: unknown variant {part!r}; use a prior term, prior=NAME or occ=NAME")
+        field_name, what, valid = kinds[key]
+        if name not in valid:
+            raise ClaspError(f"method {label!r}: unknown {what} {name!r}; valid: {', '.join(valid)}")
+        if field_name in terms:
+            raise ClaspError(f"method {label!r}: the {what} is given twice")
+        terms[field_name] = name
+    return terms
+
+
+LEGACY_JOB_SETTINGS = {"contact_term": "paper"}
+"""Job settings that records written before they existed ran with."""
 
 
 def log_name(scene: str, seed: int) -> str:
@@ -85,9 +113,9 @@ def log_name(scene: str, seed: int) -> str:
 @dataclass
 class EvalSettings:
     """scenes: simulator scene names and "mesh:<stem>" scenes (their files in ``meshes``); methods:
-    names of clasp.methods.METHODS, each optionally with a prior term (:func:`split_method`);
+    names of clasp.methods.METHODS, each optionally with projection terms (:func:`label_terms`);
     seeds; particles per method; prior: the plugin; checkpoints: scene → checkpoint name or path;
-    bf16, prior_term, device: as ``clasp run``; logs: folder of the (scene, seed) logs (None:
+    bf16, prior_term, contact_term, device: as ``clasp run``; logs: folder of the (scene, seed) logs (None:
     OUT/logs); mesh_scale: scale of the mesh files per axis."""
 
     scenes: list[str]
@@ -98,6 +126,7 @@ class EvalSettings:
     checkpoints: dict[str, str] = field(default_factory=dict)
     bf16: bool = False
     prior_term: str = "paper"
+    contact_term: str = "log"
     device: str = "cpu"
     logs: str | None = None
     meshes: dict[str, str] = field(default_factory=dict)
@@ -106,12 +135,14 @@ class EvalSettings:
     def check(self) -> None:
         """ClaspError for a setting no job could run with, before any starts: an unknown scene,
         method or prior term lists the valid ones."""
-        from clasp_perception.clasp.projection import PRIOR_TERMS
+        from clasp_perception.clasp.projection import CONTACT_TERMS, PRIOR_TERMS
         from clasp_perception.clasp.run import RunSettings
 
         check_names(self.scenes, self.methods, self.meshes)
         if self.prior_term not in PRIOR_TERMS:
             raise ClaspError(f"--prior-term must be one of {', '.join(PRIOR_TERMS)}, got {self.prior_term!r}")
+        if self.contact_term not in CONTACT_TERMS:
+            raise ClaspError(f"--contact-term must be one of {', '.join(CONTACT_TERMS)}, got {self.contact_term!r}")
         RunSettings(self.prior, None, "clasp", self.particles, 0, self.device).check()
 
     def jobs(self) -> list[Job]:
@@ -124,7 +155,8 @@ class EvalSettings:
             "checkpoint": self.checkpoints[job.scene],
             "particles": self.particles,
             "bf16": self.bf16,
-            "prior_term": split_method(job.method)[1] or self.prior_term,
+            "prior_term": label_terms(job.method).get("prior_term", self.prior_term),
+            "contact_term": label_terms(job.method).get("contact_term", self.contact_term),
             "device": self.device,
         }
 
@@ -166,7 +198,6 @@ def parse_checkpoints(text: str | None, scenes: list[str], prior: str) -> dict[s
 def check_names(scenes: list[str], methods: list[str], meshes: dict[str, str]) -> None:
     """ClaspError listing the valid names for an unknown scene or method."""
     from clasp_perception.clasp.methods import METHODS
-    from clasp_perception.clasp.projection import PRIOR_TERMS
     from clasp_perception.simulation.scenes import SCENES
 
     for scene in scenes:
@@ -174,11 +205,10 @@ def check_names(scenes: list[str], methods: list[str], meshes: dict[str, str]) -
             valid = [*SCENES, *meshes] if meshes else [*SCENES, "(or --objects DIR for your meshes)"]
             raise ClaspError(f"unknown scene {scene!r}; valid: {', '.join(valid)}")
     for label in methods:
-        method, prior_term = split_method(label)
+        method = split_method(label)[0]
         if method not in METHODS:
             raise ClaspError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
-        if prior_term is not None and prior_term not in PRIOR_TERMS:
-            raise ClaspError(f"method {label!r}: unknown prior term {prior_term!r}; valid: {', '.join(PRIOR_TERMS)}")
+        label_terms(label)
     if not scenes or not methods:
         raise ClaspError("the sweep needs at least one scene and one method")
 
@@ -225,6 +255,7 @@ def ensure_log(scene: str, seed: int, settings: EvalSettings, out: Path) -> Path
 def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[dict, list[list[str]]]:
     from clasp_perception.clasp.run import RunSettings, run_log
 
+    terms = settings.job_settings(job)
     run = RunSettings(
         settings.prior,
         settings.checkpoints[job.scene],
@@ -233,7 +264,8 @@ def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[di
         job.seed,
         settings.device,
         settings.bf16,
-        settings.job_settings(job)["prior_term"],
+        terms["prior_term"],
+        contact_term=terms["contact_term"],
     )
     summary = run_log(log, run, run_dir)
     metrics = run_dir / "metrics.csv"
@@ -418,7 +450,8 @@ class Sweep:
         if record is None or record["status"] != "done":
             return False
         expected = self.settings.job_settings(job)
-        differing = [f"{k} {record.get(k)!r} (now {v!r})" for k, v in expected.items() if record.get(k) != v]
+        recorded = {**LEGACY_JOB_SETTINGS, **record}
+        differing = [f"{k} {recorded.get(k)!r} (now {v!r})" for k, v in expected.items() if recorded.get(k) != v]
         if differing:
             raise ClaspError(
                 f"job {job.name} finished with other settings: {', '.join(differing)}; use another --out",
@@ -479,6 +512,7 @@ class Sweep:
             "prior": s.prior,
             "bf16": s.bf16,
             "prior_term": s.prior_term,
+            "contact_term": s.contact_term,
             "device": s.device,
             "checkpoints": {scene: f"{s.prior}:{name}" for scene, name in s.checkpoints.items()},
             "meshes": s.meshes,

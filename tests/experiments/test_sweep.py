@@ -205,3 +205,19 @@ def test_a_method_label_can_carry_its_prior_term(tmp_path, capfd):
     assert code == 2 and "method 'clasp:strong': unknown prior term 'strong'; valid: paper, hinge, none" in err
     code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--prior-term", "soft"], capfd)
     assert code == 2 and "--prior-term must be one of paper, hinge, none, got 'soft'" in err
+
+
+def test_a_method_label_can_carry_its_contact_term_and_old_records_read_as_the_paper_term(tmp_path, capfd):
+    s = settings(tmp_path, methods=("clasp", "clasp:occ=paper", "clasp:hinge:occ=paper"))
+    plain, paper, both = s.jobs()
+    assert s.job_settings(plain)["contact_term"] == "log" and s.job_settings(paper)["contact_term"] == "paper"
+    assert s.job_settings(both) == {**s.job_settings(plain), "prior_term": "hinge", "contact_term": "paper"}
+    code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", "clasp:occ=soft"], capfd)
+    assert code == 2 and "method 'clasp:occ=soft': unknown contact term 'soft'; valid: log, paper" in err
+    # a record written before contact terms existed ran with the paper's
+    sweep = sw.Sweep(settings(tmp_path, methods=("clasp:occ=paper",)), tmp_path / "old")
+    (job,) = sweep.jobs
+    record = {"status": "done", **sweep.settings.job_settings(job)}
+    del record["contact_term"]
+    (tmp_path / "old" / "jobs" / f"{job.name}.json").write_text(json.dumps(record))
+    assert sweep.finished(job)
