@@ -20,7 +20,8 @@ def command(
     methods: Optional[str] = typer.Option(
         None,
         "--methods",
-        help="Comma-separated methods (default: all); clasp:hinge = CLASP with that L_prior, clasp:occ=paper with that L_occ.",
+        help="Comma-separated methods (default: all); clasp:hinge = CLASP with that L_prior, clasp:occ=paper with "
+        "that L_occ.",
     ),
     seeds: str = typer.Option("0-4", "--seeds", help="Seeds: 0-4 or 0,2,5."),
     particles: int = typer.Option(100, "--particles"),
