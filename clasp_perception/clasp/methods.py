@@ -45,7 +45,8 @@ class Belief:
 @dataclass
 class UpdateReport:
     """What one update did: projections attempted and how they ended, the contact's candidate
-    and excluded objects, whether no object could explain it, and its wall time (s)."""
+    and excluded objects, whether no object could explain it, the particles resampled and
+    redrawn (clasp_resample), and its wall time (s)."""
 
     measurement: int
     contact: bool
@@ -57,6 +58,8 @@ class UpdateReport:
     excluded: list[int] = field(default_factory=list)
     unexplained: bool = False
     accepted: int = 0
+    resampled: int = 0
+    redrawn: int = 0
     seconds: float = 0.0
 
     def count(self, outcome: torch.Tensor, steps: torch.Tensor) -> None:
@@ -280,6 +283,48 @@ class Clasp(Method):
         ok[p[failed]] = False
 
 
+class ClaspResample(Clasp):
+    """Beyond the paper: CLASP whose belief does not run dry. After each update every rejected
+    particle is replaced by a copy of an accepted one drawn uniformly (a particle filter's
+    resampling with 0/1 weights). When an update leaves no particle accepted, P particles are
+    drawn afresh from the prior given the views, each contact that some particle had explained is
+    assigned to one of its candidate objects uniformly, and all are projected onto every
+    constraint so far; those that satisfy them are accepted."""
+
+    name = "clasp_resample"
+    summary = "beyond the paper: CLASP resampling rejected particles, redrawing when none is left"
+
+    def _update(self, belief, scene, generator, report):
+        super()._update(belief, scene, generator, report)
+        if not belief.accepted.any():
+            self._redraw(belief, scene, generator, report)
+        rejected, kept = (~belief.accepted).nonzero()[:, 0], belief.accepted.nonzero()[:, 0]
+        if len(rejected) and len(kept):
+            source = kept[torch.randint(len(kept), (len(rejected),), generator=generator)]
+            for values in (belief.latents, belief.occupancy, belief.assigned, belief.edited):
+                values[rejected] = values[source]
+            belief.accepted[rejected] = True
+            report.resampled = len(rejected)
+
+    def _redraw(self, belief, scene, generator, report):
+        P, C, J = belief.assigned.shape
+        explained = belief.assigned.any(dim=(0, 2))  # (C,) contacts some particle had explained
+        belief.latents = self.distribution.sample(P, generator)
+        belief.occupancy = self.decode(belief.latents)
+        belief.assigned = torch.zeros((P, C, J), dtype=torch.bool)
+        for c, record in enumerate(scene.contacts):
+            if explained[c] and record.candidates:
+                pick = torch.tensor(record.candidates)[torch.randint(len(record.candidates), (P,), generator=generator)]
+                belief.assigned[torch.arange(P), c, pick] = True
+        pairs = torch.cartesian_prod(torch.arange(P), torch.arange(J))
+        result = self._project(belief, scene, pairs, belief.assigned[pairs[:, 0], :, pairs[:, 1]], report)
+        ok = torch.ones(P, dtype=torch.bool)
+        self._adopt(belief, pairs, result, torch.ones(len(pairs), dtype=torch.bool), ok)
+        belief.accepted = ok
+        belief.edited = torch.zeros(P, dtype=torch.bool)
+        report.redrawn = P
+
+
 class ClaspIgnorePrior(Clasp):
     name = "ignore_prior"
     summary = "ablation: CLASP without L_prior"
@@ -376,6 +421,7 @@ METHODS: dict[str, type[Method]] = {
         ClaspIgnorePrior,
         ClaspAcceptFailed,
         ClaspNoDisambiguation,
+        ClaspResample,
     )
 }
 

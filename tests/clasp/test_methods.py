@@ -8,7 +8,7 @@ import torch
 from boxprior import BoxPrior
 
 from clasp_perception.clasp.estimator import ShapeEstimator
-from clasp_perception.clasp.methods import METHODS, make_method
+from clasp_perception.clasp.methods import METHODS, UpdateReport, make_method
 from clasp_perception.clasp.projection import ProjectionConfig
 from clasp_perception.clasp.scene import Scene
 from clasp_perception.errors import ClaspError
@@ -188,6 +188,7 @@ def test_same_seed_same_belief_and_every_method_is_listed():
     assert torch.equal(*results)
     assert set(METHODS) == {
         "clasp",
+        "clasp_resample",
         "ignore_prior",
         "accept_failed",
         "no_disambiguation",
@@ -205,3 +206,34 @@ def test_privileged_methods_need_ground_truth():
     obs = [observation(1, 0.0)]
     with pytest.raises(ClaspError, match="direct_edit.*ground truth"):
         ShapeEstimator(obs, prior, "direct_edit", particles=2)
+
+
+def test_clasp_resample_replaces_rejected_particles_by_accepted_ones():
+    """Some particles cannot reach the contact within 20 steps: CLASP rejects them, and
+    clasp_resample replaces each by a copy of one CLASP accepted, so it keeps all P."""
+    config = ProjectionConfig(lr=0.05, max_steps=20)
+    evidence = ([swept_from(12)], [voxel(9, 6, 2)], 0)
+    outcomes = {}
+    for name in ("clasp", "clasp_resample"):
+        s, prior = scene(depth_guess=5.0)
+        method, belief, gen = start(name, s, prior, particles=16, config=config)
+        s.add_evidence(*evidence)
+        outcomes[name] = (method.update(belief, s, gen), belief)
+    (report, clasp), (resampled_report, resampled) = outcomes["clasp"], outcomes["clasp_resample"]
+    kept = int(clasp.accepted.sum())
+    assert 0 < kept < 16 and report.resampled == 0
+    assert resampled.accepted.all() and resampled_report.resampled == 16 - kept
+    accepted_latents = clasp.latents[clasp.accepted]
+    for latent in resampled.latents:
+        assert (latent[None] == accepted_latents).all(-1).all(-1).any()
+
+
+def test_clasp_resample_redraws_when_no_particle_is_left():
+    s, prior = scene(depth_guess=5.0)  # boxes reach i ≈ 8; the robot swept i ≥ 7
+    method, belief, gen = start("clasp_resample", s, prior, config=ProjectionConfig(lr=0.05, max_steps=200))
+    s.add_evidence([swept_from(7)], None, 0)
+    belief.accepted[:] = False  # as if every particle had failed
+    report = UpdateReport(measurement=0, contact=False)
+    method._redraw(belief, s, gen, report)
+    assert report.redrawn == 8 and belief.accepted.all()
+    assert (belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 7:].amax((1, 2, 3)) <= 0.4).all()
