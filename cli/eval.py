@@ -103,13 +103,15 @@ def command(
 
 def _check_folders(out: Path, logs: Optional[Path], objects: Optional[Path], settings) -> None:
     """Refuse, before any job: an --out that is a file, touches an input, or holds files of
-    something other than a clasp output; a --logs that is not a folder."""
+    something other than a clasp output or a sweep's layout; a --logs that is not a folder."""
     from clasp_perception.errors import ClaspError
+    from clasp_perception.experiments.sweep import SWEEP_ENTRIES
     from clasp_perception.io.atomic import check_output
     from clasp_perception.priors.interface import checkpoint_file
 
     inputs = [objects, *(checkpoint_file(c) for c in settings.checkpoints.values())]
-    check_output(out, folder=True, inputs=inputs)
+    own = out.is_dir() and all(entry.name in SWEEP_ENTRIES for entry in out.iterdir())  # e.g. logs/ put there
+    check_output(out, folder=True, inputs=inputs, force=own)
     if logs is not None:
         if logs.exists() and not logs.is_dir():
             raise ClaspError("--logs exists and is not a folder of logs", logs)

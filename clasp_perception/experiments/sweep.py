@@ -102,6 +102,12 @@ def label_terms(label: str) -> dict[str, str]:
     return terms
 
 
+SWEEP_ENTRIES = frozenset(
+    "logs runs jobs figures results.csv jobs.json eval.json checks.json report.md report.html".split()
+)
+"""The names a sweep writes directly in OUT (the layout above, the report's files): a folder that
+holds nothing else is a sweep's, or one a user filled with ``logs/`` to be read."""
+
 LEGACY_JOB_SETTINGS = {"contact_term": "paper"}
 """Job settings that records written before they existed ran with."""
 
