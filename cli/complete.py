@@ -29,7 +29,7 @@ def command(
     from clasp_perception.io.atomic import check_output, write_npz
     from clasp_perception.io.objects import read_object
     from clasp_perception.priors.interface import checkpoint_file, load_prior
-    from clasp_perception.priors.placement import prior_placement
+    from clasp_perception.priors.placement import placed_view
     from clasp_perception.priors.resample import orthographic_view, view_to_prior
 
     checks.count(samples, "--samples")
@@ -46,9 +46,8 @@ def command(
         model.resolution,
         model.voxel_size,
     )
-    occ, free = orthographic_view(occ)  # the view as the prior was trained to read it
-    placement = prior_placement(model, occ)  # and where it was trained to find it
-    occ, free = orthographic_view(placement.apply(occ))
+    # the view as the prior was trained to read it, where it was trained to find it
+    placement, occ, free = placed_view(model, *orthographic_view(occ))
     with torch.no_grad():
         distribution = model.encode(occ[None].float().to(device), free[None].float().to(device))
         latents = distribution.sample(samples, torch.Generator().manual_seed(seed))[:, 0]

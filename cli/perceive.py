@@ -34,12 +34,11 @@ def command(
 ) -> None:
     """Segment every frame of LOG into objects and fuse each object's known-occupied and known-free
     voxels, in a grid placed in the robot's frame."""
-    from clasp_perception import checks, registry
+    from clasp_perception import checks
     from clasp_perception.io.atomic import atomic_directory, check_output, write_json
     from clasp_perception.io.log_v1 import open_log
     from clasp_perception.io.objects import write_object
-    from clasp_perception.perception.pipeline import Perception, PerceptionConfig
-    from clasp_perception.perception.segmentation import default_segmenter_name
+    from clasp_perception.perception.pipeline import PerceptionConfig, perceive_log
     from clasp_perception.perception.voxelize import GridConfig
     from clasp_perception.recording import Recorder
 
@@ -51,16 +50,24 @@ def command(
     check_output(out, folder=True, inputs=[log], force=force)
     check_recording(rrd, [log], out)
     reader = open_log(log)
-    if segmenter == "auto":
-        segmenter = default_segmenter_name(reader)
-    perception = Perception(
-        registry.load("segmenters", segmenter)(),
-        PerceptionConfig(grid=GridConfig(resolution, voxel_size, behind), device=device),
-    )
+    config = PerceptionConfig(grid=GridConfig(resolution, voxel_size, behind), device=device)
+    frames = []
     with Recorder(rrd, spawn) if (rrd is not None or spawn) else contextlib.nullcontext() as recorder:
-        observations, n_frames, elapsed = _perceive(reader, perception, recorder, quiet)
-        if not observations:
-            raise ClaspError(f"no objects found in the scene (segmenter '{segmenter}', {n_frames} frames)", log)
+
+        def on_frame(result) -> None:
+            frames.append(result.frame.index)
+            if recorder is not None:
+                recorder.log_frame_result(result)
+
+        started = time.perf_counter()
+        observations, segmenter = perceive_log(
+            reader,
+            None if segmenter == "auto" else segmenter,
+            on_frame,
+            lambda items: progress(items, "perceiving", total=len(reader), quiet=quiet),
+            config,
+        )
+        elapsed, n_frames = time.perf_counter() - started, len(frames)
         with atomic_directory(out, [log], force) as tmp:
             (tmp / "objects").mkdir()
             summary_objects = []
@@ -84,23 +91,10 @@ def command(
                     "log": str(Path(log).resolve()),
                     "frames": n_frames,
                     "segmenter": segmenter,
-                    "config": perception.config.to_dict(),
+                    "config": config.to_dict(),
                     "seconds": round(elapsed, 4),
                     "objects": summary_objects,
                 },
             )
     if not quiet:
         typer.echo(f"{len(observations)} objects from {n_frames} frames in {elapsed:.2f} s -> {out}")
-
-
-def _perceive(reader, perception, recorder, quiet: bool) -> tuple[list, int, float]:
-    """Every frame of ``reader`` through ``perception`` (and into ``recorder``): the observations,
-    the frame count and the seconds it took."""
-    started = time.perf_counter()
-    n_frames = 0
-    for frame in progress(reader.frames(), "perceiving", total=len(reader), quiet=quiet):
-        result = perception.add_frame(frame)
-        n_frames += 1
-        if recorder is not None:
-            recorder.log_frame_result(result)
-    return perception.observations(), n_frames, time.perf_counter() - started

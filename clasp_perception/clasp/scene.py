@@ -19,7 +19,7 @@ from clasp_perception.clasp.groundtruth import GroundTruth, contacted_voxels, ma
 from clasp_perception.clasp.metrics import occupied_centres
 from clasp_perception.errors import ClaspError
 from clasp_perception.priors.interface import ShapePrior
-from clasp_perception.priors.placement import prior_placement
+from clasp_perception.priors.placement import placed_view
 from clasp_perception.priors.resample import orthographic_view, view_to_prior
 from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.model import RobotModel
@@ -112,9 +112,8 @@ class Scene:
                 prior.voxel_size,
             )
             R = prior.resolution
-            placement = prior_placement(prior, orthographic_view(occ)[0])
+            placement, view_occ, view_free = placed_view(prior, *orthographic_view(occ))
             occ, free = placement.apply(occ), placement.apply(free)
-            view_occ, view_free = orthographic_view(occ)
             T_world_grid = placement.frame(obs.T_world_grid, prior.voxel_size)
             evidence = ObjectEvidence(
                 obs.object_id,

@@ -94,16 +94,22 @@ def perceive_frames(frames, segmenter: Segmenter, config: PerceptionConfig | Non
     return observations
 
 
-def perceive_log(reader, segmenter: str | None = None, on_frame=None, progress=lambda frames: frames):
-    """Observations of a log's frames with the front end's defaults and the named segmenter
-    (None: the log's default), and that name. on_frame(result) sees each FrameResult (e.g. to
-    record it); progress wraps the frame iteration. ClaspError naming the log if no object is
-    found or a frame is refused."""
+def perceive_log(
+    reader,
+    segmenter: str | None = None,
+    on_frame=None,
+    progress=lambda frames: frames,
+    config: PerceptionConfig | None = None,
+):
+    """Observations of a log's frames with ``config`` (None: the front end's defaults) and the
+    named segmenter (None: the log's default), and that name. on_frame(result) sees each
+    FrameResult (e.g. to record it); progress wraps the frame iteration. ClaspError naming the
+    log if no object is found or a frame is refused."""
     from clasp_perception import registry
     from clasp_perception.perception.segmentation import default_segmenter_name
 
     name = segmenter or default_segmenter_name(reader)
-    perception = Perception(registry.load("segmenters", name)())
+    perception = Perception(registry.load("segmenters", name)(), config)
     for frame in progress(reader.frames()):
         with located(reader.path):
             result = perception.add_frame(frame)

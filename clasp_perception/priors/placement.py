@@ -80,7 +80,7 @@ def training_placement(view_occupied: torch.Tensor, voxel_size: float) -> Placem
 def prior_placement(prior, view_occupied: torch.Tensor) -> Placement:
     """:func:`training_placement` of a view (R, R, R) bool for ``prior``; no shift for a prior
     that completes views anywhere (``placed_views`` False)."""
-    if not getattr(prior, "placed_views", True):
+    if not getattr(prior, "placed_views", True):  # duck-typed priors (not ShapePrior subclasses) too
         return Placement((0, 0, 0))
     return training_placement(view_occupied, prior.voxel_size)
 
