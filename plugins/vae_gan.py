@@ -1,5 +1,11 @@
 """VAE-GAN baseline (paper §5.3): the PSSNet encoder/decoder without the box dims, plus a
-conditional WGAN-GP critic on (known occupied, known free, occupancy)."""
+conditional WGAN-GP critic on (known occupied, known free, occupancy).
+
+The critic sees binary occupancy on both sides: real targets are 0/1, and a fake is its decode
+thresholded at 0.5 (what the prior's users get), with the sigmoid's gradient passed straight
+through to the generator. Fed soft probabilities against binary reals, a critic separates them by
+their values alone (any voxel strictly between 0 and 1 is fake), and its signal says nothing about
+shape."""
 
 from __future__ import annotations
 
@@ -39,6 +45,13 @@ class VAEGANConfig(VoxelVAEConfig):
         """64³ / 7 mm with thin channels (as PSSNetConfig.cpu) and gan_weight 100: with few shapes
         the 10000 weight lets the critic's swings swamp the reconstruction term."""
         return cls(channels=(8, 16, 32, 64), critic_channels=(8, 16, 32, 64), gan_weight=100.0)
+
+
+def binary_straight_through(probabilities: torch.Tensor) -> torch.Tensor:
+    """Occupancy probabilities thresholded at 0.5 (exactly 0 or 1) whose gradient is the identity's,
+    so a loss on the binary grid still reaches the probabilities (straight-through estimator)."""
+    hard = (probabilities > 0.5).to(probabilities.dtype)
+    return hard + probabilities - probabilities.detach()
 
 
 class Critic(nn.Module):
@@ -83,14 +96,15 @@ class VAEGAN(TrainablePrior):
     def _vae_terms(
         self, known_occupied: torch.Tensor, known_free: torch.Tensor, target: torch.Tensor
     ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """``loss`` terms and the fake (B, R, R, R): the decode of reparameterised latent samples."""
+        """``loss`` terms and the fake (B, R, R, R): ``binary_straight_through`` of the decode of
+        reparameterised latent samples."""
         dist = self.encode(known_occupied, known_free)
         latent = dist.mean + torch.exp(0.5 * dist.log_var) * torch.randn_like(dist.mean)
         logits = self.decode_logits(latent)
         bce = nn.functional.binary_cross_entropy_with_logits(logits, target.to(logits.dtype), reduction="none")
         bce = bce.flatten(1).sum(-1).mean()
         kl = kl_to_standard(dist.mean, dist.log_var).mean()
-        return {"bce": bce, "kl": kl, "vae": bce + kl}, torch.sigmoid(logits)
+        return {"bce": bce, "kl": kl, "vae": bce + kl}, binary_straight_through(torch.sigmoid(logits))
 
     def _gradient_penalty(self, views: torch.Tensor, real: torch.Tensor, fake: torch.Tensor) -> torch.Tensor:
         """WGAN-GP: mean (‖∇D‖ − 1)² at random points between real and fake (B, R, R, R)."""

@@ -84,6 +84,25 @@ def test_training_steps_decrease_the_loss(make, key):
     assert all(0 <= v <= 1 for v in metrics.values())
 
 
+def test_vae_gan_critic_sees_binary_occupancy_and_its_gradient_reaches_the_decoder():
+    """A critic fed soft fakes beside binary reals can tell them apart by value alone: every grid
+    the critic scores in a training step must be 0/1, and the adversarial term must still move
+    the decoder (straight-through)."""
+    prior = small_vae_gan()
+    seen: list[torch.Tensor] = []
+    prior.critic.register_forward_pre_hook(lambda _module, args: seen.append(args[1].detach().clone()))
+    prior.training_step(box_batch(3), prior.configure_optimizers(1e-3))
+    assert len(seen) == 4  # critic step: real, fake, gradient-penalty mix; generator step: fake
+    for grid in (seen[0], seen[1], seen[3]):  # the mix lies between two 0/1 grids by design
+        assert set(grid.unique().tolist()) <= {0.0, 1.0}
+    prior.zero_grad(set_to_none=True)
+    batch = box_batch(3)
+    views = prior._views(batch["known_occupied"], batch["known_free"])
+    _, fake = prior._vae_terms(batch["known_occupied"], batch["known_free"], batch["target"])
+    prior.critic(views, fake).sum().backward()
+    assert prior.decoder.dense.weight.grad is not None and prior.decoder.dense.weight.grad.abs().sum() > 0
+
+
 def test_pssnet_loss_terms_and_box_decode():
     prior = small_pssnet()
     batch = box_batch(2)
