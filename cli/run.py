@@ -52,6 +52,9 @@ def _print_summary(summary: dict, out: Path, rrd: Optional[Path]) -> None:
             line += f", mean Chamfer {100 * obs['mean_chamfer_m']:.2f} cm"
         elif "mean_chamfer_m" in obs:
             line += ", no valid particle"
+        if update is not None and update["candidates"]:
+            feasible = [j for j in update["candidates"] if j not in update["excluded"]]
+            line += f", contact candidates {update['candidates']} -> feasible {feasible}"
         if update is not None:
             line += f", {update['seconds']:.1f} s"
         typer.echo(line)

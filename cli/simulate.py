@@ -44,5 +44,9 @@ def command(
     scale_xyz = parse_scale(scale, "--scale")
     summary = simulate(scene, out, config, rrd, mesh=None if mesh is None else str(mesh), scale=scale_xyz, force=force)
     if not quiet:
-        contacts = sum(m["kind"] == "contact" for m in summary["motions"])
-        typer.echo(f"{scene} (seed {seed}): {len(summary['motions'])} motions, {contacts} contacts -> {out}")
+        touched = [m["contact_object"] for m in summary["motions"] if m["kind"] == "contact"]
+        typer.echo(
+            f"{scene} (seed {seed}): {len(summary['motions'])} motions, {len(touched)} contacts"
+            + (f" (objects touched: {', '.join(map(str, touched))})" if touched else "")
+            + f" -> {out}"
+        )

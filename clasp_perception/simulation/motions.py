@@ -4,7 +4,9 @@ to probe a tabletop scene (paper A.2, simplified), with the external torques it 
 Motion 0 sweeps free space from a raised home configuration to the paper's goal: the gripper tip
 ``behind`` (10 cm) beyond the mean of the objects, horizontally away from the camera, raised
 until collision-free. Each later motion aims the probe (by default the outer face of the left
-finger) at a point of an object's surface that the camera does not see: a collision-free
+finger) at a point of an object's surface that the camera does not see, first among the points
+that another object hides (where vision cannot tell which object is there, so the contact has more
+than one candidate, paper 4.3), else among those the object hides itself: a collision-free
 pre-contact configuration ``standoff`` outside that point (batched damped-least-squares IK over
 random restarts, probe position + gripper orientation), a path to it checked with python-fcl at
 every logged sample (a joint-space line, else random via-points), then a joint-space line towards
@@ -320,16 +322,27 @@ class _Scene:
         """Whether q keeps CLEARANCE from objects and table."""
         return self.collider.min_distance(q, self.everything) >= CLEARANCE
 
-    def hidden_depth(self, points: np.ndarray) -> np.ndarray:
-        """(N,) m of object surface in front of world points (N, 3) seen from the camera: the
-        distance to the point minus the distance to the first surface its ray meets (≈ 0 visible)."""
+    def _camera_rays(self, points: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Distances (N,) from the camera to world points (N, 3) and open3d's hits of their rays."""
         import open3d as o3d
 
         offset = points - self.camera
         dist = np.linalg.norm(offset, axis=1)
         rays = np.concatenate([np.broadcast_to(self.camera, points.shape), offset / dist[:, None]], axis=1)
-        hit = self.rays.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy()
-        return dist - np.minimum(hit.astype(np.float64), dist)
+        return dist, self.rays.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
+
+    def hidden_depth(self, points: np.ndarray) -> np.ndarray:
+        """(N,) m of object surface in front of world points (N, 3) seen from the camera: the
+        distance to the point minus the distance to the first surface its ray meets (≈ 0 visible)."""
+        dist, hits = self._camera_rays(points)
+        return dist - np.minimum(hits["t_hit"].numpy().astype(np.float64), dist)
+
+    def first_seen(self, points: np.ndarray) -> np.ndarray:
+        """(N,) index of the object whose surface the camera ray to each world point (N, 3) meets
+        first (-1: none)."""
+        _, hits = self._camera_rays(points)
+        ids = hits["geometry_ids"].numpy().astype(np.int64)
+        return np.where(np.isfinite(hits["t_hit"].numpy()), ids, -1)
 
     def outward(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """normals (N, 3) at surface points (N, 3), flipped where they point into an object."""
@@ -421,6 +434,7 @@ class _Planner:
         if home.shape != (model.n_joints,):
             raise ClaspError(f"probing home must have {model.n_joints} joint values, got {home.shape}")
         self.home = np.clip(home, model.lower, model.upper)
+        self.hidden_by_other = [self._hidden_by_other(i) for i in range(len(objects))]
 
     # ---- the motions ------------------------------------------------------------------------
 
@@ -514,25 +528,38 @@ class _Planner:
     # ---- contact motions ---------------------------------------------------------------------
 
     def _probe(self, start: np.ndarray, motion: int, touched: list[np.ndarray]) -> _Probe:
-        """A contact on an occluded point, trying the objects in turn from object (motion - 1)."""
+        """A contact on an occluded point, trying the objects in turn from object (motion - 1),
+        those with surface that another object hides first."""
         count = len(self.names)
+        turn = [(motion - 1 + k) % count for k in range(count)]
         failures = []
-        for k in range(count):
-            index = (motion - 1 + k) % count
+        for index in sorted(turn, key=lambda i: not self.hidden_by_other[i]):
             probe, reason = self._probe_object(start, index, touched)
             if probe is not None:
                 return probe
             failures.append(f"{self.names[index]}: {reason}")
         raise ClaspError(f"probing motion {motion}: no occluded point can be touched ({'; '.join(failures)})")
 
+    def _hidden_by_other(self, index: int) -> bool:
+        """Whether another object hides part of object ``index``'s surface from the camera (on a
+        fixed sample of SURFACE_SAMPLES points, so the motions' random stream is left alone)."""
+        points, _ = self.scene.sample_surface(index, SURFACE_SAMPLES, np.random.default_rng(0))
+        points = points[self.scene.hidden_depth(points) > HIDDEN_MARGIN]
+        seen = self.scene.first_seen(points)
+        return bool(((seen != index) & (seen >= 0)).any())
+
     def _targets(self, index: int, touched: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """Shuffled occluded surface points (M, 3) of object ``index`` and their outward normals."""
+        """Occluded surface points (M, 3) of object ``index`` in random order, those another object
+        hides first, and their outward normals."""
         points, normals = self.scene.sample_surface(index, SURFACE_SAMPLES, self.rng)
         keep = (self.scene.hidden_depth(points) > HIDDEN_MARGIN) & (np.abs(normals[:, 2]) < 0.5)
         keep &= points[:, 2] > self.scene.table_top + TABLE_MARGIN
         for p in touched:
             keep &= np.linalg.norm(points - p, axis=1) > MIN_TARGET_SPACING
-        return points[keep], normals[keep]
+        points, normals = points[keep], normals[keep]
+        seen = self.scene.first_seen(points)
+        order = np.argsort(~((seen != index) & (seen >= 0)), kind="stable")
+        return points[order], normals[order]
 
     def _probe_object(self, start: np.ndarray, index: int, touched) -> tuple[_Probe | None, str]:
         points, normals = self._targets(index, touched)

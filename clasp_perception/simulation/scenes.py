@@ -87,12 +87,24 @@ def multi_object(rng):
     return [_place(rng, shapes.box(CHEEZIT), 1, box_xy, _facing(box_xy)), _place(rng, shapes.drill(rng), 2, drill_xy)]
 
 
+def occluded_pair(rng):
+    """Two Cheez-It boxes, one 4 cm behind the other and 10 cm to its right, both facing the
+    camera: the front box hides a 6 cm strip of the back box. What lies behind the front box could
+    be either (a deep front box or a wider back box), so a touch there has two candidates (the
+    paper's multi-object ambiguity, section 4.3)."""
+    front_xy = (0.56, 0.05)
+    back_xy = (front_xy[0] + CHEEZIT[0] + 0.04, front_xy[1] - 0.10)
+    yaw = _facing(((front_xy[0] + back_xy[0]) / 2, (front_xy[1] + back_xy[1]) / 2))
+    return [_place(rng, shapes.box(CHEEZIT), 1, front_xy, yaw), _place(rng, shapes.box(CHEEZIT), 2, back_xy, yaw)]
+
+
 SCENES: dict[str, Callable[[np.random.Generator], list[SceneObject]]] = {
     "shallow_box": shallow_box,
     "deep_box": deep_box,
     "mug": mug,
     "pitcher": pitcher,
     "multi_object": multi_object,
+    "occluded_pair": occluded_pair,
 }
 
 

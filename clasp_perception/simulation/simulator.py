@@ -134,6 +134,7 @@ def simulate(
                 "samples": len(m.t),
                 "contact_link": m.contact_link,
                 "contact_point": None if m.contact_point is None else np.round(m.contact_point, 4).tolist(),
+                "contact_object": None if m.contact_object is None else scene.objects[m.contact_object].label,
             }
             for m in motions
         ],
