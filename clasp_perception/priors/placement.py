@@ -13,11 +13,22 @@ own voxels where a caller needs those. Heights are kept: every front end puts th
 the supporting surface, and a view's lowest visible voxel is not the object's bottom when the
 table hides it.
 
-An object nearer the camera than that placement is not moved back. Training clamps a deep object
-(one that does not fit behind its placement) against the grid's back, so there a visible face
-near the camera means a deep object, and moving it back would cut off the depth it may have: on
-held-out box views, moving every view to the placement lowers the best-of-100 IoU of boxes deeper
-than 22 voxels from 0.91 to 0.72 (and raises that of shallower ones from 0.77 to 0.80).
+Views are moved both ways. Two measured facts set the rule:
+
+- The visible depth that sets training's placement is taken as the 90th percentile of the view's
+  first-hit depths less the nearest. Training's orthographic views never see a box's top face; a
+  real camera a little above the objects does, and the few voxels it sees there (and noise) would
+  otherwise count as depth: the perception front end then leaves deep_box's front face 10–13
+  voxels from the grid's front, nearer than any training view. Its mean-latent IoU there is
+  0.21–0.25 (seeds 0–2); moved 16–21 voxels back to the placement, 0.70–0.79, and shallow_box
+  goes from 0.30–0.39 to 0.50–0.52 (``benchmarks/placement.py``).
+- The farthest visible voxel is kept ``BACK_ROOM`` m from the grid's back, so that an object
+  whose far end the camera only grazes is not cut off by the move (without it, deep_box seed 2
+  lost 2,500 true voxels out of the grid).
+
+On training-style views of boxes deeper than 22 voxels, which training clamps against the grid's
+back so that their front lies nearer than the placement, moving them back costs best-of-100 IoU
+(0.91 → 0.72 when last measured); front-end views are the ones users have.
 """
 
 from __future__ import annotations
@@ -28,6 +39,9 @@ import numpy as np
 import torch
 
 from clasp_perception.priors.data import BEHIND, FRONT_MARGIN
+
+BACK_ROOM = 0.05  # m kept between a view's farthest visible voxel and the grid's back
+DEPTH_QUANTILE = 0.9  # of the first-hit depths, for the visible depth (module note)
 
 
 @dataclass(frozen=True)
@@ -61,18 +75,20 @@ class Placement:
 
 def training_placement(view_occupied: torch.Tensor, voxel_size: float) -> Placement:
     """The shift that moves a view's visible voxels (R, R, R) bool, as priors.resample's
-    orthographic_view gives them, to where training put objects on a grid of ``voxel_size``:
-    centred in y, and forward in x when they lie farther from the camera than training's
-    placement; no shift for an empty view. The visible voxels stay inside the grid."""
+    orthographic_view gives them (one per (j, k) column at most), to where training put objects on
+    a grid of ``voxel_size``: centred in y, the nearest at training's distance in x for the view's
+    visible depth (module note), the farthest at least BACK_ROOM from the grid's back; no shift
+    for an empty view. The visible voxels stay inside the grid."""
     R = view_occupied.shape[0]
     indices = view_occupied.nonzero()
     if not len(indices):
         return Placement((0, 0, 0))
     lo, hi = indices.amin(0).tolist(), indices.amax(0).tolist()
-    depth = hi[0] - lo[0]
+    depth = round(float(torch.quantile(indices[:, 0].double(), DEPTH_QUANTILE))) - lo[0]
     near = max(FRONT_MARGIN, R - round(BEHIND / voxel_size) - 1 - depth)
+    room = max(R - 1 - round(BACK_ROOM / voxel_size) - hi[0], 0)
+    dx = max(min(near - lo[0], room), -lo[0])
     left = (R - (hi[1] - lo[1] + 1)) // 2
-    dx = min(near - lo[0], 0)  # forward only: see the module's note on objects nearer the camera
     dy = min(max(left - lo[1], -lo[1]), R - 1 - hi[1])
     return Placement((int(dx), int(dy), 0))
 

@@ -11,7 +11,7 @@ from clasp_perception.plugins.voxel_vae import iou
 
 from clasp_perception.priors.data import box_block, front_end_offset, observe, place
 from clasp_perception.priors.interface import load_prior
-from clasp_perception.priors.placement import Placement, placed_view, training_placement
+from clasp_perception.priors.placement import BACK_ROOM, Placement, placed_view, training_placement
 from clasp_perception.priors.resample import orthographic_view
 from clasp_perception.types import transform_points
 
@@ -48,18 +48,18 @@ def test_a_shifted_view_is_moved_back_to_the_training_placement_and_stays_inside
     home = front_end_offset(box_block(size), 64, 0.007)
     _, occ = _box_view(size, home + np.array([9, 7, 0]))
     assert training_placement(occ, 0.007).shift == (-9, -7, 0)
-    _, nearer = _box_view(size, home + np.array([-9, 7, 0]))  # nearer the camera: kept in x
-    assert training_placement(nearer, 0.007).shift == (0, -7, 0)
+    _, nearer = _box_view(size, home + np.array([-9, 7, 0]))  # nearer the camera: moved back
+    assert training_placement(nearer, 0.007).shift == (9, -7, 0)
     _, corner = _box_view((30, 30, 5), np.array([34, 34, 0]))  # as far back and left as fits
     placed = training_placement(corner, 0.007).apply(corner)
     assert placed.sum() == corner.sum()
 
 
-@pytest.mark.parametrize("shift", [(3, 6), (2, -9), (4, -12), (0, 14)])  # home x is 42
+@pytest.mark.parametrize("shift", [(3, 6), (2, -9), (4, -12), (0, 14), (-8, 5), (-14, -3)])  # home x is 42
 def test_completion_does_not_depend_on_where_the_box_sits_on_the_floor(shift):
     """Mean-latent completions of boxes, mapped back onto each view's own voxels: the IoU with the
-    truth of a view moved by (dx, dy) voxels (away from the camera, or sideways) is within 0.05
-    of the unmoved one's."""
+    truth of a view moved by (dx, dy) voxels (away from or towards the camera, or sideways) is
+    within 0.05 of the unmoved one's."""
     prior = load_prior("pssnet", "pssnet_aab").eval()
     R = prior.resolution
 
@@ -77,6 +77,22 @@ def test_completion_does_not_depend_on_where_the_box_sits_on_the_floor(shift):
         moved = completion_iou(*_box_view(size, home + np.array([*shift, 0]), R))
         assert abs(moved - unmoved) <= 0.05, (size, unmoved, moved)
         assert unmoved > 0.4, (size, unmoved)  # a completion worth comparing (0.53-0.81 here)
+
+
+def test_stray_far_voxels_do_not_count_as_depth_and_the_far_end_keeps_room():
+    """A box's front face with a thin strip of voxels far behind it along its top (what a camera a
+    little above sees of a top face): placed as the face alone would be, unless that would push
+    the strip to within BACK_ROOM of the grid's back."""
+    size = (10, 14, 12)
+    home = front_end_offset(box_block(size), 64, 0.007)
+    _, face = _box_view(size, home + np.array([-20, 0, 0]))
+    with_strip = face.clone()
+    front, y = int(face.nonzero()[:, 0].min()), int(face.nonzero()[:, 1].min())
+    with_strip[front + 8, y : y + 6, 12] = True  # 6 columns above the 14 × 12 face: under the 90th percentile
+    assert training_placement(with_strip, 0.007).shift == training_placement(face, 0.007).shift == (20, 0, 0)
+    with_strip[front + 30, y : y + 6, 13] = True  # the strip reaches 30 voxels back
+    room = 64 - 1 - round(BACK_ROOM / 0.007) - (front + 30)
+    assert training_placement(with_strip, 0.007).shift == (room, 0, 0)
 
 
 def test_a_placed_view_equals_the_view_of_the_placed_shape():
