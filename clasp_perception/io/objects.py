@@ -45,7 +45,7 @@ MAX_ARRAY_BYTES = 1 << 28
 _HEADER_READERS = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
 
 
-def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+def read_arrays(path: Path) -> dict[str, np.ndarray]:
     """Every array of an .npz file; each one's header (shape, dtype) is checked against
     MAX_ARRAY_BYTES before its data is read."""
     arrays = {}
@@ -66,7 +66,7 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _scalar(arrays: dict, key: str, kinds: str, path: Path):
+def read_scalar(arrays: dict, key: str, kinds: str, path: Path):
     """The single number ``arrays[key]`` (dtype kind in ``kinds``) as a Python int or float."""
     value = arrays[key]
     if value.size != 1 or value.ndim > 1 or value.dtype.kind not in kinds:
@@ -84,7 +84,7 @@ def read_object(path: str | Path) -> ObjectObservation:
     VOXEL_SIZE_RANGE, T_world_grid rigid, points_world (M, 3) finite, object_id an integer."""
     path = Path(path)
     try:
-        arrays = _read_arrays(path)
+        arrays = read_arrays(path)
     except FileNotFoundError:
         raise ClaspError("object file not found", path) from None
     # what zipfile and numpy raise on a damaged archive: bad headers, CRCs, compressed data, an
@@ -114,11 +114,11 @@ def read_object(path: str | Path) -> ObjectObservation:
             f"{MIN_RESOLUTION}..{MAX_RESOLUTION}",
             path,
         )
-    voxel_size = float(_scalar(arrays, "voxel_size", "iuf", path))
+    voxel_size = float(read_scalar(arrays, "voxel_size", "iuf", path))
     lo, hi = VOXEL_SIZE_RANGE
     if not lo <= voxel_size <= hi:
         raise ClaspError(f"voxel_size {voxel_size!r} m is outside {lo:g}..{hi:g}", path)
-    object_id = _scalar(arrays, "object_id", "iu", path) if "object_id" in arrays else -1
+    object_id = read_scalar(arrays, "object_id", "iu", path) if "object_id" in arrays else -1
     with located(path):
         T = as_transform(arrays["T_world_grid"], "T_world_grid")
     points = arrays.get("points_world", np.zeros((0, 3), np.float32))
