@@ -74,7 +74,8 @@ def front_end_views(prior, scene: str, seeds, samples: int) -> None:
             f" {c0} true voxels outside | placed (dx {placement.shift[0]:+d}) {m1:.3f}, {b1:.3f}, {c1} outside"
         )
     (m0, b0, _), (m1, b1, _) = np.mean(np.array(rows, dtype=float), axis=0)
-    print(f"  {scene}: front end {m0:.3f} / {b0:.3f}, placed {m1:.3f} / {b1:.3f} (mean-latent {m1 / max(m0, 1e-9):.2f}x)")
+    ratio = m1 / max(m0, 1e-9)
+    print(f"  {scene}: front end {m0:.3f} / {b0:.3f}, placed {m1:.3f} / {b1:.3f} (mean-latent {ratio:.2f}x)")
 
 
 def main() -> None:
@@ -83,7 +84,7 @@ def main() -> None:
     parser.add_argument("--boxes", type=int, default=16)
     parser.add_argument("--samples", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--scenes", default="shallow_box,deep_box", help="front-end views of these scenes ('' for none)")
+    parser.add_argument("--scenes", default="shallow_box,deep_box", help="front-end views of these ('' for none)")
     parser.add_argument("--seeds", default="0,1,2", help="of the scenes")
     args = parser.parse_args()
     prior = load_prior("pssnet", args.checkpoint).eval()

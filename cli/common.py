@@ -55,3 +55,50 @@ def parse_scale(text: str, option: str) -> tuple[float, float, float]:
     if len(scale) != 3 or min(scale) <= 0:
         raise ClaspError(f"{option} must be three positive numbers sx,sy,sz, got {text!r}")
     return scale
+
+
+# ROS bags: where the pipeline's inputs are (see clasp_perception.io.bag); ignored for other logs
+DepthTopicOption = typer.Option(None, "--depth-topic", help="ROS bag: depth image topic (default: by type).")
+RgbTopicOption = typer.Option(None, "--rgb-topic", help="ROS bag: colour image topic (default: by type).")
+CameraInfoTopicOption = typer.Option(
+    None, "--camera-info-topic", help="ROS bag: CameraInfo topic (default: the one beside the depth topic)."
+)
+JointsTopicOption = typer.Option(None, "--joints-topic", help="ROS bag: JointState topic (default: by type).")
+MaskTopicOption = typer.Option(None, "--mask-topic", help="ROS bag: 16-bit instance-mask topic (default: none).")
+WorldFrameOption = typer.Option(None, "--world-frame", help="ROS bag: tf world frame (default: the tf tree's root).")
+CameraFrameOption = typer.Option(
+    None, "--camera-frame", help="ROS bag: tf optical frame of the depth camera (default: CameraInfo's frame_id)."
+)
+UrdfOption = typer.Option(
+    None, "--urdf", help="ROS bag: the robot, a name the package ships (e.g. iiwa14); default: none (vision only)."
+)
+GroundtruthOption = typer.Option(
+    None, "--groundtruth", help="ROS bag: a folder with objects.json and meshes (as a log's groundtruth/)."
+)
+
+
+def bag_options(
+    depth_topic=None,
+    rgb_topic=None,
+    camera_info_topic=None,
+    joints_topic=None,
+    mask_topic=None,
+    world_frame=None,
+    camera_frame=None,
+    urdf=None,
+    groundtruth=None,
+):
+    """The BagOptions of a command's ROS-bag flags (checked: ClaspError naming a bad one)."""
+    from clasp_perception.io.bag import BagOptions
+
+    return BagOptions(
+        depth_topic,
+        rgb_topic,
+        camera_info_topic,
+        joints_topic,
+        mask_topic,
+        world_frame,
+        camera_frame,
+        urdf,
+        None if groundtruth is None else str(groundtruth),
+    )

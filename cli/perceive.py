@@ -6,9 +6,24 @@ import contextlib
 import math
 import time
 from pathlib import Path
+from typing import Optional
 
 import typer
-from clasp_perception.cli.common import ForceOption, QuietOption, check_recording, progress
+from clasp_perception.cli.common import (
+    CameraFrameOption,
+    CameraInfoTopicOption,
+    DepthTopicOption,
+    ForceOption,
+    JointsTopicOption,
+    MaskTopicOption,
+    QuietOption,
+    RgbTopicOption,
+    UrdfOption,
+    WorldFrameOption,
+    bag_options,
+    check_recording,
+    progress,
+)
 
 from clasp_perception.errors import ClaspError
 
@@ -18,7 +33,7 @@ DEFAULT_RESOLUTION, DEFAULT_VOXEL_SIZE, DEFAULT_BEHIND = 64, 0.007, 0.15
 
 
 def command(
-    log: Path = typer.Argument(..., help="Log folder (format v1 with meta.json, or a TUM RGB-D folder)."),
+    log: Path = typer.Argument(..., help="Log folder (format v1 or TUM RGB-D), or a ROS bag (see --depth-topic...)."),
     out: Path = typer.Option(..., "--out", help="Output folder: objects/obj_<id>.npz and summary.json."),
     rrd: Path = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
     spawn: bool = typer.Option(False, "--spawn", help="Stream to a spawned rerun viewer."),
@@ -29,6 +44,14 @@ def command(
         "auto", "--segmenter", help="Segmenter plugin name; auto = masks if the log has them, else table_clusters."
     ),
     device: str = typer.Option("cpu", "--device", help="Torch device for the grids (cpu or cuda)."),
+    depth_topic: Optional[str] = DepthTopicOption,
+    rgb_topic: Optional[str] = RgbTopicOption,
+    camera_info_topic: Optional[str] = CameraInfoTopicOption,
+    joints_topic: Optional[str] = JointsTopicOption,
+    mask_topic: Optional[str] = MaskTopicOption,
+    world_frame: Optional[str] = WorldFrameOption,
+    camera_frame: Optional[str] = CameraFrameOption,
+    urdf: Optional[str] = UrdfOption,
     force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
@@ -49,7 +72,10 @@ def command(
     checks.memory(16 * resolution**3, f"--resolution {resolution} (per object grid)")
     check_output(out, folder=True, inputs=[log], force=force)
     check_recording(rrd, [log], out)
-    reader = open_log(log)
+    bag = bag_options(
+        depth_topic, rgb_topic, camera_info_topic, joints_topic, mask_topic, world_frame, camera_frame, urdf
+    )
+    reader = open_log(log, bag)
     config = PerceptionConfig(grid=GridConfig(resolution, voxel_size, behind), device=device)
     frames = []
     with Recorder(rrd, spawn) if (rrd is not None or spawn) else contextlib.nullcontext() as recorder:

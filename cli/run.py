@@ -7,7 +7,22 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from clasp_perception.cli.common import ForceOption, QuietOption, check_recording, progress
+from clasp_perception.cli.common import (
+    CameraFrameOption,
+    CameraInfoTopicOption,
+    DepthTopicOption,
+    ForceOption,
+    GroundtruthOption,
+    JointsTopicOption,
+    MaskTopicOption,
+    QuietOption,
+    RgbTopicOption,
+    UrdfOption,
+    WorldFrameOption,
+    bag_options,
+    check_recording,
+    progress,
+)
 
 EXAMPLE_LOG = Path(__file__).resolve().parents[1] / "examples" / "shallow_box_log"
 
@@ -15,17 +30,19 @@ EXAMPLE_LOG = Path(__file__).resolve().parents[1] / "examples" / "shallow_box_lo
 def _run(log: Path, settings, out: Path, rrd: Optional[Path], quiet: bool, force: bool) -> dict:
     import contextlib
 
-    from clasp_perception.clasp.run import run_log
+    from clasp_perception.clasp.run import run_evidence, run_log
     from clasp_perception.io.atomic import check_output
+    from clasp_perception.io.evidence import EVIDENCE_FILE
     from clasp_perception.priors.interface import checkpoint_file
     from clasp_perception.recording import Recorder
 
     settings.check()  # before a recording file is created
-    inputs = (log, checkpoint_file(settings.checkpoint))
+    inputs = (log, checkpoint_file(settings.checkpoint), settings.bag and settings.bag.groundtruth)
     check_output(out, folder=True, inputs=inputs, force=force)
     check_recording(rrd, inputs, out)
+    run = run_evidence if (log / EVIDENCE_FILE).is_file() else run_log  # an evidence folder: docs/evidence_format.md
     with Recorder(rrd) if rrd is not None else contextlib.nullcontext() as recorder:
-        summary = run_log(
+        summary = run(
             log,
             settings,
             out,
@@ -64,7 +81,11 @@ def _print_summary(summary: dict, out: Path, rrd: Optional[Path]) -> None:
 
 
 def command(
-    log: Path = typer.Argument(..., help="Log folder (format v1, or a TUM RGB-D folder: vision only)."),
+    log: Path = typer.Argument(
+        ...,
+        help="Log folder (format v1, or a TUM RGB-D folder: vision only), a ROS bag (see --depth-topic...), or an "
+        "evidence folder of point clouds and robot point sets (evidence.json, docs/evidence_format.md).",
+    ),
     prior: str = typer.Option("pssnet", "--prior", help="Shape-prior plugin (see `clasp plugins list`)."),
     checkpoint: Optional[str] = typer.Option(None, "--checkpoint", help="Shipped name or .safetensors path."),
     method: str = typer.Option("clasp", "--method", help="clasp, an ablation or a baseline (see the list above)."),
@@ -80,6 +101,15 @@ def command(
     out: Path = typer.Option(..., "--out", help="Output folder: metrics.csv, run.json, observation_<k>/."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
     logged_particles: int = typer.Option(8, "--logged-particles", help="Particles drawn in the recording."),
+    depth_topic: Optional[str] = DepthTopicOption,
+    rgb_topic: Optional[str] = RgbTopicOption,
+    camera_info_topic: Optional[str] = CameraInfoTopicOption,
+    joints_topic: Optional[str] = JointsTopicOption,
+    mask_topic: Optional[str] = MaskTopicOption,
+    world_frame: Optional[str] = WorldFrameOption,
+    camera_frame: Optional[str] = CameraFrameOption,
+    urdf: Optional[str] = UrdfOption,
+    groundtruth: Optional[Path] = GroundtruthOption,
     force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
@@ -88,8 +118,30 @@ def command(
     soft_rejection, direct_edit, ood, and beyond the paper clasp_resample)."""
     from clasp_perception.clasp.run import RunSettings
 
+    bag = bag_options(
+        depth_topic,
+        rgb_topic,
+        camera_info_topic,
+        joints_topic,
+        mask_topic,
+        world_frame,
+        camera_frame,
+        urdf,
+        groundtruth,
+    )
     settings = RunSettings(
-        prior, checkpoint, method, particles, seed, device, bf16, prior_term, segmenter, logged_particles, contact_term
+        prior,
+        checkpoint,
+        method,
+        particles,
+        seed,
+        device,
+        bf16,
+        prior_term,
+        segmenter,
+        logged_particles,
+        contact_term,
+        bag,
     )
     _run(log, settings, out, rrd, quiet, force)
 

@@ -59,6 +59,20 @@ class ShapeEstimator:
     def add_measurement(self, measurement: Measurement) -> UpdateReport:
         """Condition the belief on one robot measurement (a motion that ended free or in contact)."""
         self.scene.add_measurement(measurement)
+        return self._update()
+
+    def add_point_evidence(
+        self, swept_points: np.ndarray, chs_points: np.ndarray | None = None, t: float | None = None
+    ) -> UpdateReport:
+        """Condition the belief on one robot measurement given as world-frame points (m) by another
+        stack (io.evidence): swept_points (N, 3) the robot passed through free of contact,
+        chs_points (K, 3) its points at contact (None: no contact), t its time (s). Needs no robot
+        model (clasp.scene.Scene.add_point_evidence)."""
+        self.scene.add_point_evidence(swept_points, chs_points, self.scene.measurements, t)
+        return self._update()
+
+    def _update(self) -> UpdateReport:
+        """Update the belief on the measurement just added to the scene."""
         report = self.method.update(self.belief, self.scene, self.generator)
         self.reports.append(report)
         return report
@@ -76,12 +90,24 @@ class ShapeEstimator:
     def mean_occupancy(self) -> dict[int, VoxelGrid | None]:
         """Per object id: the mean occupancy (R, R, R) over accepted particles on its prior grid
         (None when no particle is accepted)."""
+        return self._over_accepted(lambda occupancy: occupancy.mean(0))
+
+    def occupancy_variance(self) -> dict[int, VoxelGrid | None]:
+        """Per object id: the variance (R, R, R) over accepted particles of their occupancy
+        probabilities (population variance, in [0, 0.25]) on its prior grid: how much the
+        particles disagree; None when no particle is accepted."""
+        return self._over_accepted(lambda occupancy: torch.var(occupancy, dim=0, correction=0))
+
+    def _over_accepted(self, statistic) -> dict[int, VoxelGrid | None]:
+        """Per object id: ``statistic`` of its accepted particles' occupancy (K, R, R, R) → (R, R, R),
+        as a grid in the object's frame (None when no particle is accepted)."""
         shapes, accepted = self.shapes(), self.accepted
-        out = {}
-        for j, o in enumerate(self.scene.objects):
-            mean = shapes[accepted, j].mean(0) if accepted.any() else None
-            out[o.object_id] = None if mean is None else VoxelGrid(mean, o.voxel_size, o.T_world_grid)
-        return out
+        if not accepted.any():
+            return {o.object_id: None for o in self.scene.objects}
+        return {
+            o.object_id: VoxelGrid(statistic(shapes[accepted, j]), o.voxel_size, o.T_world_grid)
+            for j, o in enumerate(self.scene.objects)
+        }
 
     def chamfer(self) -> np.ndarray:
         """(P,) metric Chamfer distance of each particle's scene (p > 0.5 voxels of all objects,

@@ -4,9 +4,14 @@ robot measurement → metrics, mean shapes and meshes per observation (observati
 Outputs (written into a temporary folder and renamed into place when complete):
 
 - ``metrics.csv``: method,observation,particle,accepted,chamfer_m (logs with ground truth);
-- ``observation_<k>/obj_<id>.npz``: ``mean_occupancy`` (R, R, R) float32 over accepted particles,
-  ``voxel_size``, ``T_world_grid``, ``accepted``; ``observation_<k>/obj_<id>.ply``: its p = 0.5
-  surface (world frame), where any particle is accepted and the mean reaches 0.5;
+- ``observation_<k>/obj_<id>.npz``, on the object's prior grid (frame ``T_world_grid`` (4, 4)
+  world-from-grid, ``voxel_size`` m), where any particle is accepted: ``mean_occupancy`` (R, R, R)
+  float32 and ``occupancy_variance`` (R, R, R) float32, the mean and population variance of the
+  accepted particles' occupancy probabilities; ``known_free`` (R, R, R) bool, the camera's known
+  free space and the robot's swept free space so far; ``accepted``, the number of accepted
+  particles (``clasp export`` turns these into planner maps; runs before it lack the variance and
+  known_free); ``observation_<k>/obj_<id>.ply``: the p = 0.5 surface of the mean (world frame),
+  where the mean reaches 0.5;
 - ``run.json``: settings, per-update timings and projection counts, notes.
 """
 
@@ -32,10 +37,12 @@ from clasp_perception.clasp.projection import CONTACT_TERMS, ProjectionConfig
 from clasp_perception.errors import ClaspError
 from clasp_perception.io import open_log
 from clasp_perception.io.atomic import atomic_directory, check_output, write_json, write_npz
+from clasp_perception.io.bag import BagOptions
+from clasp_perception.io.export import occupancy_mesh
 from clasp_perception.perception.pipeline import perceive_log
 from clasp_perception.priors.interface import checkpoint_file, load_prior
 from clasp_perception.robot.sweep import load_log_robot
-from clasp_perception.types import VoxelGrid, transform_points
+from clasp_perception.types import VoxelGrid
 
 
 @dataclass
@@ -43,7 +50,8 @@ class RunSettings:
     """prior/checkpoint: the shape prior; method: a name of METHODS; particles, seed; device:
     cpu or cuda; bf16: decode under bfloat16 autocast; prior_term: "paper" or "hinge" (CLASP's
     L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun;
-    contact_term: "log" or "paper" (CLASP's L_occ, clasp.projection)."""
+    contact_term: "log" or "paper" (CLASP's L_occ, clasp.projection); bag: how to read a ROS bag
+    (io.bag.BagOptions; None = its defaults)."""
 
     prior: str = "pssnet"
     checkpoint: str | None = None
@@ -56,6 +64,7 @@ class RunSettings:
     segmenter: str | None = None
     logged_particles: int = 8
     contact_term: str = "log"
+    bag: BagOptions | None = None
 
     def check(self) -> None:
         if self.method not in METHODS:
@@ -71,25 +80,6 @@ class RunSettings:
             raise ClaspError(f"--device {self.device}: no CUDA device is available here (use --device cpu)")
 
 
-def occupancy_mesh(grid: VoxelGrid, level: float = 0.5) -> o3d.geometry.TriangleMesh | None:
-    """The ``level`` iso-surface (world frame) of an occupancy grid, closed at the grid's border;
-    None if no voxel reaches it."""
-    from skimage.measure import marching_cubes
-
-    values = grid.values.float().cpu().numpy()
-    if values.max() < level:
-        return None
-    padded = np.pad(values, 1)
-    vertices, faces, _, _ = marching_cubes(padded, level)
-    vertices = (vertices - 1 + 0.5) * grid.voxel_size  # padded index → grid frame (voxel centres)
-    mesh = o3d.geometry.TriangleMesh(
-        o3d.utility.Vector3dVector(transform_points(grid.T_world_grid, vertices)),
-        o3d.utility.Vector3iVector(faces[:, ::-1].astype(np.int32)),  # outward normals
-    )
-    mesh.compute_vertex_normals()
-    return mesh
-
-
 def _robot(reader, notes: list[str]):
     meta = getattr(reader, "meta", None)
     if meta is None or meta.robot is None or not meta.has_joints:
@@ -102,12 +92,15 @@ def _robot(reader, notes: list[str]):
 
 
 class _Observations:
-    """Collects, per observation, the metrics rows, mean occupancies and summary."""
+    """Collects, per observation, the metrics rows, per object the occupancy mean and variance
+    over accepted particles and the known free space, and the summary."""
 
     def __init__(self, estimator: ShapeEstimator, method: str):
         self.estimator, self.method = estimator, method
         self.rows: list[tuple] = []
         self.means: list[dict[int, VoxelGrid | None]] = []
+        self.variances: list[dict[int, VoxelGrid | None]] = []
+        self.known_free: list[dict[int, torch.Tensor]] = []
         self.summaries: list[dict] = []
 
     def add(self, measurement: int | None, t: float, report=None) -> dict:
@@ -123,6 +116,8 @@ class _Observations:
             summary["mean_chamfer_m"] = float(chamfer[accepted].mean()) if accepted.any() else None
             summary["likelihood"] = likelihood(chamfer[accepted]) if accepted.any() else 0.0
         self.means.append(est.mean_occupancy())
+        self.variances.append(est.occupancy_variance())
+        self.known_free.append({o.object_id: o.vision_free | o.swept_free for o in est.scene.objects})
         self.summaries.append(summary)
         return summary
 
@@ -143,11 +138,11 @@ def run_log(
     follows io.atomic's rules (never an input; an existing folder that is no previous output is
     replaced only with ``force``), checked before any work."""
     settings.check()
-    inputs = (log, checkpoint_file(settings.checkpoint))
+    inputs = (log, checkpoint_file(settings.checkpoint), settings.bag and settings.bag.groundtruth)
     check_output(out, folder=True, inputs=inputs, force=force)
     started = time.perf_counter()
     notes: list[str] = []
-    reader = open_log(log)
+    reader = open_log(log, settings.bag)
     on_frame = None if recorder is None else recorder.log_frame_result
     observations, segmenter = perceive_log(reader, settings.segmenter, on_frame)
     perceived = time.perf_counter()
@@ -222,6 +217,8 @@ def _write(out, collected: _Observations, summary: dict, inputs, force: bool) ->
                 write_npz(
                     folder / f"obj_{object_id}.npz",
                     mean_occupancy=grid.values.float().numpy().astype(np.float32),
+                    occupancy_variance=collected.variances[k][object_id].values.float().numpy().astype(np.float32),
+                    known_free=collected.known_free[k][object_id].numpy(),
                     voxel_size=np.float64(grid.voxel_size),
                     T_world_grid=grid.T_world_grid,
                     accepted=np.int64(collected.summaries[k]["accepted"]),
@@ -250,3 +247,80 @@ def _log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: fl
             recorder.log_chs(o.object_id, c, chs, o.voxel_size, o.T_world_grid)
         mean = means[o.object_id]
         recorder.log_mean_occupancy(o.object_id, mean, occupancy_mesh(mean) if mean is not None else None)
+
+
+# --------------------------------------------------------------------------------------------
+# Evidence from other stacks (io.evidence): the same run without our front end or robot model
+# --------------------------------------------------------------------------------------------
+
+
+def run_evidence(
+    folder: str | Path, settings: RunSettings, out: str | Path, recorder=None, progress=None, force: bool = False
+) -> dict:
+    """:func:`run_log` on an evidence folder (docs/evidence_format.md): its point clouds carved into
+    object grids, one update per point-set measurement; writes the same ``out`` and returns run.json's
+    content ("log" names the folder, "input" is "evidence", "segmenter" is None). ClaspError for
+    settings that only a log takes (segmenter, ROS bag options)."""
+    from clasp_perception.io.evidence import read_evidence
+
+    settings.check()
+    if settings.segmenter is not None or (settings.bag is not None and settings.bag.given()):
+        raise ClaspError("a segmenter and ROS bag options are for logs: an evidence folder is segmented", folder)
+    inputs = (folder, checkpoint_file(settings.checkpoint))
+    check_output(out, folder=True, inputs=inputs, force=force)
+    started = time.perf_counter()
+    evidence = read_evidence(folder)
+    observations = evidence.observations()
+    perceived = time.perf_counter()
+    prior = load_prior(settings.prior, settings.checkpoint, settings.device).eval().requires_grad_(False)
+    grids = settings.particles * len(observations) * prior.resolution**3
+    checks.memory(24 * grids, f"--particles {settings.particles} ({len(observations)} objects, {prior.resolution}³)")
+    notes: list[str] = [] if evidence.measurements else ["vision only: the evidence holds no robot measurement"]
+    groundtruth = GroundTruth(evidence.groundtruth) if evidence.groundtruth else None
+    if groundtruth is None:
+        notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
+    projection = ProjectionConfig(
+        prior_term=settings.prior_term, bf16=settings.bf16, contact_term=settings.contact_term
+    )
+    estimator = ShapeEstimator(
+        observations, prior, settings.method, settings.particles, settings.seed, None, groundtruth, projection
+    )
+    initialised = time.perf_counter()
+    collected = _Observations(estimator, settings.method)
+    collected.add(None, 0.0)
+    if recorder is not None:
+        _log_scene(recorder, estimator, settings, 0.0, collected.means[-1])
+    measurements = evidence.measurements
+    for m in measurements if progress is None else progress(measurements):
+        if recorder is not None:
+            _log_scene(recorder, estimator, settings, m.t)
+        report = estimator.add_point_evidence(m.swept_points, m.chs_points, m.t)
+        if report.unexplained:
+            notes.append(
+                f"contact of measurement {m.index} (t={m.t:.3f} s): no object can explain it "
+                f"(candidates {report.candidates}); the belief kept only its free-space update"
+            )
+        collected.add(m.index, m.t, report)
+        if recorder is not None:
+            _log_scene(recorder, estimator, settings, m.t, collected.means[-1])
+    notes += estimator.scene.notes
+    summary = {
+        "log": str(folder),
+        "input": "evidence",
+        "settings": asdict(settings),
+        "segmenter": None,
+        "grid": evidence.grid.to_dict(),
+        "prior": {"name": prior.name, "resolution": prior.resolution, "voxel_size": prior.voxel_size},
+        "projection": projection.to_dict(),
+        "objects": [{"id": o.object_id, "has_groundtruth": o.groundtruth is not None} for o in estimator.scene.objects],
+        "observations": collected.summaries,
+        "timings_s": {
+            "perception": perceived - started,
+            "initial_belief": initialised - perceived,
+            "updates": [s["update"]["seconds"] for s in collected.summaries[1:]],
+            "total": time.perf_counter() - started,
+        },
+        "notes": notes,
+    }
+    _write(out, collected, summary, inputs, force)
+    return summary

@@ -18,6 +18,7 @@ import torch
 from clasp_perception.clasp.groundtruth import GroundTruth, contacted_voxels, match_objects
 from clasp_perception.clasp.metrics import occupied_centres
 from clasp_perception.errors import ClaspError
+from clasp_perception.perception.voxelize import known_occupied_from_points
 from clasp_perception.priors.interface import ShapePrior
 from clasp_perception.priors.placement import placed_view
 from clasp_perception.priors.resample import orthographic_view, view_to_prior
@@ -150,6 +151,31 @@ class Scene:
         self.notes += notes
         t = float(m.contact.t) if m.contact is not None else None
         return self.add_evidence([swept[i] for i in range(len(self.objects))], chs and list(chs.values()), m.index, t)
+
+    def add_point_evidence(
+        self, swept_points: np.ndarray, chs_points: np.ndarray | None, measurement: int, t: float | None = None
+    ) -> ContactRecord | None:
+        """Adds one measurement's evidence given as world-frame points (m), e.g. from another
+        stack's robot voxelizer (io.evidence): swept_points (N, 3) the robot's body passed through
+        free of contact (added to each object's swept free space), chs_points (K, 3) the robot's
+        points at contact (None: no contact). Per object its CHS is the voxels holding chs_points
+        less the swept and vision free space, as :meth:`add_measurement` builds it."""
+        swept, chs = [], None if chs_points is None else []
+        for i, o in enumerate(self.objects):
+            R = o.swept_free.shape[0]
+            free = o.swept_free | known_occupied_from_points(swept_points, o.T_world_grid, R, o.voxel_size)
+            swept.append(free)
+            if chs is None:
+                continue
+            touched = known_occupied_from_points(chs_points, o.T_world_grid, R, o.voxel_size)
+            hypotheses = touched & ~(free | o.vision_free)
+            if not hypotheses.any():
+                self.notes.append(
+                    f"contact of measurement {measurement}, object {i} at t={t or 0.0:.3f} s: "
+                    "empty collision hypothesis set on this grid"
+                )
+            chs.append(hypotheses)
+        return self.add_evidence(swept, chs, measurement, t)
 
     def add_evidence(
         self, swept: list[torch.Tensor], chs: list[torch.Tensor] | None, measurement: int, t: float | None = None

@@ -599,13 +599,19 @@ def _missing_meta(path: Path) -> ClaspError:
     )
 
 
-def open_log(path: str | Path):
-    """A LogReader for a folder with meta.json, a TumReader for a TUM RGB-D folder (rgb.txt and
-    depth.txt, no meta.json); ClaspError otherwise. Both have ``.path``, ``.intrinsics``,
-    ``.frames()`` and ``len()``."""
+def open_log(path: str | Path, bag=None):
+    """A BagReader for a ROS bag (see :func:`clasp_perception.io.bag.is_bag`) read with ``bag``
+    (BagOptions, None = defaults), a LogReader for a folder with meta.json, a TumReader for a TUM
+    RGB-D folder (rgb.txt and depth.txt, no meta.json); ClaspError otherwise, and for bag options
+    given with a log that is no bag. All have ``.path``, ``.intrinsics``, ``.frames()`` and ``len()``."""
+    from clasp_perception.io.bag import BagReader, is_bag
     from clasp_perception.io.tum import TumReader
 
     path = Path(path)
+    if is_bag(path):
+        return BagReader(path, bag)
+    if bag is not None and bag.given():
+        raise ClaspError(f"{', '.join(bag.given())}: for ROS bags only, and this is no bag", path)
     if not (path / "meta.json").exists() and (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
         return TumReader(path)
     return LogReader(path)

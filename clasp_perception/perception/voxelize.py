@@ -201,3 +201,133 @@ class ObjectVolume:
     @property
     def points_world(self) -> np.ndarray:
         return np.concatenate(self.points, axis=0) if self.points else np.zeros((0, 3), np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# Ray carving: known-free space from points and the origins they were seen from
+# --------------------------------------------------------------------------------------------
+
+_RAY_CHUNK = 16384  # rays per batch of known_free_from_rays: (chunk, 3·(N + 1)) float64 crossings
+
+
+def _rays_in_grid(
+    points_world: np.ndarray, origins_world: np.ndarray, T_world_grid: np.ndarray, voxel_size: float, margin: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each ray in grid index units: start (M, 3), direction (M, 3) and length (M,) of the segment
+    from its origin to its point less ``margin`` metres (0 where the point is nearer than that).
+
+    points_world (M, 3) and origins_world (M, 3) or (3,), world frame."""
+    T_grid_world = invert_transform(T_world_grid)
+    scale = T_grid_world[:3, :3] / voxel_size
+    offset = T_grid_world[:3, 3] / voxel_size
+    points = np.asarray(points_world, dtype=np.float64) @ scale.T + offset
+    start = np.broadcast_to(np.asarray(origins_world, dtype=np.float64) @ scale.T + offset, points.shape)
+    delta = points - start
+    distance = np.linalg.norm(delta, axis=1)
+    direction = np.divide(delta, distance[:, None], out=np.zeros_like(delta), where=distance[:, None] > 0)
+    return start, direction, np.maximum(distance - margin / voxel_size, 0.0)
+
+
+def _centre_distance(index: np.ndarray, start: np.ndarray, direction: np.ndarray, length) -> np.ndarray:
+    """(K,) distance (index units) from the centres of voxels (K, 3) to ray segments: starts
+    (K, 3) or (3,), unit directions likewise, lengths (K,) or scalar."""
+    offset = index + 0.5 - start
+    along = np.clip(np.sum(offset * direction, axis=-1), 0.0, length)
+    return np.linalg.norm(offset - along[..., None] * direction, axis=-1)
+
+
+def known_free_from_rays(
+    points_world: np.ndarray,
+    origins_world: np.ndarray,
+    T_world_grid: np.ndarray,
+    resolution: int,
+    voxel_size: float,
+    margin: float,
+    radius: float | None = None,
+) -> torch.Tensor:
+    """(N, N, N) bool: voxels that some ray passes through, from its origin up to ``margin`` metres
+    in front of its point (exact traversal: every voxel the segment enters, however briefly).
+
+    points_world: (M, 3) measured points, world frame (m). origins_world: (3,) the one camera
+    position they were seen from, or (M, 3) one origin per point (several views). The voxels a
+    segment passes through lie between consecutive crossings of the grid planes x, y, z = integer
+    (index units); each such piece is the voxel holding its midpoint. radius (m, at most half a
+    voxel): keep only voxels whose centre lies within it of the segment (None: all it enters).
+    Batched over rays; :func:`known_free_from_rays_reference` steps one ray at a time
+    (Amanatides–Woo) and agrees.
+    """
+    n = resolution
+    free = np.zeros(n**3, dtype=bool)
+    start, direction, length = _rays_in_grid(points_world, origins_world, T_world_grid, voxel_size, margin)
+    planes = np.arange(n + 1, dtype=np.float64)
+    for lo in range(0, len(start), _RAY_CHUNK):
+        o, d, end = start[lo : lo + _RAY_CHUNK], direction[lo : lo + _RAY_CHUNK], length[lo : lo + _RAY_CHUNK]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # (rays, 3, N + 1): where each ray crosses each grid plane; parallel axes cross nowhere
+            crossings = (planes[None, None, :] - o[:, :, None]) / d[:, :, None]
+        crossings[~np.isfinite(crossings)] = np.inf
+        # the part of the segment [0, end] inside the grid box [0, N]³ (slabs; parallel axes bound nothing)
+        moving = d != 0
+        near = np.where(moving, np.minimum(crossings[:, :, 0], crossings[:, :, n]), -np.inf)
+        far = np.where(moving, np.maximum(crossings[:, :, 0], crossings[:, :, n]), np.inf)
+        enter = np.maximum(near.max(axis=1), 0.0)
+        leave = np.minimum(far.min(axis=1), end)
+        leave[~np.all(moving | ((o >= 0) & (o < n)), axis=1)] = -np.inf  # parallel outside the grid
+        keep = enter < leave
+        if not keep.any():
+            continue
+        o, d, enter, leave, crossings = o[keep], d[keep], enter[keep], leave[keep], crossings[keep]
+        cuts = crossings.reshape(len(o), -1)
+        cuts = np.where((cuts > enter[:, None]) & (cuts < leave[:, None]), cuts, np.inf)
+        cuts = np.sort(np.concatenate([enter[:, None], cuts, leave[:, None]], axis=1), axis=1)
+        mid = 0.5 * (cuts[:, :-1] + cuts[:, 1:])
+        valid = np.isfinite(mid) & (cuts[:, 1:] <= leave[:, None])
+        ray, step = np.nonzero(valid)
+        index = np.floor(o[ray] + d[ray] * mid[ray, step][:, None]).astype(np.int64)
+        np.clip(index, 0, n - 1, out=index)  # midpoints lie inside; clipping only absorbs rounding
+        if radius is not None:
+            index = index[_centre_distance(index, o[ray], d[ray], end[keep][ray]) <= radius / voxel_size]
+        free[(index[:, 0] * n + index[:, 1]) * n + index[:, 2]] = True
+    return torch.from_numpy(free.reshape(n, n, n))
+
+
+def known_free_from_rays_reference(
+    points_world: np.ndarray,
+    origins_world: np.ndarray,
+    T_world_grid: np.ndarray,
+    resolution: int,
+    voxel_size: float,
+    margin: float,
+    radius: float | None = None,
+) -> torch.Tensor:
+    """:func:`known_free_from_rays` one ray at a time by 3D DDA (Amanatides & Woo 1987): from the
+    voxel where the segment enters the grid, step into the neighbour whose boundary it crosses
+    first until the segment ends or leaves the grid. Slow; the batched kernel's check."""
+    n = resolution
+    free = torch.zeros((n, n, n), dtype=torch.bool)
+    start, direction, length = _rays_in_grid(points_world, origins_world, T_world_grid, voxel_size, margin)
+    for o, d, end in zip(start, direction, length):
+        enter, leave = 0.0, float(end)
+        for a in range(3):  # clip the segment to the box [0, n]³
+            if d[a] == 0:
+                if not 0 <= o[a] < n:
+                    leave = -1.0
+                continue
+            t0, t1 = sorted(((0 - o[a]) / d[a], (n - o[a]) / d[a]))
+            enter, leave = max(enter, t0), min(leave, t1)
+        if enter >= leave:
+            continue
+        voxel = [min(max(int(np.floor(o[a] + d[a] * enter)), 0), n - 1) for a in range(3)]
+        # the next boundary crossing along each axis, and the parameter between two crossings
+        step = [1 if d[a] > 0 else -1 for a in range(3)]
+        next_t = [((voxel[a] + (step[a] > 0) - o[a]) / d[a]) if d[a] != 0 else np.inf for a in range(3)]
+        delta = [abs(1.0 / d[a]) if d[a] != 0 else np.inf for a in range(3)]
+        t = enter
+        while t < leave and all(0 <= v < n for v in voxel):
+            if radius is None or _centre_distance(np.array([voxel]), o, d, end)[0] <= radius / voxel_size:
+                free[voxel[0], voxel[1], voxel[2]] = True
+            a = int(np.argmin(next_t))
+            t = next_t[a]
+            next_t[a] += delta[a]
+            voxel[a] += step[a]
+    return free

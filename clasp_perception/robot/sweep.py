@@ -35,15 +35,16 @@ def log_urdf(log: Path, urdf: str) -> str | Path:
 
 
 def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotModel, list[Measurement]]:
-    """The robot model of a LogReader's meta.json and its joints.csv split into measurements
-    (joint columns reordered to the model's joint order)."""
+    """The robot model of a log reader's meta (a v1 log's meta.json, a bag's --urdf) and its joint
+    states split into measurements (joint columns reordered to the model's joint order). A log
+    folder is searched for the URDF's meshes; a single-file log (a bag) has none."""
     log = Path(reader.path)
     robot = reader.meta.robot
     if robot is None:
         raise ClaspError("has no 'robot' section: no robot to sweep", log / "meta.json")
     if not reader.meta.has_joints:
         raise ClaspError("not found: the log has no joint states", log / "joints.csv")
-    model = RobotModel.load(log_urdf(log, robot.urdf), [log])
+    model = RobotModel.load(log_urdf(log, robot.urdf), [log] if log.is_dir() else [])
     idx = model.check_joint_names(robot.joints, str(log / "meta.json"))
     samples = [
         JointSample(s.t, s.positions[idx], None if s.tau_ext is None else s.tau_ext[idx], s.contact, s.line)

@@ -1,0 +1,772 @@
+"""ROS bags read as RGBDFrames and JointSamples without ROS (through the ``rosbags`` library):
+rosbag2 folders (metadata.yaml) and their .db3 / .mcap files, and ROS 1 .bag files.
+
+Messages: depth as sensor_msgs/Image 16UC1 / mono16 (mm) or 32FC1 (m), or a CompressedImage of
+compressed_depth_image_transport's ``compressedDepth`` png format; colour as Image rgb8, bgr8,
+rgba8, bgra8, mono8 or a jpeg/png CompressedImage; sensor_msgs/CameraInfo (K; distortion is
+undistorted through OpenCV for plumb_bob and rational_polynomial, refused otherwise);
+sensor_msgs/JointState (positions; effort read as the external torque tau_ext, N·m);
+tf2_msgs/TFMessage on /tf and /tf_static for each frame's T_world_camera; optional 16-bit
+instance masks (mono16 / 16UC1, or 8-bit). Times are header stamps in seconds, never receive
+times; each topic's stamps must not go backwards. Topics are chosen by message type where that
+is unambiguous, else named in :class:`BagOptions`. The camera frame (the OpenCV optical frame of
+the depth image) defaults to CameraInfo's header.frame_id, the world frame to the root of its tf
+tree.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sqlite3
+import struct
+import warnings
+from dataclasses import dataclass, fields
+from pathlib import Path, PurePosixPath
+from typing import Iterator, NamedTuple
+
+import cv2
+import numpy as np
+
+from clasp_perception.errors import ClaspError
+from clasp_perception.io.log_v1 import LogMeta, LogWriter, RobotMeta, _parse_objects, load_json, located
+from clasp_perception.io.tum import associate
+from clasp_perception.types import (
+    CameraIntrinsics,
+    JointSample,
+    RGBDFrame,
+    check_camera_pose,
+    invert_transform,
+    make_transform,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+)
+
+BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED = "sensor_msgs/msg/CompressedImage"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+TF_TOPICS = ("/tf", "/tf_static")
+DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
+REP118_DEPTH = ("16UC1", "32FC1")
+"""Encodings that make an Image topic a depth topic when topics are chosen by type (REP 118's;
+mono16 depth must be named with --depth-topic, as mono16 is also a mask encoding)."""
+COLOUR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8")
+LABEL_ENCODINGS = ("mono16", "16UC1", "mono8", "8UC1")
+_PIXEL = {  # encoding → (numpy dtype, channels)
+    "16UC1": ("u2", 1),
+    "mono16": ("u2", 1),
+    "32FC1": ("f4", 1),
+    "mono8": ("u1", 1),
+    "8UC1": ("u1", 1),
+    "rgb8": ("u1", 3),
+    "bgr8": ("u1", 3),
+    "rgba8": ("u1", 4),
+    "bgra8": ("u1", 4),
+}
+_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB}
+DEPTH_SCALE = 1000.0
+"""The intrinsics' depth_scale: 16-bit depth is in millimetres (REP 118)."""
+UNDISTORTABLE = ("plumb_bob", "rational_polynomial")
+GAP_FACTOR = 5.0
+"""A step between consecutive stamps longer than this many median steps is reported as a gap."""
+
+
+def is_bag(path: str | Path) -> bool:
+    """Whether ``path`` is a ROS bag: a .bag, .mcap or .db3 file, or a folder with metadata.yaml."""
+    path = Path(path)
+    return (path.is_file() and path.suffix in BAG_SUFFIXES) or (path / "metadata.yaml").is_file()
+
+
+@dataclass(frozen=True)
+class BagOptions:
+    """Choices for reading a bag: topics (None = chosen by message type), the tf frames of the
+    world and the camera (None = tf tree root, CameraInfo's frame_id), the robot's URDF (a name
+    the package ships; None = vision only), a ground-truth folder holding objects.json as a v1
+    log's groundtruth/ does, and the most seconds between a depth stamp and its rgb / mask."""
+
+    depth_topic: str | None = None
+    rgb_topic: str | None = None
+    camera_info_topic: str | None = None
+    joints_topic: str | None = None
+    mask_topic: str | None = None
+    world_frame: str | None = None
+    camera_frame: str | None = None
+    urdf: str | None = None
+    groundtruth: str | None = None
+    max_time_difference: float = 0.02
+
+    def __post_init__(self):
+        for f in fields(self):
+            value, option = getattr(self, f.name), "--" + f.name.replace("_", "-")
+            if f.name == "max_time_difference":
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+                    raise ClaspError(f"max_time_difference must be a positive number of seconds, got {value!r}")
+            elif value is not None and (not isinstance(value, str) or not value.strip()):
+                raise ClaspError(f"{option} must be a non-empty string, got {value!r}")
+            elif f.name.endswith("_topic") and value is not None and not value.startswith("/"):
+                raise ClaspError(f"{option} {value!r}: topic names start with '/'")
+        if self.urdf is not None and ("/" in self.urdf or "\\" in self.urdf or Path(self.urdf).suffix):
+            raise ClaspError(
+                f"--urdf {self.urdf!r}: a bag's robot must be a robot the package ships, named (e.g. iiwa14); "
+                "a URDF file is not supported for bags yet"
+            )
+
+    def given(self) -> list[str]:
+        """The options (as --flags) that differ from the defaults."""
+        default = BagOptions()
+        return [
+            "--" + f.name.replace("_", "-") for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)
+        ]
+
+
+class TopicInfo(NamedTuple):
+    topic: str
+    msgtype: str
+    count: int
+    rate_hz: float | None  # messages per second of receive time; None for fewer than 2
+
+
+@contextlib.contextmanager
+def _bag_errors(path: Path) -> Iterator[None]:
+    """Re-raise what rosbags raises for a bag it cannot read as a one-line ClaspError naming it."""
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Ros1Error
+    from rosbags.rosbag2 import ReaderError as Ros2Error
+    from rosbags.serde import SerdeError
+
+    try:
+        yield
+    except (AnyReaderError, Ros1Error, Ros2Error, SerdeError, sqlite3.Error, struct.error, EOFError) as exc:
+        raise ClaspError(f"cannot read bag ({type(exc).__name__}: {exc})", path) from None
+    except OSError as exc:
+        raise ClaspError(f"cannot read bag ({exc.strerror or exc})", path) from None
+
+
+@contextlib.contextmanager
+def open_bag(path: Path):
+    """An open rosbags AnyReader of the bag at ``path`` (ClaspError if it cannot be read)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    if not is_bag(path):
+        raise ClaspError("not a ROS bag (a .bag, .mcap or .db3 file, or a folder with metadata.yaml)", path)
+    with _bag_errors(path):
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
+        reader.open()
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+def bag_topics(path: str | Path) -> list[TopicInfo]:
+    """Each topic of the bag at ``path`` with its type, message count and rate, by topic name."""
+    path = Path(path)
+    with open_bag(path) as reader, _bag_errors(path):
+        times: dict[str, list[int]] = {c.topic: [] for c in reader.connections}
+        types = {c.topic: c.msgtype for c in reader.connections}
+        for connection, timestamp, _ in reader.messages():
+            times[connection.topic].append(timestamp)
+    infos = []
+    for topic in sorted(times):
+        t = times[topic]
+        span = (max(t) - min(t)) * 1e-9 if len(t) > 1 else 0.0
+        infos.append(TopicInfo(topic, types[topic], len(t), (len(t) - 1) / span if span > 0 else None))
+    return infos
+
+
+def _stamp_ns(msg) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def _field(msg, name: str):
+    """A field spelt lower-case in ROS 2 and upper-case in ROS 1 (CameraInfo's d, k)."""
+    return getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper())
+
+
+def _frame_id(name: str) -> str:
+    return name.lstrip("/")  # ROS 1 frame ids may start with '/', tf2's never do
+
+
+def _transform(translation, rotation) -> np.ndarray:
+    R = quaternion_to_matrix(rotation.x, rotation.y, rotation.z, rotation.w)
+    return make_transform(R, [translation.x, translation.y, translation.z])
+
+
+def _slerp(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
+    """The transform a fraction ``alpha`` of the way from T0 to T1 (4, 4): translation linear,
+    rotation by spherical linear interpolation."""
+    q0, q1 = matrix_to_quaternion(T0[:3, :3]), matrix_to_quaternion(T1[:3, :3])
+    dot = float(np.dot(q0, q1))
+    if dot < 0:
+        q1, dot = -q1, -dot
+    theta = math.acos(min(dot, 1.0))
+    if theta < 1e-9:
+        q = q0
+    else:
+        q = (math.sin((1 - alpha) * theta) * q0 + math.sin(alpha * theta) * q1) / math.sin(theta)
+    return make_transform(quaternion_to_matrix(*(q / np.linalg.norm(q))), (1 - alpha) * T0[:3, 3] + alpha * T1[:3, 3])
+
+
+class _Edge:
+    """The transforms T_parent_child of one tf edge: one static, or stamped ones in time order."""
+
+    def __init__(self, parent: str, static: bool):
+        self.parent, self.static = parent, static
+        self.stamps: list[int] = []
+        self.transforms: list[np.ndarray] = []
+
+    def at(self, t_ns: int) -> np.ndarray | None:
+        """T_parent_child (4, 4) at ``t_ns``, interpolated between the bracketing transforms; None
+        outside their time span (tf2 does not extrapolate)."""
+        if self.static:
+            return self.transforms[-1]
+        k = int(np.searchsorted(self.stamps, t_ns, side="right"))
+        if k and self.stamps[k - 1] == t_ns:
+            return self.transforms[k - 1]
+        if k == 0 or k == len(self.stamps):
+            return None
+        s0, s1 = self.stamps[k - 1], self.stamps[k]
+        return _slerp(self.transforms[k - 1], self.transforms[k], (t_ns - s0) / (s1 - s0))
+
+
+class _TfTree:
+    """The tf tree of a bag's /tf and /tf_static messages."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.edges: dict[str, _Edge] = {}  # by child frame
+
+    def add(self, topic: str, msg) -> None:
+        static = topic == "/tf_static"
+        for ts in msg.transforms:
+            parent, child = _frame_id(ts.header.frame_id), _frame_id(ts.child_frame_id)
+            edge = self.edges.setdefault(child, _Edge(parent, static))
+            if edge.parent != parent:
+                raise ClaspError(f"{topic}: frame {child!r} has two parents, {edge.parent!r} and {parent!r}", self.path)
+            with located(self.path):
+                T = _transform(ts.transform.translation, ts.transform.rotation)
+            stamp = _stamp_ns(ts)
+            if not edge.static and edge.stamps and stamp < edge.stamps[-1]:
+                raise ClaspError(
+                    f"{topic}: header stamp {stamp * 1e-9:.9f} s of {parent} -> {child} goes backwards "
+                    f"(previous {edge.stamps[-1] * 1e-9:.9f} s)",
+                    self.path,
+                )
+            edge.stamps.append(stamp)
+            edge.transforms.append(T)
+
+    def ancestors(self, frame: str) -> list[str]:
+        """``frame`` and its parents up to the root of its tree."""
+        chain = [frame]
+        while chain[-1] in self.edges:
+            chain.append(self.edges[chain[-1]].parent)
+            if len(chain) > len(self.edges) + 1:
+                raise ClaspError(f"the tf tree has a cycle through {frame!r}", self.path)
+        return chain
+
+    def lookup(self, target: str, source: str, t_ns: int) -> np.ndarray | None:
+        """T_target_source (4, 4) at ``t_ns`` chained through the tree; None where an edge has no
+        transform at that time. ClaspError if no path joins the frames."""
+        up_source, up_target = self.ancestors(source), self.ancestors(target)
+        common = next((f for f in up_source if f in up_target), None)
+        if common is None:
+            known = ", ".join(sorted({*self.edges, *(e.parent for e in self.edges.values())})) or "none"
+            raise ClaspError(
+                f"no tf path from {target!r} to {source!r} (frames in /tf, /tf_static: {known})", self.path
+            )
+
+        def to_common(chain: list[str]) -> np.ndarray | None:
+            T = np.eye(4)
+            for frame in chain[: chain.index(common)]:
+                T_parent_frame = self.edges[frame].at(t_ns)
+                if T_parent_frame is None:
+                    return None
+                T = T_parent_frame @ T
+            return T
+
+        T_common_source, T_common_target = to_common(up_source), to_common(up_target)
+        if T_common_source is None or T_common_target is None:
+            return None
+        return invert_transform(T_common_target) @ T_common_source
+
+
+class _Stream:
+    """One image topic's header stamps (ns, bag order) and its first message's encoding."""
+
+    def __init__(self, topic: str, msgtype: str):
+        self.topic, self.msgtype = topic, msgtype
+        self.stamps: list[int] = []
+        self.encoding: str | None = None
+
+    def peek(self, msg) -> None:
+        """Take the encoding (Image) or format (CompressedImage) of a message of the topic."""
+        self.encoding = msg.encoding if self.msgtype == IMAGE else msg.format
+
+    def add(self, msg, path: Path) -> None:
+        _check_stamp(self.topic, self.stamps, _stamp_ns(msg), path, repeat=False)
+        self.stamps.append(_stamp_ns(msg))
+
+    @property
+    def kind(self) -> str:
+        """ "depth", "colour" or "other", from the encoding (or CompressedImage format)."""
+        if self.msgtype == COMPRESSED:
+            return "depth" if "compresseddepth" in (self.encoding or "").lower() else "colour"
+        return "depth" if self.encoding in REP118_DEPTH else "colour" if self.encoding in COLOUR_ENCODINGS else "other"
+
+
+def _check_stamp(topic: str, stamps: list[int], stamp: int, path: Path, repeat: bool = True) -> None:
+    """Refuse a header stamp (ns) of 0, one earlier than the topic's previous one and, unless
+    ``repeat``, one equal to it."""
+    if stamp == 0:
+        raise ClaspError(f"{topic}: message without a header stamp (0): it cannot be timed", path)
+    if stamps and (stamp < stamps[-1] or (stamp == stamps[-1] and not repeat)):
+        went = "goes backwards" if stamp < stamps[-1] else "repeats"
+        raise ClaspError(
+            f"{topic}: header stamp {stamp * 1e-9:.9f} s {went} (previous {stamps[-1] * 1e-9:.9f} s)", path
+        )
+
+
+def _warn_gaps(topic: str, stamps: list[int], path: Path) -> None:
+    steps = np.diff(np.asarray(stamps, dtype=np.int64)) * 1e-9
+    if len(steps) < 2:
+        return
+    median = float(np.median(steps))
+    gaps = steps > GAP_FACTOR * median
+    if median > 0 and gaps.any():
+        warnings.warn(
+            f"{path}: {topic}: {int(gaps.sum())} gap(s) in the header stamps, the longest {steps.max():.3f} s "
+            f"(median step {median:.3f} s)",
+            stacklevel=3,
+        )
+
+
+def _choose(
+    path: Path, role: str, option: str, given: str | None, candidates: list[str], types: dict, expected: tuple
+) -> str | None:
+    """The topic for ``role``: ``given`` (checked to exist with one of the ``expected`` types),
+    else the only candidate; None without one; ClaspError if several are possible."""
+    if given is not None:
+        if given not in types:
+            raise ClaspError(f"{option} {given}: no such topic (topics: {', '.join(sorted(types))})", path)
+        if types[given] not in expected:
+            raise ClaspError(f"{option} {given} is a {types[given]}, expected {' or '.join(expected)}", path)
+        return given
+    if len(candidates) > 1:
+        raise ClaspError(f"several {role} topics ({', '.join(sorted(candidates))}): choose one with {option}", path)
+    return candidates[0] if candidates else None
+
+
+def _decode_image(msg, msgtype: str, topic: str, path: Path) -> tuple[np.ndarray, str]:
+    """Pixels of an Image or CompressedImage message as stored: (H, W) or (H, W, C) array (uint8,
+    uint16, or float32 metres for a 32FC1 compressedDepth image) and its encoding."""
+    if msgtype == IMAGE:
+        encoding = msg.encoding
+        if encoding not in _PIXEL:
+            raise ClaspError(f"{topic}: image encoding {encoding!r} is not supported ({', '.join(_PIXEL)})", path)
+        kind, channels = _PIXEL[encoding]
+        dtype = np.dtype(kind).newbyteorder(">" if msg.is_bigendian else "<")
+        h, w, step, data = int(msg.height), int(msg.width), int(msg.step), np.asarray(msg.data, dtype=np.uint8)
+        row = w * channels * dtype.itemsize
+        if h < 1 or w < 1 or step < row or len(data) < step * h:
+            raise ClaspError(f"{topic}: {w}x{h} {encoding} image holds {len(data)} bytes (step {step})", path)
+        pixels = data[: step * h].reshape(h, step)[:, :row].copy().view(dtype).reshape(h, w, channels)
+        pixels = pixels.astype(dtype.newbyteorder("="))
+        return (pixels[:, :, 0] if channels == 1 else pixels), encoding
+    fmt = msg.format
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if "compresseddepth" in fmt.lower():
+        encoding = fmt.split(";")[0].strip()
+        if "rvl" in fmt.lower():
+            raise ClaspError(f"{topic}: compressedDepth format {fmt!r}: only png is supported, not rvl", path)
+        if encoding not in ("16UC1", "32FC1") or len(data) <= 12:
+            raise ClaspError(f"{topic}: compressedDepth format {fmt!r} is not supported (16UC1 or 32FC1 png)", path)
+        # compressed_depth_image_transport's ConfigHeader: int32 format, float32 depthParam[2]
+        _, quant_a, quant_b = struct.unpack("<iff", data[:12].tobytes())
+        raw = cv2.imdecode(data[12:], cv2.IMREAD_UNCHANGED)
+        if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
+            raise ClaspError(f"{topic}: compressedDepth data is not a 16-bit single-channel PNG", path)
+        if encoding == "16UC1":
+            return raw, encoding
+        # 32FC1 is stored as quantised inverse depth: depth = a / (value - b), 0 = no reading
+        # (decodeCompressedDepthImage in compressed_depth_image_transport/src/codec.cpp)
+        valid = raw > 0
+        depth = np.zeros(raw.shape, np.float32)
+        depth[valid] = np.float32(quant_a) / (raw[valid].astype(np.float32) - np.float32(quant_b))
+        return depth, encoding
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ClaspError(f"{topic}: compressed image (format {fmt!r}) cannot be decoded", path)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB if image.shape[2] == 3 else cv2.COLOR_BGRA2RGB)
+        return image, "rgb8"
+    return image, "mono16" if image.dtype == np.uint16 else "mono8"
+
+
+class _Undistort:
+    """Remaps images of a CameraInfo's distorted camera onto the pinhole camera of its K."""
+
+    def __init__(self, K: np.ndarray, D: np.ndarray, size: tuple[int, int]):
+        self.maps = cv2.initUndistortRectifyMap(K, D, None, K, size, cv2.CV_32FC1)
+
+    def __call__(self, image: np.ndarray, nearest: bool) -> np.ndarray:
+        interpolation = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+        return cv2.remap(image, *self.maps, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+class _Frame(NamedTuple):
+    depth: int  # header stamps (ns) of the frame's messages
+    rgb: int
+    mask: int | None
+    T_world_camera: np.ndarray
+
+
+class BagReader:
+    """Reader of a ROS bag with LogReader's interface (``path``, ``meta``, ``intrinsics``,
+    ``frames()``, ``joints()``, ``groundtruth()``, ``len()``).
+
+    Opening reads everything but the images: camera info, tf, joint states and each image
+    topic's stamps. Each depth image is paired with the nearest rgb (and mask) image closer than
+    ``options.max_time_difference`` seconds (:func:`~clasp_perception.io.tum.associate`); a
+    frame's time is its depth stamp and its T_world_camera the tf transform at that stamp.
+    Frames without rgb, mask or pose are skipped with one warning giving the counts.
+    """
+
+    def __init__(self, path: str | Path, options: BagOptions | None = None):
+        self.path = Path(path)
+        self.options = options = options or BagOptions()
+        self._groundtruth = self._read_groundtruth()
+        with open_bag(self.path) as reader, _bag_errors(self.path):
+            self.types = {c.topic: c.msgtype for c in reader.connections}
+            self._choose_topics(reader)
+            info, tf, joints = self._scan(reader)
+        self.intrinsics, self._undistort = self._camera(info)
+        self._joint_names, self._joints = self._joint_samples(joints)
+        self._frames = self._pair(tf)
+        robot = None
+        if options.urdf is not None:
+            if self.topics["joints"] is None:
+                raise ClaspError(f"--urdf {options.urdf}: the bag has no {JOINT_STATE} topic", self.path)
+            robot = RobotMeta(options.urdf, self._joint_names)
+        elif self.topics["joints"] is not None:
+            warnings.warn(
+                f"{self.path}: joint states on {self.topics['joints']} are not used without --urdf (vision only)",
+                stacklevel=2,
+            )
+        self.meta = LogMeta(
+            intrinsics=self.intrinsics,
+            T_world_camera=self._frames[0].T_world_camera,
+            robot=robot,
+            has_masks=self.topics["mask"] is not None,
+            has_poses=True,
+            has_joints=robot is not None and bool(self._joints),
+            has_groundtruth=self._groundtruth is not None,
+        )
+
+    # ---- opening ---------------------------------------------------------------------------
+
+    def _read_groundtruth(self) -> list[dict] | None:
+        if self.options.groundtruth is None:
+            return None
+        folder = Path(self.options.groundtruth)
+        path = folder / "objects.json"
+        if not path.is_file():
+            raise ClaspError("--groundtruth: no objects.json in this folder", folder)
+        return _parse_objects(load_json(path), folder, path)
+
+    def _choose_topics(self, reader) -> None:
+        """self.topics: role → topic (None where the bag has none); self.streams: image topics."""
+        o, types, path = self.options, self.types, self.path
+        images = [t for t, m in types.items() if m in (IMAGE, COMPRESSED)]
+        self.streams = {t: _Stream(t, types[t]) for t in images}
+        for connection, _, raw in reader.messages([c for c in reader.connections if c.topic in images]):
+            stream = self.streams[connection.topic]
+            if stream.encoding is None:
+                stream.peek(reader.deserialize(raw, connection.msgtype))
+            if all(s.encoding is not None for s in self.streams.values()):
+                break
+        free = [t for t in images if t not in (o.depth_topic, o.rgb_topic, o.mask_topic)]
+        image_types = (IMAGE, COMPRESSED)
+        depth = _choose(
+            path, "depth", "--depth-topic", o.depth_topic,
+            [t for t in free if self.streams[t].kind == "depth"], types, image_types,
+        )  # fmt: skip
+        if depth is None:
+            raise ClaspError(
+                f"no depth image topic (an Image of {' or '.join(REP118_DEPTH)}, or a compressedDepth "
+                f"CompressedImage; mono16 depth needs --depth-topic; topics: {', '.join(sorted(types)) or 'none'})",
+                path,
+            )
+        rgb = _choose(
+            path, "rgb", "--rgb-topic", o.rgb_topic,
+            [t for t in free if t != depth and self.streams[t].kind == "colour"], types, image_types,
+        )  # fmt: skip
+        if rgb is None:
+            raise ClaspError(f"no colour image topic (an Image of {', '.join(COLOUR_ENCODINGS)} or jpeg/png)", path)
+        infos = [t for t, m in types.items() if m == CAMERA_INFO]
+        beside_depth = [t for t in infos if PurePosixPath(depth).is_relative_to(PurePosixPath(t).parent)]
+        info = _choose(
+            path, "camera info", "--camera-info-topic", o.camera_info_topic,
+            beside_depth if len(beside_depth) == 1 else infos, types, (CAMERA_INFO,),
+        )  # fmt: skip
+        if info is None:
+            raise ClaspError(f"no {CAMERA_INFO} topic: the camera's intrinsics are unknown", path)
+        joints = _choose(
+            path, "joint state", "--joints-topic", o.joints_topic,
+            [t for t, m in types.items() if m == JOINT_STATE], types, (JOINT_STATE,),
+        )  # fmt: skip
+        mask = _choose(path, "mask", "--mask-topic", o.mask_topic, [], types, image_types)
+        self.topics = {"depth": depth, "rgb": rgb, "mask": mask, "camera_info": info, "joints": joints}
+        for role in ("depth", "rgb", "mask"):
+            stream = self.streams.get(self.topics[role])
+            if stream is not None:
+                self._check_encoding(role, stream.topic, stream.encoding)
+
+    def _check_encoding(self, role: str, topic: str, encoding: str) -> None:
+        if self.types[topic] == COMPRESSED:
+            compressed_depth = "compresseddepth" in encoding.lower()
+            if compressed_depth != (role == "depth"):
+                raise ClaspError(f"{topic}: CompressedImage format {encoding!r} cannot hold {role} images", self.path)
+            return
+        allowed = {"depth": DEPTH_ENCODINGS, "rgb": COLOUR_ENCODINGS, "mask": LABEL_ENCODINGS}[role]
+        if encoding not in allowed:
+            raise ClaspError(
+                f"{topic}: image encoding {encoding!r} is not supported for {role} ({', '.join(allowed)})", self.path
+            )
+
+    def _scan(self, reader) -> tuple[list, _TfTree, list]:
+        """One pass over the bag: the CameraInfo messages, the tf tree, the JointState messages,
+        and the stamps of the image topics in use."""
+        path, topics = self.path, self.topics
+        used = {topics[r] for r in ("depth", "rgb", "mask")} - {None}
+        wanted = used | {topics["camera_info"], topics["joints"]} | {t for t in TF_TOPICS if t in self.types}
+        info, joints, tf = [], [], _TfTree(path)
+        for connection, _, raw in reader.messages([c for c in reader.connections if c.topic in wanted]):
+            topic, msg = connection.topic, reader.deserialize(raw, connection.msgtype)
+            if topic in used:
+                self.streams[topic].add(msg, path)
+            elif topic == topics["camera_info"]:
+                info.append(msg)
+            elif topic == topics["joints"]:
+                _check_stamp(topic, [_stamp_ns(joints[-1])] if joints else [], _stamp_ns(msg), path)
+                joints.append(msg)
+            elif connection.msgtype == TF_MESSAGE:
+                tf.add(topic, msg)
+        for topic in used:
+            _warn_gaps(topic, self.streams[topic].stamps, path)
+        if joints:
+            _warn_gaps(topics["joints"], [_stamp_ns(m) for m in joints], path)
+        return info, tf, joints
+
+    def _camera(self, infos: list) -> tuple[CameraIntrinsics, _Undistort | None]:
+        """The intrinsics (depth_scale 1000) of the CameraInfo messages, which must all agree, and
+        the undistortion of a distorted camera (None if D is all zero)."""
+        topic, path = self.topics["camera_info"], self.path
+        if not infos:
+            raise ClaspError(f"{topic}: no CameraInfo message", path)
+        first = infos[0]
+        self._info_frame = first.header.frame_id
+        K = np.asarray(_field(first, "k"), dtype=np.float64).reshape(3, 3)
+        D = np.asarray(_field(first, "d"), dtype=np.float64)
+        key = (first.width, first.height, K.tobytes(), D.tobytes(), first.distortion_model)
+        for msg in infos[1:]:
+            k, d = np.asarray(_field(msg, "k"), np.float64), np.asarray(_field(msg, "d"), np.float64)
+            if (msg.width, msg.height, k.tobytes(), d.tobytes(), msg.distortion_model) != key:
+                raise ClaspError(f"{topic}: the camera's size, K or D changes during the recording", path)
+        if K[0, 1] != 0 or not np.array_equal(K[2], [0.0, 0.0, 1.0]):
+            raise ClaspError(f"{topic}: K {K.tolist()} is not a pinhole matrix without skew", path)
+        if max(first.binning_x, first.binning_y) > 1 or first.roi.width or first.roi.height:
+            raise ClaspError(f"{topic}: binning and regions of interest are not supported", path)
+        with located(path):
+            intrinsics = CameraIntrinsics(
+                int(first.width), int(first.height), K[0, 0], K[1, 1], K[0, 2], K[1, 2], depth_scale=DEPTH_SCALE
+            )
+        if not D.any():
+            return intrinsics, None
+        if first.distortion_model not in UNDISTORTABLE:
+            raise ClaspError(
+                f"{topic}: distortion model {first.distortion_model!r} with non-zero coefficients cannot be "
+                f"undistorted (supported: {', '.join(UNDISTORTABLE)})",
+                path,
+            )
+        return intrinsics, _Undistort(K, D, (intrinsics.width, intrinsics.height))
+
+    def _joint_samples(self, messages: list) -> tuple[list[str], list[JointSample]]:
+        """Joint names (those of the first message, which every message must repeat) and the
+        samples: positions (n,) and effort (n,) as tau_ext, or None where the bag has none."""
+        topic, path = self.topics["joints"], self.path
+        if not messages:
+            if topic is not None:
+                raise ClaspError(f"{topic}: no JointState message", path)
+            return [], []
+        names = list(messages[0].name)
+        samples = []
+        for msg in messages:
+            t = _stamp_ns(msg) * 1e-9
+            if list(msg.name) != names:
+                raise ClaspError(f"{topic}: joint names at t={t:.9f} s differ from the first message's {names}", path)
+            positions = np.asarray(msg.position, dtype=np.float64)
+            effort = np.asarray(msg.effort, dtype=np.float64)
+            if len(positions) != len(names) or len(effort) not in (0, len(names)):
+                raise ClaspError(f"{topic}: at t={t:.9f} s, {len(names)} names but {len(positions)} positions", path)
+            samples.append(JointSample(t, positions, effort if len(effort) else None))
+        if len({s.tau_ext is None for s in samples}) > 1:
+            raise ClaspError(f"{topic}: some JointState messages carry efforts and some do not", path)
+        return names, samples
+
+    def _pair(self, tf: _TfTree) -> list[_Frame]:
+        """The frames: depth stamps paired with rgb (and mask) stamps, posed through tf."""
+        o, path = self.options, self.path
+        camera = _frame_id(o.camera_frame) if o.camera_frame else None
+        if camera is None:
+            camera = _frame_id(self._info_frame)
+        if not camera:
+            raise ClaspError("CameraInfo has no header.frame_id: give the camera frame with --camera-frame", path)
+        tf_frames = {*tf.edges, *(e.parent for e in tf.edges.values())}
+        for what, frame in (("camera", camera), ("world", o.world_frame and _frame_id(o.world_frame))):
+            if frame and frame not in tf_frames:
+                known = ", ".join(sorted(tf_frames)) or "none"
+                raise ClaspError(f"{what} frame {frame!r} is not in /tf or /tf_static (frames: {known})", path)
+        world = _frame_id(o.world_frame) if o.world_frame else tf.ancestors(camera)[-1]
+        stamps = {role: np.asarray(self.streams[t].stamps) for role, t in self.topics.items() if t in self.streams}
+        depth, seconds = stamps["depth"], stamps["depth"] * 1e-9
+        matches = {}
+        for role in ("rgb", "mask"):
+            if role in stamps:
+                matches[role] = dict(associate(seconds, stamps[role] * 1e-9, o.max_time_difference))
+        frames, unposed = [], 0
+        for i, stamp in enumerate(depth):
+            if any(i not in m for m in matches.values()):
+                continue
+            T = tf.lookup(world, camera, int(stamp))
+            if T is None:
+                unposed += 1
+                continue
+            with located(path):
+                check_camera_pose(T, f"T_{world}_{camera}")
+            mask = int(stamps["mask"][matches["mask"][i]]) if "mask" in matches else None
+            frames.append(_Frame(int(stamp), int(stamps["rgb"][matches["rgb"][i]]), mask, T))
+        if not frames:
+            raise ClaspError(
+                f"no frame: {len(depth)} depth image(s) on {self.topics['depth']}, none with an rgb "
+                f"{'and mask ' if 'mask' in matches else ''}image within {o.max_time_difference} s and a "
+                f"tf transform {world} -> {camera} at its stamp",
+                path,
+            )
+        skipped = len(depth) - len(frames)
+        if skipped:
+            warnings.warn(
+                f"{path}: {skipped} of {len(depth)} depth images skipped ({unposed} without a tf transform "
+                f"{world} -> {camera} at their stamp, the rest without a matching rgb or mask image)",
+                stacklevel=3,
+            )
+        self.world_frame, self.camera_frame = world, camera
+        return frames
+
+    # ---- reading ---------------------------------------------------------------------------
+
+    @property
+    def T_world_camera(self) -> np.ndarray:
+        """(4, 4) the first frame's camera pose (each frame carries its own)."""
+        return self.meta.T_world_camera
+
+    def num_frames(self) -> int:
+        """Number of frames (depth images with an rgb image, a mask if used, and a pose)."""
+        return len(self._frames)
+
+    __len__ = num_frames
+
+    def frames(self) -> Iterator[RGBDFrame]:
+        """Stream the frames in depth-stamp order, decoding one frame's images at a time."""
+        roles = {self.topics[r]: r for r in ("depth", "rgb", "mask") if self.topics[r] is not None}
+        wanted = {topic: {} for topic in roles}  # topic → {stamp: frame index}
+        for index, frame in enumerate(self._frames):
+            for topic, role in roles.items():
+                wanted[topic][getattr(frame, role)] = index
+        pending: dict[int, dict[str, np.ndarray]] = {}
+        emitted = 0
+        with open_bag(self.path) as reader, _bag_errors(self.path):
+            for connection, _, raw in reader.messages([c for c in reader.connections if c.topic in roles]):
+                msg = reader.deserialize(raw, connection.msgtype)
+                index = wanted[connection.topic].get(_stamp_ns(msg))
+                if index is None or index < emitted:
+                    continue
+                pending.setdefault(index, {})[roles[connection.topic]] = self._image(connection.topic, msg)
+                while len(pending.get(emitted, ())) == len(roles):
+                    yield self._frame(emitted, pending.pop(emitted))
+                    emitted += 1
+        if emitted != len(self._frames):
+            raise ClaspError(f"frame {emitted}'s images were not found on a second reading of the bag", self.path)
+
+    def _frame(self, index: int, images: dict[str, np.ndarray]) -> RGBDFrame:
+        frame = self._frames[index]
+        return RGBDFrame(
+            t=frame.depth * 1e-9,
+            depth=images["depth"],
+            intrinsics=self.intrinsics,
+            T_world_camera=frame.T_world_camera.copy(),
+            rgb=images["rgb"],
+            mask=images.get("mask"),
+            index=index,
+        )
+
+    def _image(self, topic: str, msg) -> np.ndarray:
+        """A message of the depth, rgb or mask topic as the frame holds it: depth (H, W) float32
+        metres (0 = no reading), rgb (H, W, 3) uint8 RGB, mask (H, W) uint16 labels; undistorted."""
+        role = next(r for r in ("depth", "rgb", "mask") if self.topics[r] == topic)
+        pixels, encoding = _decode_image(msg, self.types[topic], topic, self.path)
+        self._check_encoding(role, topic, encoding if self.types[topic] == IMAGE else msg.format)
+        cam = self.intrinsics
+        if pixels.shape[:2] != (cam.height, cam.width):
+            h, w = pixels.shape[:2]
+            raise ClaspError(
+                f"{topic}: image is {w}x{h} but the camera ({self.topics['camera_info']}) is {cam.width}x{cam.height}"
+                + (" (depth must be registered to the colour camera)" if role == "rgb" else ""),
+                self.path,
+            )
+        if role == "depth":
+            if pixels.dtype == np.uint16:
+                image = (pixels / DEPTH_SCALE).astype(np.float32)
+            else:
+                image = np.where(np.isfinite(pixels) & (pixels > 0), pixels, 0).astype(np.float32)
+            if not image.any():
+                raise ClaspError(f"{topic}: no valid depth reading at t={_stamp_ns(msg) * 1e-9:.9f} s", self.path)
+        elif role == "rgb":
+            image = np.repeat(pixels[:, :, None], 3, axis=2) if pixels.ndim == 2 else pixels
+            image = cv2.cvtColor(image, _TO_RGB[encoding]) if encoding in _TO_RGB else image
+            image = np.ascontiguousarray(image[:, :, :3])
+        else:
+            image = pixels.astype(np.uint16)
+        return image if self._undistort is None else self._undistort(image, nearest=role != "rgb")
+
+    def joints(self) -> Iterator[JointSample]:
+        """The JointState samples, positions (n,) in meta.robot.joints order."""
+        if not self.meta.has_joints:
+            raise ClaspError("the bag's joint states are not used (no --urdf, or no JointState message)", self.path)
+        yield from self._joints
+
+    def groundtruth(self) -> list[dict] | None:
+        """The --groundtruth folder's objects.json as LogReader.groundtruth() gives it, or None."""
+        return self._groundtruth
+
+
+def convert_bag(reader: BagReader, out: str | Path, force: bool = False, progress=lambda frames: frames) -> None:
+    """Write the frames (with their poses), joint states and --groundtruth of ``reader`` as the
+    version-1 log ``out``, atomically (io.atomic's rules; the bag and ground truth are inputs).
+    ``progress`` wraps the frame iteration."""
+    groundtruth = reader.options.groundtruth
+    with LogWriter(
+        out, reader.intrinsics, reader.T_world_camera, reader.meta.robot, (reader.path, groundtruth), force
+    ) as log:
+        for frame in progress(reader.frames()):
+            log.add_frame(frame, write_pose=True)
+        if reader.meta.has_joints:
+            for sample in reader.joints():
+                log.add_joint_sample(sample)
+        if groundtruth is not None:
+            folder = Path(groundtruth)
+            objects = load_json(folder / "objects.json")  # as _read_groundtruth checked it
+            log.add_groundtruth(objects, {obj["mesh"]: folder / obj["mesh"] for obj in objects})
