@@ -3,16 +3,26 @@ one call per robot measurement."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import torch
 
 from clasp_perception.clasp.groundtruth import GroundTruth
-from clasp_perception.clasp.methods import Belief, UpdateReport, make_method
+from clasp_perception.clasp.methods import (
+    Belief,
+    Clasp,
+    ClaspResample,
+    Rejection,
+    UpdateReport,
+    make_method,
+    violations,
+)
 from clasp_perception.clasp.metrics import chamfer_distance, occupied_centres
-from clasp_perception.clasp.projection import ProjectionConfig
+from clasp_perception.clasp.projection import ProjectionConfig, hinge_floor
 from clasp_perception.clasp.scene import Scene
 from clasp_perception.errors import ClaspError
-from clasp_perception.priors.interface import ShapePrior
+from clasp_perception.priors.interface import LatentDistribution, ShapePrior
 from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.model import RobotModel
 from clasp_perception.types import ObjectObservation, VoxelGrid
@@ -70,6 +80,65 @@ class ShapeEstimator:
         model (clasp.scene.Scene.add_point_evidence)."""
         self.scene.add_point_evidence(swept_points, chs_points, self.scene.measurements, t)
         return self._update()
+
+    def add_object(self, observation: ObjectObservation) -> None:
+        """Adds an object first seen after the belief started (clasp.live): P particles of its own,
+        sampled from the prior given its view as at the start, that explain no earlier contact
+        (clasp.scene.Scene.add_object)."""
+        o = self.scene.add_object(observation)
+        distribution = self.method.encode(o.view_occupied[None], o.view_free[None])
+        self._extend_distribution(distribution)
+        belief = self.belief
+        latents = distribution.sample(belief.particles, self.generator)  # (P, 1, D)
+        belief.latents = torch.cat([belief.latents, latents], dim=1)
+        belief.occupancy = torch.cat([belief.occupancy, self.method.decode(latents)], dim=1)
+        P, C, _ = belief.assigned.shape
+        belief.assigned = torch.cat([belief.assigned, torch.zeros((P, C, 1), dtype=torch.bool)], dim=2)
+
+    def _extend_distribution(self, distribution: LatentDistribution) -> None:
+        """Appends one object's latent distribution (1, D) to the method's (and CLASP's hinge floor)."""
+        method = self.method
+        method.distribution = LatentDistribution(
+            torch.cat([method.distribution.mean, distribution.mean]),
+            torch.cat([method.distribution.log_var, distribution.log_var]),
+        )
+        if getattr(method, "floor", None) is not None:
+            cfg = method.config
+            floor = hinge_floor(method.prior, distribution, cfg.hinge_samples, cfg.hinge_quantile, self.generator)
+            method.floor = torch.cat([method.floor, floor])
+
+    def add_views(self, observations: dict[int, ObjectObservation], condition: bool = True) -> UpdateReport | None:
+        """Fuses grown front-end grids of objects already in the belief (object index → its
+        observation): the camera free space they add constrains the shapes as swept free space
+        does (clasp.scene.Scene.update_view). With ``condition``, and where any voxel became free,
+        the belief is updated on it at once (the report; projection for CLASP, rejection for the
+        rejection baselines); otherwise at the next measurement's update."""
+        new_free = sum(self.scene.update_view(j, obs)[0] for j, obs in observations.items())
+        return self._update() if condition and new_free else None
+
+    def redraw(self) -> UpdateReport:
+        """Re-encodes every object from its current view (clasp.scene.Scene.refresh_views) and draws
+        the belief afresh, then re-applies the robot evidence so far: for CLASP and its variants
+        each contact is assigned to one of its candidates uniformly and every particle is projected
+        onto every constraint (as clasp_resample redraws); for rejection its samples are checked.
+        ClaspError for the other methods (their edits need the measurements one by one)."""
+        if not isinstance(self.method, (Clasp, Rejection)):
+            raise ClaspError(f"method '{self.method.name}' cannot redraw its belief (clasp and rejection can)")
+        self.scene.refresh_views()
+        self.scene.last_measurement, self.scene.last_contact = None, None
+        started = time.perf_counter()
+        report = UpdateReport(measurement=None, contact=False)
+        fresh = self.method.initialise(self.scene, self.belief.particles, self.generator)
+        if isinstance(self.method, Clasp):
+            fresh.assigned = self.belief.assigned  # which contacts some particle explained
+            ClaspResample._redraw(self.method, fresh, self.scene, self.generator, report)
+        else:
+            fresh.accepted = violations(fresh.occupancy, self.scene)[0]
+        self.belief = fresh
+        report.accepted = int(fresh.accepted.sum())
+        report.seconds = time.perf_counter() - started
+        self.reports.append(report)
+        return report
 
     def _update(self) -> UpdateReport:
         """Update the belief on the measurement just added to the scene."""

@@ -20,7 +20,7 @@ from clasp_perception.clasp.metrics import occupied_centres
 from clasp_perception.errors import ClaspError
 from clasp_perception.perception.voxelize import known_occupied_from_points
 from clasp_perception.priors.interface import ShapePrior
-from clasp_perception.priors.placement import placed_view
+from clasp_perception.priors.placement import Placement, placed_view
 from clasp_perception.priors.resample import orthographic_view, view_to_prior
 from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.model import RobotModel
@@ -34,11 +34,13 @@ class ObjectEvidence:
 
     known_occupied, vision_free: what the camera saw; view_occupied, view_free: the same as the
     prior's encoder reads it (priors.resample.orthographic_view); swept_free: what the robot swept
-    so far (the paper's W_known_free, eq. 1, against which L_free and rejection check shapes);
+    so far (the paper's W_known_free, eq. 1, against which L_free and rejection check shapes),
+    and camera free space first seen after the scene was built (Scene.update_view);
     chs: one (R, R, R) bool CHS per contact event of the scene (robot voxels at contact less swept
     and vision free space; empty if this grid cannot explain it); groundtruth: its true voxels
     where the log has them; true_contacts: per contact event the true voxels the robot touched
-    (privileged information for the baselines that may use it).
+    (privileged information for the baselines that may use it); placement: the shift that moved
+    perception's grid onto this one (priors.placement).
     """
 
     object_id: int
@@ -52,6 +54,7 @@ class ObjectEvidence:
     chs: list[torch.Tensor] = field(default_factory=list)
     groundtruth: torch.Tensor | None = None
     true_contacts: list[torch.Tensor] = field(default_factory=list)
+    placement: Placement = Placement((0, 0, 0))
 
     def hypotheses(self, c: int) -> torch.Tensor:
         """(R, R, R) bool: CHS c less the free space swept since (eq. 2 against the current W_free)."""
@@ -101,35 +104,9 @@ class Scene:
     ):
         if not observations:
             raise ClaspError("no objects were perceived: nothing to complete")
-        self.objects: list[ObjectEvidence] = []
+        self.prior, self.groundtruth = prior, groundtruth
         matches = match_objects(observations, groundtruth) if groundtruth is not None else {}
-        for obs in observations:
-            check_prior_holds(obs, prior)
-            occ, free = view_to_prior(
-                obs.known_occupied.values.cpu(),
-                obs.known_free.values.cpu(),
-                obs.voxel_size,
-                prior.resolution,
-                prior.voxel_size,
-            )
-            R = prior.resolution
-            placement, view_occ, view_free = placed_view(prior, *orthographic_view(occ))
-            occ, free = placement.apply(occ), placement.apply(free)
-            T_world_grid = placement.frame(obs.T_world_grid, prior.voxel_size)
-            evidence = ObjectEvidence(
-                obs.object_id,
-                T_world_grid,
-                prior.voxel_size,
-                occ,
-                free,
-                view_occ,
-                view_free,
-                torch.zeros((R,) * 3, dtype=torch.bool),
-            )
-            if obs.object_id in matches:
-                gt_id = matches[obs.object_id]
-                evidence.groundtruth = groundtruth.voxels(gt_id, (R,) * 3, prior.voxel_size, T_world_grid)
-            self.objects.append(evidence)
+        self.objects: list[ObjectEvidence] = [self._evidence(obs, matches) for obs in observations]
         self.contacts: list[ContactRecord] = []
         self.measurements = 0
         self.last_measurement: int | None = None
@@ -137,6 +114,80 @@ class Scene:
         self.notes: list[str] = []
         grids = {i: ((prior.resolution,) * 3, o.T_world_grid) for i, o in enumerate(self.objects)}
         self._sweeper = GridSweeper(model, grids, prior.voxel_size, restrict) if model is not None else None
+
+    def _view(self, obs: ObjectObservation) -> tuple[torch.Tensor, torch.Tensor]:
+        """(R, R, R) bool known-occupied / known-free of an observation on the prior's grid, not placed."""
+        return view_to_prior(
+            obs.known_occupied.values.cpu(),
+            obs.known_free.values.cpu(),
+            obs.voxel_size,
+            self.prior.resolution,
+            self.prior.voxel_size,
+        )
+
+    def _evidence(self, obs: ObjectObservation, matches: dict[int, int]) -> ObjectEvidence:
+        """An observation's evidence on the prior's grid, placed where the prior expects it."""
+        prior, R = self.prior, self.prior.resolution
+        check_prior_holds(obs, prior)
+        occ, free = self._view(obs)
+        placement, view_occ, view_free = placed_view(prior, *orthographic_view(occ))
+        occ, free = placement.apply(occ), placement.apply(free)
+        T_world_grid = placement.frame(obs.T_world_grid, prior.voxel_size)
+        evidence = ObjectEvidence(
+            obs.object_id,
+            T_world_grid,
+            prior.voxel_size,
+            occ,
+            free,
+            view_occ,
+            view_free,
+            torch.zeros((R,) * 3, dtype=torch.bool),
+            placement=placement,
+        )
+        if obs.object_id in matches:
+            gt_id = matches[obs.object_id]
+            evidence.groundtruth = self.groundtruth.voxels(gt_id, (R,) * 3, prior.voxel_size, T_world_grid)
+        return evidence
+
+    def add_object(self, obs: ObjectObservation) -> ObjectEvidence:
+        """Adds an object first seen after the scene was built (clasp.live) and returns its
+        evidence. The robot's free space counts on its grid from now on (earlier measurements are
+        not kept to sweep it again); it has an empty CHS for every earlier contact."""
+        matches = match_objects([obs], self.groundtruth) if self.groundtruth is not None else {}
+        evidence = self._evidence(obs, matches)
+        empty = torch.zeros_like(evidence.swept_free)
+        evidence.chs = [empty] * len(self.contacts)
+        if evidence.groundtruth is not None:
+            evidence.true_contacts = [empty] * len(self.contacts)
+        self.objects.append(evidence)
+        if self._sweeper is not None:
+            j = len(self.objects) - 1
+            self._sweeper.grids[j] = (tuple(empty.shape), evidence.T_world_grid)
+            self._sweeper.swept[j] = empty.clone()
+        return evidence
+
+    def update_view(self, j: int, obs: ObjectObservation) -> tuple[int, int]:
+        """Fuses object j's grown front-end grids (frames seen after the scene was built) on its
+        grid as placed at first: known-occupied and vision-free space grow, and the newly free
+        voxels join swept_free, the free space that constrains shapes (module docstring of
+        clasp.live). Returns (voxels newly free, voxels newly known occupied or free). The
+        encoder's views stay as they were until :meth:`refresh_views`. Points that later frames
+        place outside the grid are left out, not refused."""
+        o = self.objects[j]
+        occ, free = (o.placement.apply(g) for g in self._view(obs))
+        known = o.known_occupied | o.vision_free
+        occupied = o.known_occupied | occ
+        new_free = free & ~o.vision_free & ~occupied
+        o.known_occupied, o.vision_free = occupied, o.vision_free | new_free
+        o.swept_free = o.swept_free | new_free
+        self.last_measurement, self.last_contact = None, None
+        return int(new_free.sum()), int(((occupied | o.vision_free) & ~known).sum())
+
+    def refresh_views(self) -> None:
+        """The encoder's views of every object from its current known-occupied voxels, on its grid
+        as placed at first (priors.resample.orthographic_view)."""
+        for o in self.objects:
+            o.view_occupied, o.view_free = orthographic_view(o.known_occupied)
 
     @property
     def has_groundtruth(self) -> bool:
@@ -150,7 +201,9 @@ class Scene:
         swept, chs, notes = self._sweeper.add(m, vision_free)
         self.notes += notes
         t = float(m.contact.t) if m.contact is not None else None
-        return self.add_evidence([swept[i] for i in range(len(self.objects))], chs and list(chs.values()), m.index, t)
+        # swept_free also holds camera free space seen after the scene was built (update_view)
+        swept = [swept[i] | o.swept_free for i, o in enumerate(self.objects)]
+        return self.add_evidence(swept, chs and list(chs.values()), m.index, t)
 
     def add_point_evidence(
         self, swept_points: np.ndarray, chs_points: np.ndarray | None, measurement: int, t: float | None = None

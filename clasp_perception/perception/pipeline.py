@@ -19,11 +19,19 @@ class PerceptionConfig:
 
     grid: object grid placement and carving. min_object_points: objects seen with fewer valid
     pixels in their first frame get no grid. device: where grids are carved (cpu or cuda).
+    point_spacing: metres; per object keep at most one measured point (the first) per cube of this
+    side, so that ``points_world`` stays bounded on streams of any length (None: every point of
+    every frame, growing with the frames).
     """
 
     grid: GridConfig = field(default_factory=GridConfig)
     min_object_points: int = 50
     device: str = "cpu"
+    point_spacing: float | None = None
+
+    def __post_init__(self):
+        if self.point_spacing is not None and not self.point_spacing > 0:
+            raise ClaspError(f"point_spacing must be a positive number of metres, got {self.point_spacing}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -73,6 +81,8 @@ class Perception:
                 volume.integrate(limits, frame.intrinsics, frame.T_world_camera, pts)
             except ClaspError as exc:
                 raise ClaspError(f"frame {frame.index}: {exc}", exc.path, exc.line) from None
+            if self.config.point_spacing is not None:
+                volume.points = [thin_points(volume.points_world, self.config.point_spacing)]
         return FrameResult(frame, segmentation, object_points)
 
     def observations(self) -> list[ObjectObservation]:
@@ -81,6 +91,14 @@ class Perception:
             ObjectObservation(oid, vol.known_occupied, vol.known_free, vol.points_world)
             for oid, vol in sorted(self.volumes.items())
         ]
+
+
+def thin_points(points: np.ndarray, spacing: float) -> np.ndarray:
+    """The first of the points (M, 3) in each cube of side ``spacing`` (m) of the frame they are
+    given in, in their order: (K, 3), K ≤ M."""
+    cells = np.floor(points / spacing).astype(np.int64)
+    _, first = np.unique(cells @ np.array([1 << 42, 1 << 21, 1], np.int64), return_index=True)
+    return points[np.sort(first)]
 
 
 def perceive_frames(frames, segmenter: Segmenter, config: PerceptionConfig | None = None) -> list[ObjectObservation]:
@@ -121,4 +139,4 @@ def perceive_log(
     return observations, name
 
 
-__all__ = ["FrameResult", "Perception", "PerceptionConfig", "perceive_frames", "perceive_log"]
+__all__ = ["FrameResult", "Perception", "PerceptionConfig", "perceive_frames", "perceive_log", "thin_points"]

@@ -83,52 +83,111 @@ def split_measurements(
     source: str = "joints.csv",
 ) -> list[Measurement]:
     """Group a joint log into measurements (module docstring). ``threshold`` is the log's contact
-    torque threshold unless ``config.torque_threshold`` overrides it."""
-    config = config or ContactConfig()
-    threshold = config.torque_threshold if config.torque_threshold is not None else threshold
-    samples = list(samples)
-    if not samples:
+    torque threshold unless ``config.torque_threshold`` overrides it. The samples go through a
+    :class:`MeasurementSplitter` one by one, as a live stream would."""
+    splitter = MeasurementSplitter(joint_names, threshold, config, source)
+    measurements = [m for m in map(splitter.add, samples) if m is not None]
+    if not splitter.samples:
         raise ClaspError("has no joint samples", source)
-    t = np.array([s.t for s in samples])
-    q = np.stack([s.positions for s in samples])
-    if not np.all(np.isfinite(q)):
-        row = int(np.argwhere(~np.isfinite(q))[0, 0])
-        raise ClaspError(f"joint positions at t={t[row]} are not finite", source)
-    tau = np.stack([s.tau_ext for s in samples]) if samples[0].tau_ext is not None else None
-    flag = np.array([bool(s.contact) for s in samples]) if samples[0].contact is not None else None
-    in_contact = contact_flags(tau, flag, threshold, source)
-    at_rest = _at_rest(t, q, config)
-
-    measurements: list[Measurement] = []
-    start = 0  # first sample of the current measurement
-    i = 0
-    while i < len(samples):
-        if in_contact[i]:
-            event = _event(t[i], q[i], None if tau is None else tau[i], joint_names, threshold)
-            measurements.append(Measurement(len(measurements), q[start:i], t[start:i], event))
-            while i < len(samples) and in_contact[i]:  # the rest of this contact adds nothing
-                i += 1
-            start = i
-            continue
-        if at_rest[i] and i > start and not at_rest[i - 1]:  # came to rest: a free motion ended
-            measurements.append(Measurement(len(measurements), q[start : i + 1], t[start : i + 1]))
-            start = i + 1
-        i += 1
-    if start < len(samples) and not np.all(at_rest[start:]):
-        measurements.append(Measurement(len(measurements), q[start:], t[start:]))
-    return measurements
+    last = splitter.finish()
+    return measurements if last is None else [*measurements, last]
 
 
-def _at_rest(t: np.ndarray, q: np.ndarray, config: ContactConfig) -> np.ndarray:
-    """(T,) bool: sample i ends a stretch of at least rest_duration with joint speed < rest_speed."""
-    if len(t) < 2:
-        return np.zeros(len(t), dtype=bool)
-    dt = np.maximum(np.diff(t), 1e-9)
-    speed = np.max(np.abs(np.diff(q, axis=0)), axis=1) / dt
-    still = np.concatenate([[False], speed < config.rest_speed])
-    # time since the last moving sample
-    last_moving = np.maximum.accumulate(np.where(~still, np.arange(len(t)), 0))
-    return still & (t - t[last_moving] >= config.rest_duration)
+class MeasurementSplitter:
+    """The measurements of a stream of joint samples, one sample at a time (module docstring):
+    :meth:`add` returns the measurement a sample completes, :meth:`finish` the one left open at
+    the end of the stream. Every decision needs only the samples so far, so feeding a log's
+    samples one by one gives :func:`split_measurements`' measurements.
+
+    It holds the free samples of the measurement in progress only. max_pending (None: no bound)
+    bounds them on a stream of any length: when that many are pending, a stretch in which the
+    arm moved is handed out as a free measurement of its own (the swept free space it adds is the
+    same, only the measurement count differs), and a stretch entirely at rest is dropped (it
+    sweeps nothing the measurement that came to rest did not: within rest_speed of its end).
+    """
+
+    def __init__(
+        self,
+        joint_names: list[str],
+        threshold: float,
+        config: ContactConfig | None = None,
+        source: str = "joint states",
+        max_pending: int | None = None,
+    ):
+        if max_pending is not None and max_pending < 2:
+            raise ClaspError(f"max_pending must be at least 2 samples, got {max_pending}")
+        self.config = config or ContactConfig()
+        self.threshold = self.config.torque_threshold if self.config.torque_threshold is not None else threshold
+        self.joint_names, self.source, self.max_pending = joint_names, source, max_pending
+        self.samples = 0  # samples seen
+        self.measurements = 0  # measurements handed out
+        self._q: list[np.ndarray] = []  # the pending free samples: (n,) radians and their times (s)
+        self._t: list[float] = []
+        self._moving = False  # some pending sample is not at rest
+        self._in_contact = False  # inside a contact already handed out: its later samples add nothing
+        self._previous: tuple[float, np.ndarray, bool] | None = None  # t, q, at rest of the last sample
+        self._last_moving_t = 0.0  # time of the last sample that moved (speed >= rest_speed)
+
+    def add(self, sample: JointSample) -> Measurement | None:
+        """The measurement that ``sample`` completes (a contact began, or the arm came to rest),
+        else None. ClaspError naming the source for non-finite positions or a stream that can
+        tell no contact (neither tau_ext nor a contact flag)."""
+        t, q = float(sample.t), np.asarray(sample.positions)
+        if not np.all(np.isfinite(q)):
+            raise ClaspError(f"joint positions at t={t} are not finite", self.source)
+        tau = None if sample.tau_ext is None else np.asarray(sample.tau_ext)[None]
+        flag = None if sample.contact is None else np.array([bool(sample.contact)])
+        in_contact = bool(contact_flags(tau, flag, self.threshold, self.source)[0])
+        at_rest = self._at_rest(t, q)
+        previous_at_rest = self._previous is not None and self._previous[2]
+        self._previous = (t, q, at_rest)
+        self.samples += 1
+        if in_contact:
+            if self._in_contact:
+                return None
+            self._in_contact = True
+            event = _event(t, q, None if tau is None else tau[0], self.joint_names, self.threshold)
+            return self._hand_out(event, q.shape[0])
+        self._in_contact = False
+        self._q.append(q)
+        self._t.append(t)
+        self._moving |= not at_rest
+        if at_rest and len(self._q) > 1 and not previous_at_rest:  # came to rest: a free motion ended
+            return self._hand_out(None, q.shape[0])
+        if self.max_pending is not None and len(self._q) >= self.max_pending:
+            if self._moving:
+                return self._hand_out(None, q.shape[0])
+            self._clear()
+        return None
+
+    def finish(self) -> Measurement | None:
+        """The free motion still open at the end of the stream (None when there is none, or the
+        arm stayed at rest throughout it)."""
+        if not self._moving:
+            self._clear()
+            return None
+        return self._hand_out(None, self._q[0].shape[0])
+
+    def _at_rest(self, t: float, q: np.ndarray) -> bool:
+        """Whether this sample ends a stretch of at least rest_duration with joint speed < rest_speed."""
+        if self._previous is None:
+            self._last_moving_t = t
+            return False
+        t0, q0, _ = self._previous
+        still = bool(np.max(np.abs(q - q0)) / max(t - t0, 1e-9) < self.config.rest_speed)
+        if not still:
+            self._last_moving_t = t
+        return still and t - self._last_moving_t >= self.config.rest_duration
+
+    def _hand_out(self, contact: ContactEvent | None, n: int) -> Measurement:
+        free_q = np.stack(self._q) if self._q else np.zeros((0, n))
+        m = Measurement(self.measurements, free_q, np.array(self._t, dtype=np.float64), contact)
+        self.measurements += 1
+        self._clear()
+        return m
+
+    def _clear(self) -> None:
+        self._q, self._t, self._moving = [], [], False
 
 
 def _event(t: float, q: np.ndarray, tau: np.ndarray | None, joint_names: list[str], threshold: float) -> ContactEvent:
