@@ -273,4 +273,4 @@ def test_plugins_list_shows_the_broken_plugin_and_exits_0(throwaway_plugins, cap
     assert "failed to load: RuntimeError: broken on purpose" in lines["test_broken"]
     assert "checkpoints: tiny" in lines["test_good"]
     assert "clasp-test-priors" in lines["test_good"]
-    assert "checkpoints: pssnet_aab" in lines["pssnet"] and "checkpoints: none shipped" in lines["vae_gan"]
+    assert "checkpoints: pssnet_aab" in lines["pssnet"] and "checkpoints: vae_gan_aab" in lines["vae_gan"]
