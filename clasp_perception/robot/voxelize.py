@@ -10,12 +10,14 @@ link whatever its orientation: R(q) has no aliasing holes and its voxel count st
 robot moves. Links that no joint moves are voxelized once per call.
 
 Swept free space over a trajectory is the union of R(q) over its samples, after inserting joint-
-space samples so that no point of any link moves more than half a voxel between two of them.
+space samples so that no point of any link moves more than half a voxel between two of them; for
+free space (robot.sweep) R(q) keeps only samples ``free_erosion`` deep inside the links, so that
+every voxel it frees has its centre inside the robot.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import open3d as o3d
@@ -27,14 +29,23 @@ from clasp_perception.types import invert_transform
 @dataclass
 class RobotVoxelSettings:
     """voxel_size: m. sample_spacing, erosion: fractions of the voxel size (module docstring).
-    max_step: largest allowed motion of any robot point between swept samples, in voxels.
-    chunk_points: samples transformed at once (bounds memory: 12 bytes each)."""
+    free_erosion: the erosion of the samples whose voxels count as swept free space (``free``), a
+    fraction of the voxel size: 0.9 puts every such voxel's centre inside a link, so a link that
+    grazes an object does not free the voxels its surface passes through (at 0.3 a probe's path
+    freed up to 12 true voxels of shallow_box and deep_box, and CLASP then carved good particles
+    out of them). max_step: largest allowed motion of any robot point between swept samples, in
+    voxels. chunk_points: samples transformed at once (bounds memory: 12 bytes each)."""
 
     voxel_size: float = 0.01
     sample_spacing: float = 0.55
     erosion: float = 0.3
+    free_erosion: float = 0.9
     max_step: float = 0.5
     chunk_points: int = 4_000_000
+
+    def free(self) -> RobotVoxelSettings:
+        """These settings with ``erosion`` = ``free_erosion``: R(q) as free space."""
+        return replace(self, erosion=self.free_erosion)
 
 
 def shape_signed_distance(shape, points: np.ndarray) -> np.ndarray:

@@ -129,3 +129,28 @@ def test_analytic_signed_distance_matches_the_tessellated_shapes():
             assert np.abs(shape_signed_distance(shape, points) - reference).max() < 6e-4, shape.kind
             kinds.add(shape.kind)
     assert {"box", "cylinder"} <= kinds
+
+
+def test_free_space_voxels_have_their_centres_inside_the_robot(model):
+    """With the free-space erosion every R(q) voxel centre lies inside a link (fcl signed distance
+    < 0): a link grazing an object frees none of the voxels the object's surface passes through.
+    The default erosion keeps voxels whose centres lie just outside."""
+    settings = RobotVoxelSettings(voxel_size=VOXEL)
+    q = random_q(model, 4, seed=5)
+    shapes_by_q = [posed_fcl_shapes(model, qi, shrink=0.0) for qi in q]
+    request = fcl.DistanceRequest(enable_signed_distance=True)
+    point = fcl.CollisionObject(fcl.Sphere(1e-6), fcl.Transform())
+
+    def deepest_outside(voxelizer) -> float:
+        worst = -np.inf
+        occupancy = voxelizer.occupancy(q, SHAPE, T_WORLD_GRID)
+        for occ, shapes in zip(occupancy, shapes_by_q):
+            centres = (torch.nonzero(occ).numpy() + 0.5) * VOXEL + T_WORLD_GRID[:3, 3]
+            for c in centres[:: max(1, len(centres) // 400)]:
+                point.setTranslation(c)
+                d = min(fcl.distance(point, s, request, fcl.DistanceResult()) for s in shapes)
+                worst = max(worst, d)
+        return worst
+
+    assert deepest_outside(RobotVoxelizer(model, settings.free())) < 0
+    assert deepest_outside(RobotVoxelizer(model, settings)) > 0
