@@ -70,7 +70,7 @@ CameraFrameOption = typer.Option(
     None, "--camera-frame", help="ROS bag: tf optical frame of the depth camera (default: CameraInfo's frame_id)."
 )
 UrdfOption = typer.Option(
-    None, "--urdf", help="ROS bag: the robot, a name the package ships (e.g. iiwa14); default: none (vision only)."
+    None, "--urdf", help="ROS bag: the robot, a name the package ships (e.g. iiwa14) or a URDF file; default: none."
 )
 GroundtruthOption = typer.Option(
     None, "--groundtruth", help="ROS bag: a folder with objects.json and meshes (as a log's groundtruth/)."

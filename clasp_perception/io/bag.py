@@ -49,6 +49,7 @@ CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 TF_TOPICS = ("/tf", "/tf_static")
+LOG_URDF = "robot.urdf"  # where clasp convert puts a --urdf file in the log
 DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
 REP118_DEPTH = ("16UC1", "32FC1")
 """Encodings that make an Image topic a depth topic when topics are chosen by type (REP 118's;
@@ -108,11 +109,16 @@ class BagOptions:
                 raise ClaspError(f"{option} must be a non-empty string, got {value!r}")
             elif f.name.endswith("_topic") and value is not None and not value.startswith("/"):
                 raise ClaspError(f"{option} {value!r}: topic names start with '/'")
-        if self.urdf is not None and ("/" in self.urdf or "\\" in self.urdf or Path(self.urdf).suffix):
-            raise ClaspError(
-                f"--urdf {self.urdf!r}: a bag's robot must be a robot the package ships, named (e.g. iiwa14); "
-                "a URDF file is not supported for bags yet"
-            )
+        if self.urdf_file is not None and not self.urdf_file.is_file():
+            raise ClaspError("--urdf: URDF file not found", self.urdf_file)
+
+    @property
+    def urdf_file(self) -> Path | None:
+        """--urdf as the user's URDF file (resolved; its meshes are looked up beside it), or None
+        for a robot the package ships, named (e.g. iiwa14), or no --urdf."""
+        if self.urdf is None or ("/" not in self.urdf and "\\" not in self.urdf and not Path(self.urdf).suffix):
+            return None
+        return Path(self.urdf).expanduser().resolve()
 
     def given(self) -> list[str]:
         """The options (as --flags) that differ from the defaults."""
@@ -673,6 +679,11 @@ class BagReader:
         """(4, 4) the first frame's camera pose (each frame carries its own)."""
         return self.meta.T_world_camera
 
+    @property
+    def urdf_file(self) -> Path | None:
+        """The user's --urdf file (robot.sweep loads it, meshes beside it), or None."""
+        return self.options.urdf_file
+
     def num_frames(self) -> int:
         """Number of frames (depth images with an rgb image, a mask if used, and a pose)."""
         return len(self._frames)
@@ -756,11 +767,23 @@ class BagReader:
 def convert_bag(reader: BagReader, out: str | Path, force: bool = False, progress=lambda frames: frames) -> None:
     """Write the frames (with their poses), joint states and --groundtruth of ``reader`` as the
     version-1 log ``out``, atomically (io.atomic's rules; the bag and ground truth are inputs).
-    ``progress`` wraps the frame iteration."""
+    A --urdf file is copied into the log as ``robot.urdf`` (one without meshes: the log would not
+    hold them; ClaspError otherwise). ``progress`` wraps the frame iteration."""
     groundtruth = reader.options.groundtruth
-    with LogWriter(
-        out, reader.intrinsics, reader.T_world_camera, reader.meta.robot, (reader.path, groundtruth), force
-    ) as log:
+    robot, urdf_text = reader.meta.robot, None
+    if reader.urdf_file is not None:
+        urdf_text = reader.urdf_file.read_bytes()
+        if b"<mesh" in urdf_text:
+            raise ClaspError(
+                "clasp convert copies a --urdf file into the log only when it has no meshes: run on the bag "
+                "itself, or copy the URDF and its meshes into the log and name it in meta.json's robot.urdf",
+                reader.urdf_file,
+            )
+        robot = RobotMeta(LOG_URDF, robot.joints, robot.contact_torque_threshold)
+    inputs = (reader.path, groundtruth, reader.urdf_file)
+    with LogWriter(out, reader.intrinsics, reader.T_world_camera, robot, inputs, force) as log:
+        if urdf_text is not None:
+            log.add_file(LOG_URDF, urdf_text)
         for frame in progress(reader.frames()):
             log.add_frame(frame, write_pose=True)
         if reader.meta.has_joints:

@@ -787,6 +787,13 @@ class LogWriter:
             cells.append("1" if sample.contact else "0")
         self._joints.append(self._stack, header, cells, float(sample.t))
 
+    def add_file(self, relative: str, data: bytes) -> None:
+        """Write ``data`` as the log's file ``relative`` (a name in the log folder, e.g. the URDF
+        meta.json's robot.urdf names); ValueError for a name with a folder in it."""
+        if Path(relative).name != relative or relative in ("", ".", ".."):
+            raise ValueError(f"not a file name in the log folder: {relative!r}")
+        (self._require_open() / relative).write_bytes(data)
+
     def add_groundtruth(self, objects: list[dict], files: dict[str, bytes | Path]) -> None:
         """Write groundtruth/objects.json and its meshes. ``files`` maps names relative to
         groundtruth/ to their bytes or a file to copy; numpy arrays in ``objects`` are stored as

@@ -37,14 +37,19 @@ def log_urdf(log: Path, urdf: str) -> str | Path:
 def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotModel, list[Measurement]]:
     """The robot model of a log reader's meta (a v1 log's meta.json, a bag's --urdf) and its joint
     states split into measurements (joint columns reordered to the model's joint order). A log
-    folder is searched for the URDF's meshes; a single-file log (a bag) has none."""
+    folder is searched for the URDF's meshes; a single-file log (a bag) has none; a URDF file the
+    user names (the reader's ``urdf_file``) finds its meshes beside it."""
     log = Path(reader.path)
     robot = reader.meta.robot
     if robot is None:
         raise ClaspError("has no 'robot' section: no robot to sweep", log / "meta.json")
     if not reader.meta.has_joints:
         raise ClaspError("not found: the log has no joint states", log / "joints.csv")
-    model = RobotModel.load(log_urdf(log, robot.urdf), [log] if log.is_dir() else [])
+    urdf_file = getattr(reader, "urdf_file", None)  # a URDF the user named (a bag's --urdf), not the log
+    if urdf_file is not None:
+        model = RobotModel.load(urdf_file)
+    else:
+        model = RobotModel.load(log_urdf(log, robot.urdf), [log] if log.is_dir() else [])
     idx = model.check_joint_names(robot.joints, str(log / "meta.json"))
     samples = [
         JointSample(s.t, s.positions[idx], None if s.tau_ext is None else s.tau_ext[idx], s.contact, s.line)

@@ -387,10 +387,40 @@ def test_perceive_on_a_bag_gives_the_logs_grids(tmp_path, capfd):
         np.testing.assert_allclose(ours[key], theirs[key], atol=1e-6, err_msg=key)
 
 
-def test_a_urdf_file_for_a_bag_is_refused_with_one_line(tmp_path, capfd):
-    bag = _cli_bag(tmp_path)
+IIWA_URDF = REPO / "clasp_perception" / "robot" / "assets" / "iiwa14" / "iiwa14.urdf"
+
+
+def test_a_urdf_file_drives_run_as_the_named_robot_and_convert_copies_it(tmp_path, capfd):
+    """--urdf FILE (the user's own URDF, here a copy of the shipped iiwa14's under another name)
+    gives the same metrics as the shipped robot's name, and clasp convert copies it into the log."""
+    bag = bag_from_log(EXAMPLE, tmp_path / "rec.bag", "ros1")
+    urdf = tmp_path / "robots" / "my_arm.urdf"
+    urdf.parent.mkdir()
+    urdf.write_bytes(IIWA_URDF.read_bytes())
+    truth = ["--groundtruth", EXAMPLE / "groundtruth", "--mask-topic", "/camera/mask"]
+    fast = ["--particles", 2, "--bf16", "-q", "--method", "rejection"]
+    for name, robot in (("named", "iiwa14"), ("file", urdf)):
+        code, _, err = run_cli(["run", bag, "--out", tmp_path / name, "--urdf", robot, *truth, *fast], capfd)
+        assert code == 0, err
+    assert (tmp_path / "file" / "metrics.csv").read_text() == (tmp_path / "named" / "metrics.csv").read_text()
+    code, _, err = run_cli(["convert", bag, "--out", tmp_path / "log", "--urdf", urdf, *truth, "-q"], capfd)
+    assert code == 0, err
+    log = LogReader(tmp_path / "log")
+    assert log.meta.robot.urdf == "robot.urdf"
+    assert (tmp_path / "log" / "robot.urdf").read_bytes() == urdf.read_bytes()
+
+
+def test_a_missing_or_meshed_urdf_file_is_refused_with_one_line(tmp_path, capfd):
+    bag = bag_from_log(EXAMPLE, tmp_path / "rec.bag", "ros1")
     code, _, err = run_cli(["convert", bag, "--out", tmp_path / "log", "--urdf", "robots/arm.urdf"], capfd)
-    assert code == 2 and "a URDF file is not supported for bags yet" in err and err.count("\n") == 1, err
+    assert code == 2 and "URDF file not found" in err and "arm.urdf" in err and err.count("\n") == 1, err
+    meshed = tmp_path / "meshed.urdf"
+    meshed.write_text(IIWA_URDF.read_text().replace("<collision>", '<collision><!-- <mesh filename="a.stl"/> -->', 1))
+    code, _, err = run_cli(
+        ["convert", bag, "--out", tmp_path / "log", "--urdf", meshed, "--mask-topic", "/camera/mask"], capfd
+    )
+    assert code == 2 and "has no meshes" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "log").exists()
 
 
 def test_run_on_a_single_file_bag_with_a_robot(tmp_path, capfd):
