@@ -7,8 +7,10 @@ rgba8, bgra8, mono8 or a jpeg/png CompressedImage; sensor_msgs/CameraInfo (K; di
 undistorted through OpenCV for plumb_bob and rational_polynomial, refused otherwise);
 sensor_msgs/JointState (positions; effort read as the external torque tau_ext, N·m);
 tf2_msgs/TFMessage on /tf and /tf_static for each frame's T_world_camera; optional 16-bit
-instance masks (mono16 / 16UC1, or 8-bit). Times are header stamps in seconds, never receive
-times; each topic's stamps must not go backwards. Topics are chosen by message type where that
+instance masks (mono16 / 16UC1, or 8-bit); the robot from --urdf (a shipped robot's name or a
+URDF file) or else the bag's /robot_description (std_msgs/String; meshes by absolute path only).
+Times are header stamps in seconds, never receive times; each topic's stamps must not go
+backwards. Topics are chosen by message type where that
 is unambiguous, else named in :class:`BagOptions`. The camera frame (the OpenCV optical frame of
 the depth image) defaults to CameraInfo's header.frame_id, the world frame to the root of its tf
 tree.
@@ -49,7 +51,9 @@ CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 TF_TOPICS = ("/tf", "/tf_static")
-LOG_URDF = "robot.urdf"  # where clasp convert puts a --urdf file in the log
+LOG_URDF = "robot.urdf"  # where clasp convert puts a --urdf file or /robot_description in the log
+ROBOT_DESCRIPTION = "/robot_description"  # std_msgs/String: the URDF, when no --urdf is given
+STRING = "std_msgs/msg/String"
 DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
 REP118_DEPTH = ("16UC1", "32FC1")
 """Encodings that make an Image topic a depth topic when topics are chosen by type (REP 118's;
@@ -448,18 +452,21 @@ class BagReader:
         with open_bag(self.path) as reader, _bag_errors(self.path):
             self.types = {c.topic: c.msgtype for c in reader.connections}
             self._choose_topics(reader)
-            info, tf, joints = self._scan(reader)
+            info, tf, joints, description = self._scan(reader)
         self.intrinsics, self._undistort = self._camera(info)
         self._joint_names, self._joints = self._joint_samples(joints)
         self._frames = self._pair(tf)
-        robot = None
+        robot, self.urdf_text = None, None
         if options.urdf is not None:
             if self.topics["joints"] is None:
                 raise ClaspError(f"--urdf {options.urdf}: the bag has no {JOINT_STATE} topic", self.path)
             robot = RobotMeta(options.urdf, self._joint_names)
+        elif self.topics["joints"] is not None and description is not None:
+            robot, self.urdf_text = RobotMeta(ROBOT_DESCRIPTION, self._joint_names), description
         elif self.topics["joints"] is not None:
             warnings.warn(
-                f"{self.path}: joint states on {self.topics['joints']} are not used without --urdf (vision only)",
+                f"{self.path}: joint states on {self.topics['joints']} are not used without --urdf or a "
+                f"{ROBOT_DESCRIPTION} topic (vision only)",
                 stacklevel=2,
             )
         self.meta = LogMeta(
@@ -543,16 +550,21 @@ class BagReader:
                 f"{topic}: image encoding {encoding!r} is not supported for {role} ({', '.join(allowed)})", self.path
             )
 
-    def _scan(self, reader) -> tuple[list, _TfTree, list]:
+    def _scan(self, reader) -> tuple[list, _TfTree, list, str | None]:
         """One pass over the bag: the CameraInfo messages, the tf tree, the JointState messages,
-        and the stamps of the image topics in use."""
+        the last /robot_description (None: none, or --urdf given), and the stamps of the image
+        topics in use."""
         path, topics = self.path, self.topics
         used = {topics[r] for r in ("depth", "rgb", "mask")} - {None}
         wanted = used | {topics["camera_info"], topics["joints"]} | {t for t in TF_TOPICS if t in self.types}
-        info, joints, tf = [], [], _TfTree(path)
+        if self.options.urdf is None and self.types.get(ROBOT_DESCRIPTION) == STRING:
+            wanted.add(ROBOT_DESCRIPTION)
+        info, joints, tf, description = [], [], _TfTree(path), None
         for connection, _, raw in reader.messages([c for c in reader.connections if c.topic in wanted]):
             topic, msg = connection.topic, reader.deserialize(raw, connection.msgtype)
-            if topic in used:
+            if topic == ROBOT_DESCRIPTION:
+                description = msg.data
+            elif topic in used:
                 self.streams[topic].add(msg, path)
             elif topic == topics["camera_info"]:
                 info.append(msg)
@@ -565,7 +577,7 @@ class BagReader:
             _warn_gaps(topic, self.streams[topic].stamps, path)
         if joints:
             _warn_gaps(topics["joints"], [_stamp_ns(m) for m in joints], path)
-        return info, tf, joints
+        return info, tf, joints, description
 
     def _camera(self, infos: list) -> tuple[CameraIntrinsics, _Undistort | None]:
         """The intrinsics (depth_scale 1000) of the CameraInfo messages, which must all agree, and
@@ -767,17 +779,18 @@ class BagReader:
 def convert_bag(reader: BagReader, out: str | Path, force: bool = False, progress=lambda frames: frames) -> None:
     """Write the frames (with their poses), joint states and --groundtruth of ``reader`` as the
     version-1 log ``out``, atomically (io.atomic's rules; the bag and ground truth are inputs).
-    A --urdf file is copied into the log as ``robot.urdf`` (one without meshes: the log would not
-    hold them; ClaspError otherwise). ``progress`` wraps the frame iteration."""
+    A --urdf file or the bag's /robot_description is copied into the log as ``robot.urdf`` (one
+    without meshes: the log would not hold them; ClaspError otherwise). ``progress`` wraps the frame iteration."""
     groundtruth = reader.options.groundtruth
     robot, urdf_text = reader.meta.robot, None
-    if reader.urdf_file is not None:
-        urdf_text = reader.urdf_file.read_bytes()
+    if reader.urdf_file is not None or reader.urdf_text is not None:
+        source = reader.urdf_file or f"{reader.path}:{ROBOT_DESCRIPTION}"
+        urdf_text = reader.urdf_file.read_bytes() if reader.urdf_file is not None else reader.urdf_text.encode()
         if b"<mesh" in urdf_text:
             raise ClaspError(
-                "clasp convert copies a --urdf file into the log only when it has no meshes: run on the bag "
+                "clasp convert copies a URDF into the log only when it has no meshes: run on the bag "
                 "itself, or copy the URDF and its meshes into the log and name it in meta.json's robot.urdf",
-                reader.urdf_file,
+                source,
             )
         robot = RobotMeta(LOG_URDF, robot.joints, robot.contact_torque_threshold)
     inputs = (reader.path, groundtruth, reader.urdf_file)

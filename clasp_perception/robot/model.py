@@ -219,16 +219,24 @@ class RobotModel:
         Raises ClaspError naming the file for a missing or malformed URDF or a missing mesh.
         """
         path = _locate_urdf(urdf)
-        roots = [path.parent, *path.parent.parents]
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ClaspError(f"cannot read URDF ({exc})", path) from None
+        return cls.from_text(text, path, [path.parent, *path.parent.parents, *search_paths])
+
+    @classmethod
+    def from_text(cls, text: str, path: str | Path, search_paths: Sequence[Path] = ()) -> RobotModel:
+        """A URDF given as text (e.g. a bag's /robot_description); ``path`` names it in errors and
+        gives the model its name; mesh filenames resolve against ``search_paths`` only (as
+        :meth:`load` says)."""
+        path = Path(path)
+        roots = []
         for folder in search_paths:
             folder = Path(folder).expanduser()
             if not folder.is_dir():
                 raise ClaspError("search path is not a folder", folder)
             roots.append(folder.resolve())
-        try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ClaspError(f"cannot read URDF ({exc})", path) from None
         try:
             root = ET.fromstring(text)
         except ET.ParseError as exc:

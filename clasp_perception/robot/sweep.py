@@ -38,7 +38,8 @@ def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotMo
     """The robot model of a log reader's meta (a v1 log's meta.json, a bag's --urdf) and its joint
     states split into measurements (joint columns reordered to the model's joint order). A log
     folder is searched for the URDF's meshes; a single-file log (a bag) has none; a URDF file the
-    user names (the reader's ``urdf_file``) finds its meshes beside it."""
+    user names (the reader's ``urdf_file``) finds its meshes beside it, and one the log holds as
+    text (``urdf_text``, a bag's /robot_description) only by absolute paths."""
     log = Path(reader.path)
     robot = reader.meta.robot
     if robot is None:
@@ -46,8 +47,11 @@ def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotMo
     if not reader.meta.has_joints:
         raise ClaspError("not found: the log has no joint states", log / "joints.csv")
     urdf_file = getattr(reader, "urdf_file", None)  # a URDF the user named (a bag's --urdf), not the log
+    urdf_text = getattr(reader, "urdf_text", None)  # a URDF the log holds as text (a bag's /robot_description)
     if urdf_file is not None:
         model = RobotModel.load(urdf_file)
+    elif urdf_text is not None:
+        model = RobotModel.from_text(urdf_text, f"{log}:{robot.urdf}")
     else:
         model = RobotModel.load(log_urdf(log, robot.urdf), [log] if log.is_dir() else [])
     idx = model.check_joint_names(robot.joints, str(log / "meta.json"))

@@ -141,11 +141,11 @@ def _depth_message(bag: BagWriter, stamp: int, raw_mm: np.ndarray, depth: str) -
 
 def bag_from_log(log: Path, out: Path, fmt="sqlite3", depth="16UC1", *, rgb="rgb8", distortion=("plumb_bob", [0.0] * 5),
                  tf=True, tf_shift=0, camera_info=True, joints=True, masks=True, depth_stamps=None,
-                 depth_encoding=None) -> Path:  # fmt: skip
+                 depth_encoding=None, robot_description=None) -> Path:  # fmt: skip
     """A bag of the v1 log ``log``: its frames (stamps BASE + t; each frame's pose on /tf through
     T_WORLD_BASE and T_LINK_OPTICAL, 50 ms either side of the frame; a second tf tree map → odom),
-    CameraInfo per frame, masks, and joint states with tau_ext as effort. Keyword arguments break
-    it for the error tests."""
+    CameraInfo per frame, masks, joint states with tau_ext as effort, and ``robot_description``
+    (URDF text) on /robot_description if given. Keyword arguments break it for the error tests."""
     reader = LogReader(log)
     bag = BagWriter(out, fmt)
     cam = reader.intrinsics
@@ -182,6 +182,8 @@ def bag_from_log(log: Path, out: Path, fmt="sqlite3", depth="16UC1", *, rgb="rgb
         for s in reader.joints():
             bag.add("/joint_states", "sensor_msgs/msg/JointState", _ns(s.t), header=bag.header(_ns(s.t), ""),
                     name=names, position=s.positions, velocity=np.zeros(0), effort=s.tau_ext)  # fmt: skip
+    if robot_description is not None:
+        bag.add("/robot_description", "std_msgs/msg/String", BASE_NS, data=robot_description)
     return bag.write()
 
 
@@ -408,6 +410,21 @@ def test_a_urdf_file_drives_run_as_the_named_robot_and_convert_copies_it(tmp_pat
     log = LogReader(tmp_path / "log")
     assert log.meta.robot.urdf == "robot.urdf"
     assert (tmp_path / "log" / "robot.urdf").read_bytes() == urdf.read_bytes()
+
+
+def test_the_bags_robot_description_is_the_robot_without_urdf_and_convert_copies_it(tmp_path, capfd):
+    """No --urdf: the URDF published on /robot_description drives the run (the same metrics as
+    --urdf with the shipped robot it holds), and clasp convert writes it into the log."""
+    bag = bag_from_log(EXAMPLE, tmp_path / "rec.bag", "ros1", robot_description=IIWA_URDF.read_text())
+    truth = ["--groundtruth", EXAMPLE / "groundtruth", "--mask-topic", "/camera/mask"]
+    fast = ["--particles", 2, "--bf16", "-q", "--method", "rejection"]
+    for name, robot in (("named", ["--urdf", "iiwa14"]), ("described", [])):
+        code, _, err = run_cli(["run", bag, "--out", tmp_path / name, *robot, *truth, *fast], capfd)
+        assert code == 0, err
+    assert (tmp_path / "described" / "metrics.csv").read_text() == (tmp_path / "named" / "metrics.csv").read_text()
+    code, _, err = run_cli(["convert", bag, "--out", tmp_path / "log", *truth, "-q"], capfd)
+    assert code == 0, err
+    assert (tmp_path / "log" / "robot.urdf").read_text() == IIWA_URDF.read_text()
 
 
 def test_a_missing_or_meshed_urdf_file_is_refused_with_one_line(tmp_path, capfd):
