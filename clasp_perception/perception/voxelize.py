@@ -154,7 +154,7 @@ def known_free_from_depth(
     # round(u) + 1 into the padded image; everything outside lands on the -inf border
     u = affine(0).mul_(inv_z).add_(1.5).clamp_(0, W + 1).to(torch.int32)
     v = affine(1).mul_(inv_z).add_(1.5).clamp_(0, H + 1).to(torch.int32)
-    pixel = v.mul_(W + 2).add_(u).long()
+    pixel = v.mul_(W + 2).add_(u)  # int32: index_select takes it as is (no int64 copy)
     free = z < limits.view(-1).index_select(0, pixel.view(-1)).view(z.shape)
     return free if corner_z > 0 else free & (z > 0)
 
