@@ -34,11 +34,8 @@ Conventions (docs/export.md says the same for users):
 from __future__ import annotations
 
 import json
-import lzma
 import math
 import tempfile
-import zipfile
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -182,20 +179,7 @@ def read_belief(path: Path, object_id: int) -> Belief:
     """One object's belief from a run folder's ``obj_<id>.npz``, checked: mean_occupancy (R, R, R)
     in [0, 1], occupancy_variance (R, R, R) in [0, 0.25] and known_free (R, R, R) bool where present,
     voxel_size in VOXEL_SIZE_RANGE, T_world_grid rigid; ClaspError naming the file and the array."""
-    try:
-        arrays = read_arrays(path)
-    # as io.objects.read_object: what zipfile and numpy raise on a damaged archive
-    except (
-        OSError,
-        ValueError,
-        EOFError,
-        zipfile.BadZipFile,
-        zlib.error,
-        lzma.LZMAError,
-        NotImplementedError,
-        RuntimeError,
-    ) as exc:
-        raise ClaspError(f"not a readable .npz belief file ({exc})", path) from None
+    arrays = read_arrays(path, "belief")
     for key in ("mean_occupancy", "voxel_size", "T_world_grid", "accepted"):
         if key not in arrays:
             raise ClaspError(f"missing array '{key}'", path)

@@ -45,9 +45,30 @@ MAX_ARRAY_BYTES = 1 << 28
 _HEADER_READERS = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
 
 
-def read_arrays(path: Path) -> dict[str, np.ndarray]:
+def read_arrays(path: Path, what: str = "object") -> dict[str, np.ndarray]:
     """Every array of an .npz file; each one's header (shape, dtype) is checked against
-    MAX_ARRAY_BYTES before its data is read."""
+    MAX_ARRAY_BYTES before its data is read. ClaspError naming the file if it is missing ("``what``
+    file not found") or not a readable archive ("not a readable .npz ``what`` file")."""
+    try:
+        return _read_arrays(path)
+    except FileNotFoundError:
+        raise ClaspError(f"{what} file not found", path) from None
+    # what zipfile and numpy raise on a damaged archive: bad headers, CRCs, compressed data, an
+    # unsupported zip version (NotImplementedError) or encryption (RuntimeError)
+    except (
+        OSError,
+        ValueError,
+        EOFError,
+        zipfile.BadZipFile,
+        zlib.error,
+        lzma.LZMAError,
+        NotImplementedError,
+        RuntimeError,
+    ) as exc:
+        raise ClaspError(f"not a readable .npz {what} file ({exc})", path) from None
+
+
+def _read_arrays(path: Path) -> dict[str, np.ndarray]:
     arrays = {}
     with zipfile.ZipFile(path) as archive:
         for member in archive.namelist():
@@ -83,23 +104,7 @@ def read_object(path: str | Path) -> ObjectObservation:
     grids must be bool N×N×N (N in MIN_RESOLUTION..MAX_RESOLUTION), voxel_size a number in
     VOXEL_SIZE_RANGE, T_world_grid rigid, points_world (M, 3) finite, object_id an integer."""
     path = Path(path)
-    try:
-        arrays = read_arrays(path)
-    except FileNotFoundError:
-        raise ClaspError("object file not found", path) from None
-    # what zipfile and numpy raise on a damaged archive: bad headers, CRCs, compressed data, an
-    # unsupported zip version (NotImplementedError) or encryption (RuntimeError)
-    except (
-        OSError,
-        ValueError,
-        EOFError,
-        zipfile.BadZipFile,
-        zlib.error,
-        lzma.LZMAError,
-        NotImplementedError,
-        RuntimeError,
-    ) as exc:
-        raise ClaspError(f"not a readable .npz object file ({exc})", path) from None
+    arrays = read_arrays(path)
     for key in ("known_occupied", "known_free", "voxel_size", "T_world_grid"):
         if key not in arrays:
             raise ClaspError(f"missing array '{key}'", path)
