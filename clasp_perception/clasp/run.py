@@ -130,6 +130,44 @@ class _Observations:
         return out.getvalue()
 
 
+def _prior(settings: RunSettings, objects: int):
+    """The settings' shape prior, frozen, once the particles' memory for ``objects`` is checked."""
+    prior = load_prior(settings.prior, settings.checkpoint, settings.device).eval().requires_grad_(False)
+    # a particle holds one float32 grid per object, about six times over in the update
+    grids = settings.particles * objects * prior.resolution**3
+    checks.memory(24 * grids, f"--particles {settings.particles} ({objects} objects, {prior.resolution}³)")
+    return prior
+
+
+def _unexplained(measurement: int, t: float, report) -> str:
+    return (
+        f"contact of measurement {measurement} (t={t:.3f} s): no object can explain it "
+        f"(candidates {report.candidates}); the belief kept only its free-space update"
+    )
+
+
+def _summary(source: dict, settings: RunSettings, prior, projection, estimator, collected, times, notes) -> dict:
+    """run.json's content: ``source`` (what was read), the settings, prior, projection, objects,
+    per-observation summaries, timings from ``times`` = (started, perceived, initialised)
+    perf_counter stamps, and the notes with the scene's."""
+    started, perceived, initialised = times
+    return {
+        **source,
+        "settings": asdict(settings),
+        "prior": {"name": prior.name, "resolution": prior.resolution, "voxel_size": prior.voxel_size},
+        "projection": projection.to_dict(),
+        "objects": [{"id": o.object_id, "has_groundtruth": o.groundtruth is not None} for o in estimator.scene.objects],
+        "observations": collected.summaries,
+        "timings_s": {
+            "perception": perceived - started,
+            "initial_belief": initialised - perceived,
+            "updates": [s["update"]["seconds"] for s in collected.summaries[1:]],
+            "total": time.perf_counter() - started,
+        },
+        "notes": notes + estimator.scene.notes,
+    }
+
+
 def run_log(
     log: str | Path, settings: RunSettings, out: str | Path, recorder=None, progress=None, force: bool = False
 ) -> dict:
@@ -146,10 +184,7 @@ def run_log(
     on_frame = None if recorder is None else recorder.log_frame_result
     observations, segmenter = perceive_log(reader, settings.segmenter, on_frame)
     perceived = time.perf_counter()
-    prior = load_prior(settings.prior, settings.checkpoint, settings.device).eval().requires_grad_(False)
-    # a particle holds one float32 grid per object, about six times over in the update
-    grids = settings.particles * len(observations) * prior.resolution**3
-    checks.memory(24 * grids, f"--particles {settings.particles} ({len(observations)} objects, {prior.resolution}³)")
+    prior = _prior(settings, len(observations))
     model, measurements = _robot(reader, notes)
     groundtruth = GroundTruth.from_log(reader)
     if groundtruth is None:
@@ -176,30 +211,14 @@ def run_log(
             _log_scene(recorder, estimator, settings, t)
         report = estimator.add_measurement(m)
         if report.unexplained:
-            notes.append(
-                f"contact of measurement {m.index} (t={t:.3f} s): no object can explain it "
-                f"(candidates {report.candidates}); the belief kept only its free-space update"
-            )
+            notes.append(_unexplained(m.index, t, report))
         collected.add(m.index, t, report)
         if recorder is not None:
             _log_scene(recorder, estimator, settings, t, collected.means[-1])
-    notes += estimator.scene.notes
-    summary = {
-        "log": str(log),
-        "settings": asdict(settings),
-        "segmenter": segmenter,
-        "prior": {"name": prior.name, "resolution": prior.resolution, "voxel_size": prior.voxel_size},
-        "projection": projection.to_dict(),
-        "objects": [{"id": o.object_id, "has_groundtruth": o.groundtruth is not None} for o in estimator.scene.objects],
-        "observations": collected.summaries,
-        "timings_s": {
-            "perception": perceived - started,
-            "initial_belief": initialised - perceived,
-            "updates": [s["update"]["seconds"] for s in collected.summaries[1:]],
-            "total": time.perf_counter() - started,
-        },
-        "notes": notes,
-    }
+    source = {"log": str(log), "segmenter": segmenter}
+    summary = _summary(
+        source, settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
+    )
     _write(out, collected, summary, inputs, force)
     return summary
 
@@ -272,9 +291,7 @@ def run_evidence(
     evidence = read_evidence(folder)
     observations = evidence.observations()
     perceived = time.perf_counter()
-    prior = load_prior(settings.prior, settings.checkpoint, settings.device).eval().requires_grad_(False)
-    grids = settings.particles * len(observations) * prior.resolution**3
-    checks.memory(24 * grids, f"--particles {settings.particles} ({len(observations)} objects, {prior.resolution}³)")
+    prior = _prior(settings, len(observations))
     notes: list[str] = [] if evidence.measurements else ["vision only: the evidence holds no robot measurement"]
     groundtruth = GroundTruth(evidence.groundtruth) if evidence.groundtruth else None
     if groundtruth is None:
@@ -296,31 +313,13 @@ def run_evidence(
             _log_scene(recorder, estimator, settings, m.t)
         report = estimator.add_point_evidence(m.swept_points, m.chs_points, m.t)
         if report.unexplained:
-            notes.append(
-                f"contact of measurement {m.index} (t={m.t:.3f} s): no object can explain it "
-                f"(candidates {report.candidates}); the belief kept only its free-space update"
-            )
+            notes.append(_unexplained(m.index, m.t, report))
         collected.add(m.index, m.t, report)
         if recorder is not None:
             _log_scene(recorder, estimator, settings, m.t, collected.means[-1])
-    notes += estimator.scene.notes
-    summary = {
-        "log": str(folder),
-        "input": "evidence",
-        "settings": asdict(settings),
-        "segmenter": None,
-        "grid": evidence.grid.to_dict(),
-        "prior": {"name": prior.name, "resolution": prior.resolution, "voxel_size": prior.voxel_size},
-        "projection": projection.to_dict(),
-        "objects": [{"id": o.object_id, "has_groundtruth": o.groundtruth is not None} for o in estimator.scene.objects],
-        "observations": collected.summaries,
-        "timings_s": {
-            "perception": perceived - started,
-            "initial_belief": initialised - perceived,
-            "updates": [s["update"]["seconds"] for s in collected.summaries[1:]],
-            "total": time.perf_counter() - started,
-        },
-        "notes": notes,
-    }
+    source = {"log": str(folder), "input": "evidence", "segmenter": None, "grid": evidence.grid.to_dict()}
+    summary = _summary(
+        source, settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
+    )
     _write(out, collected, summary, inputs, force)
     return summary
