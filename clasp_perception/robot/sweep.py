@@ -87,7 +87,7 @@ class GridSweeper:
     def __init__(self, model: RobotModel, grids: dict, voxel_size: float, restrict: bool = True):
         settings = RobotVoxelSettings(voxel_size=voxel_size)
         self.grids = {i: (tuple(shape), np.asarray(T)) for i, (shape, T) in grids.items()}
-        self.voxelizer = RobotVoxelizer(model, settings.free())  # free space: voxels the robot fills
+        self.voxelizer = RobotVoxelizer(model, settings)
         self.hypotheses: CollisionHypotheses | None = None  # built at the first contact
         self.model, self.settings = model, settings
         self.restrict = restrict
