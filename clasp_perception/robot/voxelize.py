@@ -1,51 +1,97 @@
 """The voxelized robot R(q) and the free space it sweeps.
 
-Each link's collision geometry is sampled once, in the link frame, on a lattice of spacing
-``sample_spacing × voxel_size`` keeping the samples that lie inside the geometry by at least
-``erosion × voxel_size`` (the erosion cancels most of the half-voxel a boundary sample adds, so
-voxel counts track the true volume). At a configuration q the samples are moved by batched
-forward kinematics into a grid, and R(q) is the set of voxels holding at least one sample. A
-lattice finer than 1/√3 of the voxel (default 0.55) puts a sample in every voxel wholly inside a
-link whatever its orientation: R(q) has no aliasing holes and its voxel count stays stable as the
-robot moves. Links that no joint moves are voxelized once per call.
+Two kernels compute R(q) of the same collision geometry on any voxel grid, batched over
+configurations; ``erosion`` (a fraction of the voxel size, negative to grow the robot) sets how
+deep inside the geometry a voxel must be in both.
+
+- Columns (the default): a voxel is in R(q) iff its centre c satisfies
+  ``d(c) < (CENTRE_MARGIN − erosion) × voxel_size`` for some collision primitive (box, cylinder,
+  sphere), d being the primitive's face distance ``max`` over its faces of the signed distance to
+  the face's plane (a cylinder: radial and axial). Inside a primitive, where every threshold of
+  ``erosion`` ≥ CENTRE_MARGIN lies, d is the exact signed distance (``shape_signed_distance``);
+  outside it is at most that, so a grown robot (negative erosion, robot.chs's candidates) takes
+  the primitive grown face-wise, a superset of the rounded growth. A primitive grown or eroded
+  face-wise is a primitive again, convex, so each grid row along x meets it in one interval of
+  voxel centres: per configuration and primitive the kernel solves that interval in closed form
+  for the rows of a window covering the primitive's bounding sphere (slabs for box faces and
+  cylinder caps, a quadratic for the cylinder mantle and the sphere). A row's interval
+  [start, end) is recorded as ``ends[start] = max(ends[start], end)`` (one scatter); after a
+  running maximum along x voxel i is covered iff ends[i] > i. No point is moved per
+  configuration, and R(q) is exact at voxel centres: nothing aliases, and counts follow the
+  volume as the robot moves. CENTRE_MARGIN = 0.3 makes the default erosion (0.3) the geometry
+  itself; its voxel counts are 1-2% below the sample kernel's.
+- Samples (the reference, and the kernel of links with mesh geometry): each link's geometry is
+  sampled once, in the link frame, on a lattice of spacing ``sample_spacing × voxel_size``
+  keeping the samples that lie inside the geometry by at least ``erosion × voxel_size``; at q the
+  samples are moved by batched forward kinematics into the grid, and R(q) is the set of voxels
+  holding at least one sample. A lattice finer than 1/√3 of the voxel (default 0.55) puts a
+  sample in every voxel wholly inside the eroded geometry, and no sample lies in a voxel wholly
+  outside it, so a voxel whose centre lies deeper than √3/2 voxel inside the eroded geometry is
+  in R(q), one whose centre lies farther than √3/2 voxel outside it is not.
+
+For erosion ≥ CENTRE_MARGIN the kernels therefore agree except in voxels whose centre's signed
+distance s to the geometry has |s + erosion × voxel_size| < √3/2 voxel (``AGREEMENT_BAND``):
+centres within √3/2 voxel of the eroded surface (tests/robot/test_voxelize.py checks this, and
+that such voxels are few). For a grown robot the column kernel holds every voxel that touches the
+geometry once the growth exceeds √3/2 − CENTRE_MARGIN voxel (robot.chs grows it by 1.5). Links
+that no joint moves are voxelized once per call.
 
 Swept free space over a trajectory is the union of R(q) over its samples, after inserting joint-
-space samples so that no point of any link moves more than half a voxel between two of them; for
-free space (robot.sweep) R(q) keeps only samples ``free_erosion`` deep inside the links, so that
-every voxel it frees has its centre inside the robot.
+space samples so that no point of any link moves more than half a voxel between two of them: a
+voxel centre half a voxel deep inside a link at any instant is then at least a quarter voxel deep
+at the nearest sample, so the union has no holes while CENTRE_MARGIN − erosion > −0.25 (the
+default erosion).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 import open3d as o3d
 import torch
 
+from clasp_perception.errors import ClaspError
 from clasp_perception.types import invert_transform
+
+CENTRE_MARGIN = 0.3
+"""Voxels: the column kernel keeps centres whose face distance is below (CENTRE_MARGIN − erosion)."""
+
+AGREEMENT_BAND = math.sqrt(3) / 2
+"""Voxels: the kernels differ only where the centre's |signed distance + erosion| is below this."""
+
+PRIMITIVES = ("box", "cylinder", "sphere")
+
+_CHUNK_CELLS = 1 << 24
+"""Row-end cells the column kernel fills at once for per-configuration grids (2 bytes each)."""
 
 
 @dataclass
 class RobotVoxelSettings:
     """voxel_size: m. sample_spacing, erosion: fractions of the voxel size (module docstring).
-    free_erosion: the erosion of the samples whose voxels count as swept free space (``free``), a
-    fraction of the voxel size: 0.9 puts every such voxel's centre inside a link, so a link that
-    grazes an object does not free the voxels its surface passes through (at 0.3 a probe's path
-    freed up to 12 true voxels of shallow_box and deep_box, and CLASP then carved good particles
-    out of them). max_step: largest allowed motion of any robot point between swept samples, in
-    voxels. chunk_points: samples transformed at once (bounds memory: 12 bytes each)."""
+    max_step: largest allowed motion of any robot point between swept samples, in voxels.
+    chunk_points: samples the sample kernel transforms at once (12 bytes each); chunk_columns:
+    grid rows the column kernel solves at once (about 40 bytes each)."""
 
     voxel_size: float = 0.01
     sample_spacing: float = 0.55
     erosion: float = 0.3
-    free_erosion: float = 0.9
     max_step: float = 0.5
     chunk_points: int = 4_000_000
+    chunk_columns: int = 1_000_000
 
-    def free(self) -> RobotVoxelSettings:
-        """These settings with ``erosion`` = ``free_erosion``: R(q) as free space."""
-        return replace(self, erosion=self.free_erosion)
+    def __post_init__(self):
+        for name in ("voxel_size", "sample_spacing", "max_step"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ClaspError(f"RobotVoxelSettings.{name} must be a positive number, got {value!r}")
+        if not math.isfinite(self.erosion):
+            raise ClaspError(f"RobotVoxelSettings.erosion must be finite, got {self.erosion!r}")
+        for name in ("chunk_points", "chunk_columns"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ClaspError(f"RobotVoxelSettings.{name} must be a positive integer, got {value!r}")
 
 
 def shape_signed_distance(shape, points: np.ndarray) -> np.ndarray:
@@ -84,12 +130,116 @@ def link_samples(shapes, spacing: float, erosion: float) -> np.ndarray:
     return lattice[inside].astype(np.float32)
 
 
+@dataclass
+class PrimitiveGroup:
+    """Collision primitives of one kind, grown face-wise by the column kernel's
+    threshold (module docstring), in voxel units.
+
+    kind: "box", "cylinder" or "sphere". links: (S,) the link of each primitive. T_link_shape:
+    (S, 4, 4) float64 (m, link frame). dims: (S, 3) float64 voxels: box half sizes, cylinder
+    (radius, half length, 0), sphere (radius, 0, 0). window: W, the rows per side of the (W, W)
+    window of grid rows (along y, z) that covers each primitive's bounding sphere (radius
+    ``reach``, voxels) wherever it is.
+    """
+
+    kind: str
+    links: list[str]
+    T_link_shape: torch.Tensor
+    dims: torch.Tensor
+    reach: float
+    window: int
+
+    @staticmethod
+    def build(collision: dict, links, threshold: float, voxel_size: float) -> list[PrimitiveGroup]:
+        """Groups of the primitives of ``links`` (collision: {link: [CollisionShape]}) with the
+        face distance threshold ``threshold`` (voxels); primitives it erodes away are left out."""
+        found: dict[str, list] = {}
+        for link in links:
+            for shape in collision[link]:
+                if shape.kind == "box":
+                    dims = np.asarray(shape.size, dtype=np.float64) / 2
+                elif shape.kind == "cylinder":
+                    dims = np.array([shape.radius, shape.length / 2, np.inf])
+                else:
+                    dims = np.array([shape.radius, np.inf, np.inf])
+                dims = dims / voxel_size + threshold
+                if np.any(dims <= 0):
+                    continue
+                dims[~np.isfinite(dims)] = 0.0
+                reach = float(np.linalg.norm(dims))
+                found.setdefault(shape.kind, []).append((link, shape.T_link_shape, dims, reach))
+        return [
+            PrimitiveGroup(
+                kind,
+                [m[0] for m in members],
+                torch.as_tensor(np.stack([m[1] for m in members]), dtype=torch.float64),
+                torch.as_tensor(np.stack([m[2] for m in members]), dtype=torch.float64),
+                max(m[3] for m in members),
+                math.floor(2 * max(m[3] for m in members)) + 1,
+            )
+            for kind, members in found.items()
+        ]
+
+    def rows(self, T_grid_link: dict[str, torch.Tensor], voxel_size: float) -> tuple[torch.Tensor, ...]:
+        """The rows along grid x that meet each primitive, for b link poses T_grid_link {link:
+        (b, 4, 4) float64, m, grid frame}: (lo, hi) (b, S, W, W) float32, the x interval of the
+        row's voxels inside (voxel i is inside iff ceil(lo) <= i < ceil(hi)), and j, k (b, S, W)
+        float32, the grid indices of the window's rows along y and z."""
+        T = torch.stack([T_grid_link[link] for link in self.links], 1) @ self.T_link_shape  # (b, S, 4, 4)
+        a = T[..., :3, :3].float()  # columns: the primitive's axes in the grid frame
+        t = T[..., :3, 3] / voxel_size  # its centre, index units
+        first = torch.ceil(t[..., 1:] - self.reach - 0.5)  # (b, S, 2) window's first row along y, z
+        steps = torch.arange(self.window, dtype=torch.float32, device=T.device)
+        j, k = (first[..., i, None].float() + steps for i in range(2))  # (b, S, W)
+        eta, zeta = ((first[..., i] + 0.5 - t[..., i + 1]).float()[..., None] + steps for i in range(2))
+        x0 = (t[..., 0:1] - 0.5).float()  # lo, hi less one half: the bounds of the voxel indices
+        dims = self.dims.float()
+        if self.kind == "sphere":
+            half = _outer(dims[:, 0:1] ** 2 - eta**2, -(zeta**2)).clamp_(min=0).sqrt_()
+            return x0[..., None] - half, half.add_(x0[..., None]), j, k
+        if self.kind == "box":
+            lo, hi = _slab(a[..., 0], dims[:, 0:1], x0, eta, zeta)
+            for axis in (1, 2):
+                lo_axis, hi_axis = _slab(a[..., axis], dims[:, axis, None], x0, eta, zeta)
+                torch.maximum(lo, lo_axis, out=lo)
+                torch.minimum(hi, hi_axis, out=hi)
+            return lo, hi, j, k
+        # cylinder (axis: the shape's z): the mantle |w|^2 - (w.axis)^2 < r^2 is a quadratic in x
+        axis = a[..., 2]
+        ax, ay, az = (axis[..., i, None] for i in range(3))
+        A = (ay**2 + az**2).clamp_(min=1e-12)  # 1 - ax^2
+        s_eta, s_zeta = ay * eta / A, az * zeta / A  # (w.axis - x ax) / A
+        half = _outer(s_eta, s_zeta).square_().add_(_outer((dims[:, 0:1] ** 2 - eta**2) / A, -(zeta**2) / A))
+        half.clamp_(min=0).sqrt_()
+        centre = _outer(x0 + ax * s_eta, ax * s_zeta)
+        lo, hi = _slab(axis, dims[:, 1:2], x0, eta, zeta)
+        torch.maximum(lo, centre - half, out=lo)
+        torch.minimum(hi, centre.add_(half), out=hi)
+        return lo, hi, j, k
+
+
+def _outer(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """(b, S, W, W) u[..., :, None] + v[..., None, :] of (b, S, W) (or broadcastable) u, v."""
+    return u[..., :, None] + v[..., None, :]
+
+
+def _slab(normal, half, x0, eta, zeta) -> tuple[torch.Tensor, torch.Tensor]:
+    """(lo, hi) (b, S, W, W): x-interval of the window's rows where |w . normal| < half, w the
+    offset from the primitive's centre; normal (b, S, 3), half (S, 1), x0, eta, zeta (b, S, W)."""
+    nx, ny, nz = (normal[..., i, None] for i in range(3))
+    nx = torch.where(nx < 0, -1.0, 1.0) * nx.abs().clamp(min=1e-9)  # a row parallel to the faces
+    width = half / nx.abs()
+    offset_eta, offset_zeta = x0 - ny / nx * eta, -nz / nx * zeta
+    return _outer(offset_eta - width, offset_zeta), _outer(offset_eta + width, offset_zeta)
+
+
 class RobotVoxelizer:
-    """R(q) of a robot model on any voxel grid.
+    """R(q) of a robot model on any voxel grid (module docstring: the column and sample kernels).
 
     model: a RobotModel (``joint_names``, ``collision`` {link: [CollisionShape]},
-    ``forward_kinematics(q) -> {link: (B, 4, 4)}``). links: restrict to these links (default all
-    with collision geometry).
+    ``forward_kinematics(q) -> {link: (B, 4, 4)}``). Links with collision geometry that the
+    sample kernel keeps any sample of take part; those with a mesh shape use the sample kernel in
+    ``occupancy`` too.
     """
 
     def __init__(self, model, settings: RobotVoxelSettings | None = None, device: str | torch.device = "cpu"):
@@ -109,6 +259,15 @@ class RobotVoxelizer:
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(8, 3)
             self.corners[link] = torch.from_numpy(corners.astype(np.float32)).to(self.device)
+        self.mesh_links = {
+            link for link in self.samples if any(shape.kind not in PRIMITIVES for shape in model.collision[link])
+        }
+        self.primitives = PrimitiveGroup.build(
+            model.collision,
+            [link for link in self.samples if link not in self.mesh_links],
+            CENTRE_MARGIN - s.erosion,
+            s.voxel_size,
+        )
 
         # links whose pose no joint changes (e.g. the base): poses equal at the joint limits
         probe = torch.as_tensor(
@@ -128,11 +287,6 @@ class RobotVoxelizer:
     def sample_counts(self) -> dict[str, int]:
         return {link: len(p) for link, p in self.samples.items()}
 
-    def _poses(self, q: torch.Tensor, T_grid_world: torch.Tensor, links: list[str]) -> dict[str, torch.Tensor]:
-        """Link poses in grid index units: (B, 3, 4) mapping link points to (i, j, k) + fraction."""
-        fk = self.model.forward_kinematics(q)
-        return {link: (T_grid_world @ fk[link].to(T_grid_world))[:, :3] for link in links}
-
     def occupancy(
         self,
         q,
@@ -140,15 +294,102 @@ class RobotVoxelizer:
         T_world_grid: np.ndarray,
         links: list[str] | None = None,
         union: bool = False,
+        reference: bool = False,
     ) -> torch.Tensor:
         """R(q) for configurations q (B, n): (B, X, Y, Z) bool, or (X, Y, Z) their union.
 
         shape, T_world_grid: the grid (voxel size from the settings). links: only these links.
-        Samples are written into a grid padded by one voxel on every side, with coordinates
-        clamped into it, so that nothing outside needs masking; the border is cut off at the end.
+        reference: every link by the sample kernel (the reference the column kernel is tested
+        against); by default links of primitives take the column kernel.
         """
         q = torch.as_tensor(q, dtype=torch.float32).reshape(-1, self.model.n_joints).to(self.device)
         links = self.link_names if links is None else [link for link in links if link in self.samples]
+        sampled = [link for link in links if reference or link in self.mesh_links]
+        columns = [link for link in links if link not in sampled]
+        out = self._column_occupancy(q, shape, T_world_grid, columns, union)
+        if sampled:
+            out |= self._sample_occupancy(q, shape, T_world_grid, sampled, union)
+        return out
+
+    def _column_occupancy(self, q: torch.Tensor, shape, T_world_grid: np.ndarray, links: list[str], union: bool):
+        """The column kernel's R(q) of ``links`` (occupancy's arguments and result). Per chunk of
+        configurations each primitive's row (j, k) with voxels [start, end) along x raises
+        ends[start, j, k] to ``end`` in a grid (b, X + 1, Y + 2, Z + 2) (rows outside the grid
+        land in the one-voxel border of y and z, cut off at the end); after a running maximum
+        along x, voxel i is covered iff ends[i] > i. In a union the static links are added once."""
+        X, Y, Z = shape
+        cells = (X + 1) * (Y + 2) * (Z + 2)
+        T_grid_world = torch.as_tensor(invert_transform(T_world_grid), dtype=torch.float64, device=self.device)
+        dtype = torch.int16 if X < 2**15 else torch.int32
+        moving = self._groups([link for link in links if not union or link not in self.static_links])
+        rows = sum(len(g.links) * g.window**2 for g in moving)
+        batch = max(1, self.settings.chunk_columns // max(rows, 1))
+        if union:
+            ends = torch.zeros(cells, dtype=dtype, device=self.device)
+            for start in range(0, len(q), batch):
+                self._add_rows(ends, q[start : start + batch], T_grid_world, moving, shape, per_config=False)
+            static = self._groups([link for link in links if link in self.static_links])
+            self._add_rows(ends, q[:1], T_grid_world, static, shape, per_config=False)
+            return self._covered(ends.view(1, X + 1, Y + 2, Z + 2))[0]
+        out = torch.empty((len(q), X, Y, Z), dtype=torch.bool, device=self.device)
+        batch = max(1, min(batch, _CHUNK_CELLS // cells))
+        for start in range(0, len(q), batch):
+            chunk = q[start : start + batch]
+            ends = torch.zeros(len(chunk) * cells, dtype=dtype, device=self.device)
+            self._add_rows(ends, chunk, T_grid_world, moving, shape, per_config=True)
+            out[start : start + len(chunk)] = self._covered(ends.view(len(chunk), X + 1, Y + 2, Z + 2))
+        return out
+
+    def _groups(self, links: list[str]) -> list[PrimitiveGroup]:
+        """The primitive groups restricted to ``links``."""
+        chosen = set(links)
+        out = []
+        for g in self.primitives:
+            keep = [i for i, link in enumerate(g.links) if link in chosen]
+            if keep:
+                index = torch.as_tensor(keep)
+                out.append(
+                    replace(g, links=[g.links[i] for i in keep], T_link_shape=g.T_link_shape[index], dims=g.dims[index])
+                )
+        return out
+
+    def _add_rows(self, ends, q, T_grid_world, groups, shape, per_config: bool) -> None:
+        """Adds the rows of ``groups`` at configurations q (b, n) to the flat grid of row ends
+        (``_column_occupancy``; one (X + 1, Y + 2, Z + 2) grid per configuration, or one for all)."""
+        if not groups or not len(q):
+            return
+        X, Y, Z = shape
+        plane = (Y + 2) * (Z + 2)
+        fk = self.model.forward_kinematics(q)
+        T_grid_link = {link: T_grid_world @ fk[link].to(torch.float64) for g in groups for link in g.links}
+        # the flat index is accumulated in floating point: exact while it stays below 2^24 (float32)
+        exact = torch.float32 if ends.numel() <= 2**24 else torch.float64
+        config = torch.arange(len(q), dtype=exact, device=self.device)[:, None, None] * (X + 1) * plane
+        for g in groups:
+            lo, hi, j, k = g.rows(T_grid_link, self.settings.voxel_size)
+            row_j = (j + 1).clamp_(0, Y + 1).to(exact).mul_(Z + 2)
+            if per_config:
+                row_j += config
+            flat = _outer(row_j, (k + 1).clamp_(0, Z + 1).to(exact))  # (b, S, W, W) flat index at x = 0
+            flat.add_(lo.ceil_().clamp_(0, X), alpha=plane)
+            end = hi.ceil_().clamp_(0, X).to(ends.dtype)  # end <= start (an empty row) covers nothing
+            ends.scatter_reduce_(0, flat.view(-1).to(torch.int64), end.view(-1), "amax")
+
+    @staticmethod
+    def _covered(ends: torch.Tensor) -> torch.Tensor:
+        """(b, X, Y, Z) bool: voxels a row covers, from row-end grids ends (b, X + 1, Y + 2, Z + 2)
+        (running maximum along x taken in place)."""
+        X = ends.shape[1] - 1
+        rows = ends.view(len(ends), X + 1, -1)
+        for i in range(1, X):
+            torch.maximum(rows[:, i], rows[:, i - 1], out=rows[:, i])
+        index = torch.arange(X, dtype=ends.dtype, device=ends.device)[:, None, None]
+        return ends[:, :X, 1:-1, 1:-1] > index
+
+    def _sample_occupancy(self, q: torch.Tensor, shape, T_world_grid: np.ndarray, links: list[str], union: bool):
+        """The sample kernel's R(q) of ``links`` (occupancy's arguments and result). Samples are
+        written into a grid padded by one voxel on every side, with coordinates clamped into it,
+        so that nothing outside needs masking; the border is cut off at the end."""
         X, Y, Z = shape
         Xp, Yp, Zp = X + 2, Y + 2, Z + 2
         cells = Xp * Yp * Zp
@@ -251,8 +492,10 @@ class RobotVoxelizer:
             out.append(q[k] + f * (q[k + 1] - q[k]))
         return np.concatenate(out)
 
-    def swept(self, q: np.ndarray, shape: tuple[int, int, int], T_world_grid: np.ndarray) -> torch.Tensor:
-        """(X, Y, Z) bool: union of R(q) along the path q (K, n).
+    def swept(
+        self, q: np.ndarray, shape: tuple[int, int, int], T_world_grid: np.ndarray, reference: bool = False
+    ) -> torch.Tensor:
+        """(X, Y, Z) bool: union of R(q) along the path q (K, n) (reference: as in occupancy).
 
         The path is densified for its fastest link; each link is then voxelized only at the
         samples it needs: a new one whenever it has travelled about ``max_step`` voxels since the
@@ -260,7 +503,7 @@ class RobotVoxelizer:
         """
         dense = self.densify(q)
         if len(dense) < 2:
-            return self.occupancy(dense, shape, T_world_grid, union=True)
+            return self.occupancy(dense, shape, T_world_grid, union=True, reference=reference)
         limit = self.settings.max_step * self.settings.voxel_size
         out = torch.zeros(shape, dtype=torch.bool, device=self.device)
         for link, step in self._link_steps(dense).items():
@@ -274,5 +517,5 @@ class RobotVoxelizer:
                 bucket = np.floor(travel / h) if h > 0 else np.arange(len(travel))
                 keep = np.flatnonzero(np.diff(bucket, prepend=-1.0) != 0)
                 keep = np.union1d(keep, [len(dense) - 1])
-            out |= self.occupancy(dense[keep], shape, T_world_grid, links=[link], union=True)
+            out |= self.occupancy(dense[keep], shape, T_world_grid, links=[link], union=True, reference=reference)
         return out

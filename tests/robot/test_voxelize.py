@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import fcl
@@ -9,10 +10,17 @@ import numpy as np
 import pytest
 import torch
 
-from clasp_perception.robot.model import RobotModel
-from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
+from clasp_perception.errors import ClaspError
+from clasp_perception.robot.model import RobotModel, rpy_to_matrix
+from clasp_perception.robot.voxelize import (
+    AGREEMENT_BAND,
+    RobotVoxelizer,
+    RobotVoxelSettings,
+    shape_signed_distance,
+)
 
 DATA = Path(__file__).parent / "data" / "primitives" / "primitives.urdf"
+THREE_LINK = Path(__file__).parent / "data" / "three_link" / "urdf" / "three_link.urdf"
 VOXEL = 0.01
 SHAPE = (100, 100, 80)  # covers everything the links can reach
 T_WORLD_GRID = np.eye(4)
@@ -115,8 +123,6 @@ def test_analytic_signed_distance_matches_the_tessellated_shapes():
     (within the 0.5 mm tessellation tolerance)."""
     import open3d as o3d
 
-    from clasp_perception.robot.voxelize import shape_signed_distance
-
     rng = np.random.default_rng(0)
     kinds = set()
     for shapes in RobotModel.load("iiwa14").collision.values():
@@ -131,10 +137,11 @@ def test_analytic_signed_distance_matches_the_tessellated_shapes():
     assert {"box", "cylinder"} <= kinds
 
 
-def test_free_space_voxels_have_their_centres_inside_the_robot(model):
-    """With the free-space erosion every R(q) voxel centre lies inside a link (fcl signed distance
-    < 0): a link grazing an object frees none of the voxels the object's surface passes through.
-    The default erosion keeps voxels whose centres lie just outside."""
+@pytest.mark.parametrize("reference", [False, True], ids=["columns", "samples"])
+def test_an_eroded_robot_keeps_only_voxels_with_centres_inside(model, reference):
+    """Eroded by 0.9 voxel, every R(q) voxel centre lies inside a link (fcl signed distance < 0).
+    The sample kernel's default erosion keeps voxels whose centres lie just outside; the column
+    kernel's keeps the centres inside the geometry itself (at most a float32 rounding outside)."""
     settings = RobotVoxelSettings(voxel_size=VOXEL)
     q = random_q(model, 4, seed=5)
     shapes_by_q = [posed_fcl_shapes(model, qi, shrink=0.0) for qi in q]
@@ -143,7 +150,7 @@ def test_free_space_voxels_have_their_centres_inside_the_robot(model):
 
     def deepest_outside(voxelizer) -> float:
         worst = -np.inf
-        occupancy = voxelizer.occupancy(q, SHAPE, T_WORLD_GRID)
+        occupancy = voxelizer.occupancy(q, SHAPE, T_WORLD_GRID, reference=reference)
         for occ, shapes in zip(occupancy, shapes_by_q):
             centres = (torch.nonzero(occ).numpy() + 0.5) * VOXEL + T_WORLD_GRID[:3, 3]
             for c in centres[:: max(1, len(centres) // 400)]:
@@ -152,5 +159,71 @@ def test_free_space_voxels_have_their_centres_inside_the_robot(model):
                 worst = max(worst, d)
         return worst
 
-    assert deepest_outside(RobotVoxelizer(model, settings.free())) < 0
-    assert deepest_outside(RobotVoxelizer(model, settings)) > 0
+    assert deepest_outside(RobotVoxelizer(model, replace(settings, erosion=0.9))) < 0
+    if reference:
+        assert deepest_outside(RobotVoxelizer(model, settings)) > 0
+    else:
+        assert deepest_outside(RobotVoxelizer(model, settings)) < 1e-3 * VOXEL
+
+
+def robot_signed_distance(model, q: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(M,) signed distance (m) of world points (M, 3) to the union of the robot's collision
+    shapes at configuration q (n,): the least over its shapes."""
+    fk = model.forward_kinematics(np.asarray(q, dtype=np.float64)[None])
+    distance = np.full(len(points), np.inf)
+    for link, shapes in model.collision.items():
+        T = fk[link][0].numpy()
+        local = (points - T[:3, 3]) @ T[:3, :3]
+        for shape in shapes:
+            distance = np.minimum(distance, shape_signed_distance(shape, local))
+    return distance
+
+
+@pytest.mark.parametrize("erosion", [0.3, 0.9])
+@pytest.mark.parametrize("turned", [False, True], ids=["axis_aligned", "turned_grid"])
+def test_column_kernel_agrees_with_the_sample_kernel(model, erosion, turned):
+    """The column kernel's R(q) equals the sample kernel's except in voxels whose centre c has
+    |s(c) + erosion x voxel| < AGREEMENT_BAND (sqrt(3)/2) voxel, s the signed distance to the
+    geometry: the sample kernel holds every voxel deeper than that inside the eroded geometry and
+    none farther outside. Those voxels are few (under 12% of the sample kernel's; measured 7.6%
+    on these small links, 1.5% on iiwa14), and per configuration the voxel counts agree within 5%
+    (measured 0.96-1.01)."""
+    T_world_grid = T_WORLD_GRID.copy()
+    if turned:  # a grid turned about a skew axis, its centre where the axis-aligned one's is
+        R = rpy_to_matrix(0.3, -0.5, 0.8)
+        centre = T_world_grid[:3, 3] + np.asarray(SHAPE) * VOXEL / 2
+        T_world_grid[:3, :3] = R
+        T_world_grid[:3, 3] = centre - R @ (np.asarray(SHAPE) * VOXEL / 2)
+    voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=VOXEL, erosion=erosion))
+    q = random_q(model, 6, seed=7)
+    columns = voxelizer.occupancy(q, SHAPE, T_world_grid)
+    samples = voxelizer.occupancy(q, SHAPE, T_world_grid, reference=True)
+    counts = columns.view(len(q), -1).sum(1).double() / samples.view(len(q), -1).sum(1).double()
+    assert torch.all((counts - 1).abs() < 0.05), counts.tolist()
+    differ = columns ^ samples
+    assert differ.sum() < 0.12 * samples.sum(), (differ.sum().item(), samples.sum().item())
+    for qi, d in zip(q, differ):
+        index = torch.nonzero(d).numpy()
+        centres = ((index + 0.5) * VOXEL) @ T_world_grid[:3, :3].T + T_world_grid[:3, 3]
+        band = np.abs(robot_signed_distance(model, qi, centres) / VOXEL + erosion)
+        assert band.max() < AGREEMENT_BAND + 1e-3, band.max()
+
+
+def test_mesh_links_take_the_sample_kernel():
+    """A robot with mesh links: occupancy (default) of those links is the sample kernel's R(q)."""
+    model = RobotModel.load(THREE_LINK)
+    voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=VOXEL))
+    links = sorted(voxelizer.mesh_links)
+    assert len(links) == 2
+    q = random_q(model, 3, seed=8)
+    occupancy = voxelizer.occupancy(q, SHAPE, T_WORLD_GRID, links=links)
+    assert occupancy.any()
+    assert torch.equal(occupancy, voxelizer.occupancy(q, SHAPE, T_WORLD_GRID, links=links, reference=True))
+
+
+@pytest.mark.parametrize(
+    "field, value", [("voxel_size", 0.0), ("sample_spacing", -1.0), ("erosion", float("nan")), ("chunk_columns", 0)]
+)
+def test_settings_are_validated(field, value):
+    with pytest.raises(ClaspError, match=field):
+        RobotVoxelSettings(**{field: value})
