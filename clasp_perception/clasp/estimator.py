@@ -12,7 +12,6 @@ from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import (
     Belief,
     Clasp,
-    ClaspResample,
     Rejection,
     UpdateReport,
     make_method,
@@ -131,7 +130,7 @@ class ShapeEstimator:
         fresh = self.method.initialise(self.scene, self.belief.particles, self.generator)
         if isinstance(self.method, Clasp):
             fresh.assigned = self.belief.assigned  # which contacts some particle explained
-            ClaspResample._redraw(self.method, fresh, self.scene, self.generator, report)
+            self.method.redraw(fresh, self.scene, self.generator, report)
         else:
             fresh.accepted = violations(fresh.occupancy, self.scene)[0]
         self.belief = fresh

@@ -273,40 +273,11 @@ class Clasp(Method):
         if not self.accept_failed:
             belief.accepted[alive] &= ok[alive]
 
-    @staticmethod
-    def _adopt(belief, pairs, result, rows, ok):
-        """Take the projected latents/occupancy of result rows ``rows`` (K,) bool for pairs (K', 2)."""
-        p, j = pairs[:, 0], pairs[:, 1]
-        belief.latents[p, j] = result.latents[rows].cpu()
-        belief.occupancy[p, j] = result.occupancy[rows].cpu()
-        failed = ~result.satisfied[rows].cpu()
-        ok[p[failed]] = False
-
-
-class ClaspResample(Clasp):
-    """Beyond the paper: CLASP whose belief does not run dry. After each update every rejected
-    particle is replaced by a copy of an accepted one drawn uniformly (a particle filter's
-    resampling with 0/1 weights). When an update leaves no particle accepted, P particles are
-    drawn afresh from the prior given the views, each contact that some particle had explained is
-    assigned to one of its candidate objects uniformly, and all are projected onto every
-    constraint so far; those that satisfy them are accepted."""
-
-    name = "clasp_resample"
-    summary = "beyond the paper: CLASP resampling rejected particles, redrawing when none is left"
-
-    def _update(self, belief, scene, generator, report):
-        super()._update(belief, scene, generator, report)
-        if not belief.accepted.any():
-            self._redraw(belief, scene, generator, report)
-        rejected, kept = (~belief.accepted).nonzero()[:, 0], belief.accepted.nonzero()[:, 0]
-        if len(rejected) and len(kept):
-            source = kept[torch.randint(len(kept), (len(rejected),), generator=generator)]
-            for values in (belief.latents, belief.occupancy, belief.assigned, belief.edited):
-                values[rejected] = values[source]
-            belief.accepted[rejected] = True
-            report.resampled = len(rejected)
-
-    def _redraw(self, belief, scene, generator, report):
+    def redraw(self, belief, scene, generator, report):
+        """Beyond the paper: P particles drawn afresh from the prior given the views, each contact
+        that some particle of ``belief`` had explained assigned to one of its candidate objects
+        uniformly, and all projected onto every constraint so far; those that satisfy them are
+        accepted (clasp_resample when its belief runs dry; ShapeEstimator.redraw)."""
         P, C, J = belief.assigned.shape
         explained = belief.assigned.any(dim=(0, 2))  # (C,) contacts some particle had explained
         belief.latents = self.distribution.sample(P, generator)
@@ -323,6 +294,37 @@ class ClaspResample(Clasp):
         belief.accepted = ok
         belief.edited = torch.zeros(P, dtype=torch.bool)
         report.redrawn = P
+
+    @staticmethod
+    def _adopt(belief, pairs, result, rows, ok):
+        """Take the projected latents/occupancy of result rows ``rows`` (K,) bool for pairs (K', 2)."""
+        p, j = pairs[:, 0], pairs[:, 1]
+        belief.latents[p, j] = result.latents[rows].cpu()
+        belief.occupancy[p, j] = result.occupancy[rows].cpu()
+        failed = ~result.satisfied[rows].cpu()
+        ok[p[failed]] = False
+
+
+class ClaspResample(Clasp):
+    """Beyond the paper: CLASP whose belief does not run dry. After each update every rejected
+    particle is replaced by a copy of an accepted one drawn uniformly (a particle filter's
+    resampling with 0/1 weights). When an update leaves no particle accepted, the belief is
+    drawn afresh (:meth:`Clasp.redraw`)."""
+
+    name = "clasp_resample"
+    summary = "beyond the paper: CLASP resampling rejected particles, redrawing when none is left"
+
+    def _update(self, belief, scene, generator, report):
+        super()._update(belief, scene, generator, report)
+        if not belief.accepted.any():
+            self.redraw(belief, scene, generator, report)
+        rejected, kept = (~belief.accepted).nonzero()[:, 0], belief.accepted.nonzero()[:, 0]
+        if len(rejected) and len(kept):
+            source = kept[torch.randint(len(kept), (len(rejected),), generator=generator)]
+            for values in (belief.latents, belief.occupancy, belief.assigned, belief.edited):
+                values[rejected] = values[source]
+            belief.accepted[rejected] = True
+            report.resampled = len(rejected)
 
 
 class ClaspIgnorePrior(Clasp):

@@ -234,6 +234,6 @@ def test_clasp_resample_redraws_when_no_particle_is_left():
     s.add_evidence([swept_from(7)], None, 0)
     belief.accepted[:] = False  # as if every particle had failed
     report = UpdateReport(measurement=0, contact=False)
-    method._redraw(belief, s, gen, report)
+    method.redraw(belief, s, gen, report)
     assert report.redrawn == 8 and belief.accepted.all()
     assert (belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 7:].amax((1, 2, 3)) <= 0.4).all()
