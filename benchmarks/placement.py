@@ -2,7 +2,7 @@
 
 Boxes of random sizes are seen as training sees them (orthographic, noise-free), once where
 training places objects and once moved by a random (dx, dy) that keeps them inside the grid, dx
-away from the camera (priors.placement leaves objects nearer the camera where they are). Each
+away from the camera (tests/priors/test_placement.py covers moves towards it). Each
 view is completed by the shipped box prior (mean latent, and best of 100 samples) straight from the
 moved view (the baseline) and after moving it to the training placement and the samples back.
 Prints the mean IoU of each and their ratio.

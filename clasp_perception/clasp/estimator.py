@@ -106,14 +106,19 @@ class ShapeEstimator:
             floor = hinge_floor(method.prior, distribution, cfg.hinge_samples, cfg.hinge_quantile, self.generator)
             method.floor = torch.cat([method.floor, floor])
 
-    def add_views(self, observations: dict[int, ObjectObservation], condition: bool = True) -> UpdateReport | None:
+    def add_views(
+        self, observations: dict[int, ObjectObservation], condition: bool = True
+    ) -> tuple[UpdateReport | None, dict[int, int]]:
         """Fuses grown front-end grids of objects already in the belief (object index → its
         observation): the camera free space they add constrains the shapes as swept free space
         does (clasp.scene.Scene.update_view). With ``condition``, and where any voxel became free,
         the belief is updated on it at once (the report; projection for CLASP, rejection for the
-        rejection baselines); otherwise at the next measurement's update."""
-        new_free = sum(self.scene.update_view(j, obs)[0] for j, obs in observations.items())
-        return self._update() if condition and new_free else None
+        rejection baselines); otherwise at the next measurement's update (report None). Also
+        returns, per object index, the voxels newly known (occupied or free)."""
+        gains = {j: self.scene.update_view(j, obs) for j, obs in observations.items()}
+        new_free = sum(free for free, _ in gains.values())
+        report = self._update() if condition and new_free else None
+        return report, {j: known for j, (_, known) in gains.items()}
 
     def redraw(self) -> UpdateReport:
         """Re-encodes every object from its current view (clasp.scene.Scene.refresh_views) and draws

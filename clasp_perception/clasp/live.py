@@ -90,8 +90,6 @@ class LiveConfig:
             raise ClaspError(f"particles must be at least 1, got {self.particles}")
         if not self.torque_threshold > 0:
             raise ClaspError(f"torque_threshold must be a positive number of N·m, got {self.torque_threshold}")
-        if self.max_pending_samples < 2:
-            raise ClaspError(f"max_pending_samples must be at least 2, got {self.max_pending_samples}")
         if self.refresh_fraction is not None and not 0 < self.refresh_fraction <= 1:
             raise ClaspError(f"refresh_fraction must lie in (0, 1], got {self.refresh_fraction}")
         if self.keep_reports < 1:
@@ -173,28 +171,21 @@ class LiveEstimator:
         estimator = self.estimator
         index = {o.object_id: j for j, o in enumerate(estimator.scene.objects)}
         grown = {}
-        for obs in self.perception.observations():
-            if obs.object_id not in result.object_points:
-                continue
-            if obs.object_id not in index:
+        for oid in sorted(set(result.object_points) & set(self.perception.volumes)):
+            obs = self.perception.observation(oid)
+            if oid not in index:
                 estimator.add_object(obs)
-                self.notes.append(f"object {obs.object_id} first seen in frame {frame.index}: particles of its own")
+                self.notes.append(f"object {oid} first seen in frame {frame.index}: particles of its own")
             else:
-                grown[index[obs.object_id]] = obs
-        before = {j: self._known(j) for j in grown}
-        report = estimator.add_views(grown, self.config.condition_frames)
-        R3 = self.prior.resolution**3
-        for j in grown:
+                grown[index[oid]] = obs
+        report, known = estimator.add_views(grown, self.config.condition_frames)
+        for j, gained in known.items():
             oid = estimator.scene.objects[j].object_id
-            self._grown[oid] = self._grown.get(oid, 0) + self._known(j) - before[j]
+            self._grown[oid] = self._grown.get(oid, 0) + gained
         limit = self.config.refresh_fraction
-        if limit is not None and any(n > limit * R3 for n in self._grown.values()):
+        if limit is not None and any(n > limit * self.prior.resolution**3 for n in self._grown.values()):
             return self.refresh()
         return self._kept(report)
-
-    def _known(self, j: int) -> int:
-        o = self.estimator.scene.objects[j]
-        return int((o.known_occupied | o.vision_free).sum())
 
     def add_joint_sample(self, sample: JointSample) -> UpdateReport | None:
         """Feeds one joint sample (robot joint order); updates on the measurement it completes."""

@@ -17,6 +17,7 @@ Frames: world = robot base, z up, metres, as everywhere in the package (clasp_pe
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 import zipfile
@@ -40,7 +41,7 @@ from clasp_perception.types import MAX_WORLD_COORDINATE, ObjectObservation, Voxe
 EVIDENCE_FORMAT = "clasp-evidence"
 EVIDENCE_VERSION = 1
 EVIDENCE_FILE = "evidence.json"
-_GRID_CONFIG_KEYS = ("resolution", "voxel_size", "behind", "front_margin", "free_margin")
+_GRID_CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(GridConfig))
 
 
 @dataclass

@@ -45,7 +45,7 @@ from clasp_perception import checks
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.atomic import atomic_file, check_output, write_npz
 from clasp_perception.io.log_v1 import located
-from clasp_perception.io.objects import VOXEL_SIZE_RANGE, read_arrays, read_scalar
+from clasp_perception.io.objects import read_arrays, read_scalar, read_voxel_size
 from clasp_perception.types import VoxelGrid, as_transform, invert_transform, transform_points
 
 SUFFIXES = {"npz": (".npz",), "octomap": (".bt", ".ot"), "ply": (".ply",)}
@@ -196,10 +196,7 @@ def read_belief(path: Path, object_id: int) -> Belief:
     free = arrays.get("known_free")
     if free is not None and (free.shape != mean.shape or free.dtype != bool):
         raise ClaspError(f"known_free must be a bool {mean.shape} grid, got {free.dtype} {free.shape}", path)
-    voxel_size = float(read_scalar(arrays, "voxel_size", "iuf", path))
-    lo, hi = VOXEL_SIZE_RANGE
-    if not lo <= voxel_size <= hi:
-        raise ClaspError(f"voxel_size {voxel_size!r} m is outside {lo:g}..{hi:g}", path)
+    voxel_size = read_voxel_size(arrays, path)
     with located(path):
         T = as_transform(arrays["T_world_grid"], "T_world_grid")
     variance = arrays.get("occupancy_variance")

@@ -99,6 +99,15 @@ def read_scalar(arrays: dict, key: str, kinds: str, path: Path):
     return value.reshape(()).item()
 
 
+def read_voxel_size(arrays: dict, path: Path) -> float:
+    """``arrays["voxel_size"]``, a single number in VOXEL_SIZE_RANGE (m)."""
+    voxel_size = float(read_scalar(arrays, "voxel_size", "iuf", path))
+    lo, hi = VOXEL_SIZE_RANGE
+    if not lo <= voxel_size <= hi:
+        raise ClaspError(f"voxel_size {voxel_size!r} m is outside {lo:g}..{hi:g}", path)
+    return voxel_size
+
+
 def read_object(path: str | Path) -> ObjectObservation:
     """Read and check an object file; ClaspError naming the file and the array if it is not one:
     grids must be bool N×N×N (N in MIN_RESOLUTION..MAX_RESOLUTION), voxel_size a number in
@@ -119,10 +128,7 @@ def read_object(path: str | Path) -> ObjectObservation:
             f"{MIN_RESOLUTION}..{MAX_RESOLUTION}",
             path,
         )
-    voxel_size = float(read_scalar(arrays, "voxel_size", "iuf", path))
-    lo, hi = VOXEL_SIZE_RANGE
-    if not lo <= voxel_size <= hi:
-        raise ClaspError(f"voxel_size {voxel_size!r} m is outside {lo:g}..{hi:g}", path)
+    voxel_size = read_voxel_size(arrays, path)
     object_id = read_scalar(arrays, "object_id", "iu", path) if "object_id" in arrays else -1
     with located(path):
         T = as_transform(arrays["T_world_grid"], "T_world_grid")

@@ -85,12 +85,14 @@ class Perception:
                 volume.points = [thin_points(volume.points_world, self.config.point_spacing)]
         return FrameResult(frame, segmentation, object_points)
 
+    def observation(self, object_id: int) -> ObjectObservation:
+        """The fused grids of one object seen so far."""
+        vol = self.volumes[object_id]
+        return ObjectObservation(object_id, vol.known_occupied, vol.known_free, vol.points_world)
+
     def observations(self) -> list[ObjectObservation]:
         """The fused grids of every object seen so far, by id."""
-        return [
-            ObjectObservation(oid, vol.known_occupied, vol.known_free, vol.points_world)
-            for oid, vol in sorted(self.volumes.items())
-        ]
+        return [self.observation(oid) for oid in sorted(self.volumes)]
 
 
 def thin_points(points: np.ndarray, spacing: float) -> np.ndarray:

@@ -23,8 +23,9 @@ Views are moved both ways. Two measured facts set the rule:
   0.21–0.25 (seeds 0–2); moved 16–21 voxels back to the placement, 0.70–0.79, and shallow_box
   goes from 0.30–0.39 to 0.50–0.52 (``benchmarks/placement.py``).
 - The farthest visible voxel is kept ``BACK_ROOM`` m from the grid's back, so that an object
-  whose far end the camera only grazes is not cut off by the move (without it, deep_box seed 2
-  lost 2,500 true voxels out of the grid).
+  whose far end the camera only grazes is not cut off by the move (``benchmarks/placement.py``
+  counts the true voxels each placement leaves outside the grid: none on deep_box seeds 0–2;
+  without the room, measured once by hand, seed 2 lost 2,500).
 
 On training-style views of boxes deeper than 22 voxels, which training clamps against the grid's
 back so that their front lies nearer than the placement, moving them back costs best-of-100 IoU

@@ -202,12 +202,14 @@ def test_late_frame_constrains_kept_particles(prior, log):
 
 def test_late_frame_projects_clasp_particles_out(prior, log):
     frame = log[3]
-    live = _live(prior, log, "clasp", 2, refresh_fraction=None)
+    live = _live(prior, log, "clasp", 8, refresh_fraction=None)
     live.add(frame)
     live.start()
     free_before = live.estimator.scene.objects[0].vision_free.clone()
+    shapes_before = live.estimator.shapes()[:, 0]
     live.add(_deeper(frame, 0.015))
     new_free = live.estimator.scene.objects[0].vision_free & ~free_before
+    assert new_free.sum() > 50 and (shapes_before[:, new_free] > 0.5).any()  # voxels to project out
     shapes = live.estimator.shapes()[:, 0]
     accepted = live.estimator.accepted
     assert accepted.any()
@@ -251,9 +253,12 @@ def test_new_object_after_start_gets_its_own_particles(prior, log):
     assert est.belief.latents.shape[:2] == (3, 2) and est.belief.occupancy.shape[:2] == (3, 2)
     assert est.method.distribution.mean.shape[0] == 2
     # the robot's measurements go on updating both
-    for s in log[2][:300]:
+    swept_before = int(est.scene.objects[1].swept_free.sum())
+    for s in log[2]:
         live.add(s)
-    assert est.scene.objects[1].swept_free.shape == est.scene.objects[0].swept_free.shape
+    live.finish()
+    assert int(est.scene.objects[1].swept_free.sum()) >= swept_before
+    assert len(est.scene.objects[1].chs) == len(est.scene.objects[0].chs) == len(est.scene.contacts) > 0
 
 
 # ---------------------------------------------------------------- bounded memory

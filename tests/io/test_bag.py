@@ -441,18 +441,13 @@ def test_a_missing_or_meshed_urdf_file_is_refused_with_one_line(tmp_path, capfd)
 
 
 def test_run_on_a_single_file_bag_with_a_robot(tmp_path, capfd):
+    """A ROS 1 .bag file (no folder to search for meshes) with a shipped robot: the same metrics
+    as the source log."""
     bag = bag_from_log(EXAMPLE, tmp_path / "rec.bag", "ros1")
-    flags = [
-        "--mask-topic",
-        "/camera/mask",
-        "--urdf",
-        "iiwa14",
-        "--particles",
-        2,
-        "--bf16",
-        "-q",
-        "--method",
-        "rejection",
-    ]
-    code, _, err = run_cli(["run", bag, "--out", tmp_path / "out", *flags], capfd)
+    fast = ["--particles", 2, "--bf16", "-q", "--method", "rejection"]
+    bag_flags = ["--mask-topic", "/camera/mask", "--urdf", "iiwa14", "--groundtruth", EXAMPLE / "groundtruth"]
+    code, _, err = run_cli(["run", bag, "--out", tmp_path / "out", *bag_flags, *fast], capfd)
     assert code == 0, err
+    code, _, err = run_cli(["run", EXAMPLE, "--out", tmp_path / "ref", *fast], capfd)
+    assert code == 0, err
+    assert_same_metrics(tmp_path / "out", tmp_path / "ref")
