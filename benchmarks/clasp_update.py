@@ -1,4 +1,4 @@
-"""CLASP update speed: one contact update's latent projection (paper §4.2), batched vs sequential.
+"""CLASP update speed: a contact update's latent projection (paper §4.2), default vs sequential reference.
 
 The rows are those CLASP's update projects for the first contact of a simulated log (scene
 ``shallow_box``, seed 0, simulated into a temporary folder unless --log is given): the log is
@@ -10,36 +10,38 @@ the object's swept free space (as Clasp._update and Clasp._project build them).
 
 On exactly these inputs it times, per prior:
 
-- ``batched``: clasp.projection.project, all rows in one batch (rows leave it when done), fp32;
-  with --bf16 also under bfloat16 autocast;
-- ``sequential``: project_sequential, one row at a time with torch.optim.Adam (the original's
-  way), fp32, on the first K rows only (--reference-particles: at paper size it is slow).
+- ``default``: clasp.projection.project as the CLASP stage runs it (fp32, all rows in one batch,
+  rows leave it when done, the decoder evaluated only at the constraint voxels, gradients only
+  where they are non-zero); with --bf16 also under bfloat16 autocast;
+- ``sequential``: project_sequential, one row at a time with torch.optim.Adam, decoding the whole
+  grid through the ConvTranspose3d decoder (the original's way), fp32, on the first K rows only
+  (--reference-particles).
 
 Priors: ``original``: PSSNet with the paper's configuration (64³, 64–512 channels, about 25 M
 parameters) with seeded random weights: untrained, so its outcomes mean nothing, only its speed
 does; ``pssnet_aab``: the shipped trained CPU-size PSSNet (8–64 channels, same grid).
 
 Rows of the table, each after a one-step warm-up on two rows (medians over --repeats): the
-sequential reference on the first K rows, the batched run on the same K rows, the batched run on
-all rows (fp32, and bf16 with --bf16). Reported: wall time, particle-steps (gradient steps summed
-over rows), particle-steps/s, peak memory (CPU: the rise of the process's resident set over its
-size on entry, sampled every 5 ms; CUDA: the rise of torch.cuda.max_memory_allocated) and how the
-rows ended; then whether the batched run's satisfied (accepted) set and steps per row equal the
-reference's on the K common rows, the speed-up of batched over sequential in particle-steps/s, in
-wall time on the K common rows, and for the whole update against the reference's time scaled to
-all rows, and bf16's agreement with fp32.
+sequential reference on the first K rows, the default on the same K rows, the default on all
+rows (and bf16 with --bf16). Reported: wall time, particle-steps (gradient steps summed over
+rows), particle-steps/s, peak memory (CPU: the rise of the process's resident set over its size
+on entry, sampled every 5 ms; CUDA: the rise of torch.cuda.max_memory_allocated) and how the
+rows ended; then on how many of the K common rows the default's verdict (satisfied or not) and
+step count equal the reference's, the speed-up of the default over the reference in
+particle-steps/s, in wall time on the K common rows, and the whole update's wall time against
+the reference's time scaled to all rows, and bf16's agreement with fp32.
 
-Cost on CPU: at paper size one decoder forward + backward takes about 0.6 s per row on 2 cores at
-batch 1 and at batch 16 alike (the convolutions are compute-bound), so the default update of 100
-particles × up to 100 steps runs for about two hours there when rows go to the step limit (as the
-untrained decoder's do) and needs about 14 GiB (some 140 MiB per row in fp32); pass e.g.
---particles 16 --max-steps 5 for a look in minutes.
+Cost on CPU (2 cores): with pssnet_aab the default update of 100 particles takes about 2 s; the
+sequential reference costs about 8 ms per particle-step. At paper size the reference costs about
+0.6 s per particle-step, so keep K small there (e.g. --prior original --particles 16
+--max-steps 5 --reference-particles 2 for a look in minutes).
 
     python benchmarks/clasp_update.py [--prior original|pssnet_aab] [--particles 100] [--max-steps 100]
-        [--reference-particles K (default 4 on cpu, all on cuda)] [--bf16] [--device cpu|cuda] [--log DIR] [--repeats 1]
+        [--reference-particles K (default 16 on cpu, all on cuda)] [--bf16] [--device cpu|cuda] [--log DIR] [--repeats 1]
 
-Goal (issue): the batched update ≥ 10× the sequential reference on CPU (particle-steps/s); on a
-GPU one update of 100 particles at paper size ≤ 0.5 s.
+Goals (issue 15): with pssnet_aab on CPU the default ≥ 10× the sequential reference in
+particle-steps/s, and a 100-particle contact update ≤ 5 s; on a GPU one update of 100 particles
+at paper size ≤ 0.5 s.
 """
 
 from __future__ import annotations
@@ -231,20 +233,20 @@ def benchmark(name, observations, model, measurements, args, device) -> None:
     parameters = sum(t.numel() for t in prior.parameters())
     rows = contact_rows(observations, model, measurements, prior, args.particles, args.seed, device)
     B = len(rows.latents)
-    K = min(args.reference_particles or (B if device.type == "cuda" else 4), B)
+    K = min(args.reference_particles or (B if device.type == "cuda" else 16), B)
     config = ProjectionConfig(max_steps=args.max_steps)
     runs = {  # smallest first: the CPU peak is the rise of the resident set
         f"sequential fp32, first {K} rows": timed(
             project_sequential, rows.first(K), prior, config, args.repeats, device
         ),
-        f"batched fp32, first {K} rows": timed(project, rows.first(K), prior, config, args.repeats, device),
-        f"batched fp32, all {B} rows": timed(project, rows, prior, config, args.repeats, device),
+        f"default fp32, first {K} rows": timed(project, rows.first(K), prior, config, args.repeats, device),
+        f"default fp32, all {B} rows": timed(project, rows, prior, config, args.repeats, device),
     }
     if args.bf16:
-        runs[f"batched bf16, all {B} rows"] = timed(
+        runs[f"default bf16, all {B} rows"] = timed(
             project, rows, prior, replace(config, bf16=True), args.repeats, device
         )
-    reference, batched_k, batched, *bf16 = runs.values()
+    reference, default_k, default, *bf16 = runs.values()
 
     print(
         f"\nprior {name} ({kind}, {parameters / 1e6:.1f} M parameters, {prior.resolution}^3): {B} rows "
@@ -258,27 +260,25 @@ def benchmark(name, observations, model, measurements, args, device) -> None:
             f"{outcomes(run.result)}"
         )
 
-    common = batched.result.satisfied[:K].cpu()
-    same_set = torch.equal(common, reference.result.satisfied.cpu())
-    same_steps = torch.equal(batched.result.steps[:K].cpu(), reference.result.steps.cpu())
+    verdicts = int((default.result.satisfied[:K].cpu() == reference.result.satisfied.cpu()).sum())
+    steps = int((default.result.steps[:K].cpu() == reference.result.steps.cpu()).sum())
     print(
-        f"  the sequential reference covered the first {K} of {B} rows: on those rows the batched run's satisfied "
-        f"set is {'identical' if same_set else 'different'} ({int(common.sum())} vs "
-        f"{int(reference.result.satisfied.sum())} satisfied), "
-        f"its steps per row {'identical' if same_steps else 'different'}"
+        f"  agreement on the first {K} of {B} rows (the reference's): the same verdict on {verdicts} of {K} "
+        f"({int(default.result.satisfied[:K].sum())} vs {int(reference.result.satisfied.sum())} satisfied), "
+        f"the same number of steps on {steps} of {K}"
     )
-    speedup = batched.rate / reference.rate
+    speedup = default.rate / reference.rate
     estimate = reference.seconds * B / K
     print(
-        f"  speed-up batched / sequential: {speedup:.1f}x in particle-steps/s (all {B} rows vs the {K}); "
-        f"{reference.seconds / batched_k.seconds:.1f}x in wall time on the {K} common rows; whole update "
-        f"{batched.seconds:.2f} s vs {estimate:.1f} s estimated sequentially ({K}-row time x {B}/{K})"
+        f"  speed-up default / sequential: {speedup:.1f}x in particle-steps/s (all {B} rows vs the {K}); "
+        f"{reference.seconds / default_k.seconds:.1f}x in wall time on the {K} common rows; whole update "
+        f"{default.seconds:.2f} s vs {estimate:.1f} s estimated sequentially ({K}-row time x {B}/{K})"
     )
     if bf16:
-        agree = int((bf16[0].result.satisfied == batched.result.satisfied).sum())
+        agree = int((bf16[0].result.satisfied == default.result.satisfied).sum())
         print(
-            f"  batched bf16 / fp32: {bf16[0].rate / batched.rate:.2f}x in particle-steps/s; satisfied sets "
-            f"{'identical' if agree == B else 'different'} (same verdict on {agree} of {B} rows)"
+            f"  default bf16 / fp32: {bf16[0].rate / default.rate:.2f}x in particle-steps/s; the same verdict on "
+            f"{agree} of {B} rows"
         )
     as_issue = "" if (args.particles, args.max_steps) == (100, 100) else " (set for 100 particles, 100 steps)"
     if device.type == "cuda":
@@ -287,6 +287,8 @@ def benchmark(name, observations, model, measurements, args, device) -> None:
         print(f"  goal <= 0.5 s per update on a GPU{as_issue}: {met} ({label}, {fastest.seconds:.3f} s)")
     else:
         print(f"  goal >= 10x the sequential reference on CPU{as_issue}: {'met' if speedup >= 10 else 'not met'}")
+        whole = "met" if default.seconds <= 5 else "not met"
+        print(f"  goal a 100-particle contact update <= 5 s on CPU{as_issue}: {whole} ({default.seconds:.2f} s)")
 
 
 def main() -> None:
@@ -295,9 +297,9 @@ def main() -> None:
     parser.add_argument("--particles", type=int, default=100)
     parser.add_argument("--max-steps", type=int, default=100)
     parser.add_argument(
-        "--reference-particles", type=int, help="rows the sequential reference runs (default: 4 on cpu, all on cuda)"
+        "--reference-particles", type=int, help="rows the sequential reference runs (default: 16 on cpu, all on cuda)"
     )
-    parser.add_argument("--bf16", action="store_true", help="also time the batched update under bf16 autocast")
+    parser.add_argument("--bf16", action="store_true", help="also time the default update under bf16 autocast")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     parser.add_argument("--log", type=Path, help="a recorded log (default: simulate shallow_box, seed 0)")
     parser.add_argument("--seed", type=int, default=0, help="particles and the untrained weights")

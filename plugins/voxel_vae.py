@@ -41,7 +41,7 @@ from torch import nn
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.atomic import atomic_file
-from clasp_perception.priors.interface import LatentDistribution, ShapePrior
+from clasp_perception.priors.interface import LatentDistribution, ShapePrior, VoxelDecoding
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -135,6 +135,76 @@ class VoxelDecoder(nn.Module):
     def forward(self, latent: torch.Tensor) -> torch.Tensor:
         h = torch.relu(self.dense(latent)).view(-1, self.width, self.side, self.side, self.side)
         return self.deconvs(h)[:, 0]
+
+
+class VoxelQuery(VoxelDecoding):
+    """A :class:`VoxelDecoder` evaluated at a voxel subset only, exactly.
+
+    Each ConvTranspose3d(k2, s2) makes every output voxel from one input voxel alone: output
+    voxel 2p + o (o ∈ {0, 1}³) is W[:, :, o]ᵀ h(p) + b. So the decoder is an octree, and a
+    voxel's logit depends on its chain of ancestors only, one per level. Level 0 is the dense
+    bottleneck (side³ cells, all kept); each finer level computes the 8 children of every node
+    kept at the level above with one matmul (B·M, C_in) @ (C_in, 8·C_out), and keeps either all
+    of them (when at least ``keep_all`` of them are ancestors of asked-for voxels: no gather) or
+    only those ancestors. At the finest level the 1×1 logit layer runs on all 8 children of each
+    kept parent as one matmul with a block-diagonal (8·C, 8) weight, and the logits of the
+    asked-for voxels are picked, unless they are at least ``keep_all`` of the children. So
+    ``voxels`` are the asked-for voxels, or all children of their parents, in the octree's order
+    (asked for the whole grid: Morton order). Features are (B, M, C), channels last. The decoder's weights are read
+    when the query is built."""
+
+    def __init__(self, decoder: VoxelDecoder, voxels: torch.Tensor, keep_all: float = 0.9):
+        self.decoder = decoder
+        convs = list(decoder.deconvs)
+        levels = len(convs) // 2
+        resolution = decoder.side * 2**levels
+        wanted = voxels.reshape(-1).long().unique()
+        if len(wanted) and (int(wanted[0]) < 0 or int(wanted[-1]) >= resolution**3):
+            raise ValueError(f"voxel indices must lie in [0, {resolution**3}) for a {resolution}³ grid")
+        device = wanted.device
+        # the asked-for voxels' ancestors at every level, as flat indices on that level's grid
+        ancestors = [wanted]
+        for level in range(levels, 0, -1):
+            side = decoder.side * 2**level
+            i, j, k = ancestors[0] // side**2, ancestors[0] // side % side, ancestors[0] % side
+            half = side // 2
+            ancestors.insert(0, ((i // 2 * half + j // 2) * half + k // 2).unique())
+        bits = torch.tensor([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], device=device)
+        nodes = torch.arange(decoder.side**3, device=device)  # level 0: every cell, flat order
+        self.select: list[torch.Tensor | None] = []  # per level: the children kept, None for all
+        for level in range(1, levels + 1):
+            side, parent_side = decoder.side * 2**level, decoder.side * 2 ** (level - 1)
+            p = torch.stack([nodes // parent_side**2, nodes // parent_side % parent_side, nodes % parent_side], -1)
+            child = (2 * p[:, None] + bits).reshape(-1, 3)  # (M·8, 3), node-major, offset 4·o_i + 2·o_j + o_k
+            children = (child[:, 0] * side + child[:, 1]) * side + child[:, 2]
+            needed = torch.isin(children, ancestors[level])
+            keep = None if needed.float().mean() >= keep_all else needed.nonzero()[:, 0]
+            self.select.append(keep)
+            nodes = children if keep is None else children[keep]
+        self.voxels = nodes
+        # (C_in, 8·C_out) offset-major weights and (8·C_out,) biases of the deconvolutions
+        self.weights = [c.weight.permute(0, 2, 3, 4, 1).reshape(c.weight.shape[0], -1) for c in convs[0:-1:2]]
+        self.biases = [c.bias.repeat(8) for c in convs[0:-1:2]]
+        last = convs[-1].weight.reshape(-1)  # (C,) the 1×1 logit layer
+        self.logit_weight = torch.block_diag(*[last[:, None]] * 8)  # (8·C, 8)
+        self.logit_bias = convs[-1].bias
+
+    def logits(self, latent: torch.Tensor) -> torch.Tensor:
+        """(B, Q) logits at ``voxels`` of latents (B, D)."""
+        decoder, B = self.decoder, len(latent)
+        h = torch.relu(decoder.dense(latent)).view(B, decoder.width, -1).transpose(1, 2)  # (B, side³, C)
+        h = h.reshape(-1, decoder.width)
+        for level, (select, weight, bias) in enumerate(zip(self.select, self.weights, self.biases, strict=True)):
+            children = torch.relu_(torch.addmm(bias, h, weight))  # (B·M, 8·C_out); addmm's backward needs no output
+            if level == len(self.select) - 1:
+                logits = torch.addmm(self.logit_bias, children, self.logit_weight).view(B, -1)  # (B, M·8)
+                return logits if select is None else logits.index_select(1, select)
+            h = children.view(B, -1, weight.shape[1] // 8)
+            h = (h if select is None else h.index_select(1, select)).reshape(-1, h.shape[-1])
+        raise AssertionError("a decoder has at least one deconvolution")
+
+    def __call__(self, latent: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.logits(latent))
 
 
 class AffineCoupling(nn.Module):
@@ -274,6 +344,10 @@ class TrainablePrior(ShapePrior):
 
     def decode(self, latent: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.decoder(latent))
+
+    def decoder_at(self, voxels: torch.Tensor) -> VoxelQuery:
+        """Decodes only the voxels' octree ancestors (:class:`VoxelQuery`)."""
+        return VoxelQuery(self.decoder, voxels)
 
     def bce(self, latent: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
         """(B,) binary cross-entropy of the decode of latents (B, D) against target (B, R, R, R),

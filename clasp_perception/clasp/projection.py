@@ -23,6 +23,13 @@ A row stops, each on its own, when it is satisfied (max W over known-free ≤ δ
 CHS has a voxel with W ≥ 0.5), when its loss stops changing, on NaN, or at the step limit. All
 rows move together through the decoder as one batch; a row that has stopped leaves the batch, so
 it costs nothing further. Adam (lr 0.01) is applied per row by hand so that rows can leave.
+
+The loss reads W only at the known-free and CHS voxels, and has a gradient only at the CHS voxels
+and the known-free voxels above δ. So each step decodes those voxels alone
+(ShapePrior.decoder_at; the shipped priors evaluate just the voxels' octree ancestors): once
+without gradients at every constraint voxel, for the loss and the verdict, then with gradients
+at the voxels that have one. :func:`project_sequential` is the reference that decodes the whole
+grid, one row at a time with torch's Adam; the two agree to float rounding (tests).
 """
 
 from __future__ import annotations
@@ -106,6 +113,23 @@ class Constraints:
         """The constraints of the rows ``index`` (K,) long."""
         return Constraints(self.free, self.row_free[index], self.chs, self.row_chs[index])
 
+    def voxels(self) -> torch.Tensor:
+        """(Q,) long, sorted: every voxel some row's loss reads (its known-free mask's voxels and
+        every CHS voxel); at least one voxel, so that the reductions over them are defined."""
+        used = self.free[self.row_free.unique()].any(0).nonzero()[:, 0]
+        voxels = torch.cat([used, *self.chs]).unique()
+        return voxels if len(voxels) else torch.zeros(1, dtype=torch.long, device=self.free.device)
+
+    def restricted(self, voxels: torch.Tensor) -> Constraints:
+        """The same constraints on the voxel subset voxels (Q,) (distinct, any order, holding every
+        CHS voxel): masks (F, Q), CHS as positions in ``voxels``."""
+        position = torch.full((self.free.shape[1],), -1, dtype=torch.long, device=voxels.device)
+        position[voxels] = torch.arange(len(voxels), device=voxels.device)
+        chs = [position[idx] for idx in self.chs]
+        if any(bool((c < 0).any()) for c in chs):
+            raise ValueError("the voxel subset misses CHS voxels")
+        return Constraints(self.free[:, voxels], self.row_free, chs, self.row_chs)
+
 
 @dataclass
 class ProjectionResult:
@@ -138,9 +162,12 @@ def constraint_terms(
 ):
     """For B rows of occupancy (B, N): L_free + L_occ (B,) (L_occ as ``contact_term``), and (B,)
     bool whether the free-space and contact constraints hold."""
-    free = constraints.free[constraints.row_free].to(occupancy.dtype)
-    free_loss = (torch.relu(occupancy - delta) * free).sum(-1)
-    free_ok = (occupancy * free).amax(-1) <= delta
+    # (B, F) the term under every mask, then each row's: max(W − δ, 0) sums to 0 exactly when no
+    # known-free voxel is above δ
+    free_loss = (torch.relu(occupancy - delta) @ constraints.free.to(occupancy.dtype).T).gather(
+        1, constraints.row_free[:, None]
+    )[:, 0]
+    free_ok = free_loss == 0
     if not constraints.chs:
         return free_loss, free_ok
     chs_max = torch.stack(
@@ -155,22 +182,25 @@ def constraint_terms(
 
 
 class _Objective:
-    """The loss of rows of one projection problem."""
+    """The loss of rows of one projection problem, with the decoder evaluated either on the whole
+    grid (``decoding`` None: the reference) or at a voxel subset (a VoxelDecoding, with
+    ``constraints`` restricted to its voxels)."""
 
-    def __init__(self, prior, mean, log_var, constraints, config, floor):
+    def __init__(self, prior, mean, log_var, config, floor):
         self.prior, self.mean, self.log_var = prior, mean, log_var
-        self.constraints, self.config, self.floor = constraints, config, floor
+        self.config, self.floor = config, floor
         if config.prior_term == "hinge" and floor is None:
             raise ValueError("the hinge prior term needs each row's floor (hinge_floor)")
 
-    def __call__(self, latents: torch.Tensor, rows: torch.Tensor):
-        """Occupancy (K, N), loss (K,) and satisfied (K,) of latents (K, D) for ``rows`` (K,)."""
+    def __call__(self, decoding, constraints: Constraints, latents: torch.Tensor, rows: torch.Tensor):
+        """Occupancy (K, Q) at the decoded voxels, loss (K,) and satisfied (K,) of latents (K, D)
+        for ``rows`` (K,)."""
         config = self.config
         with torch.autocast(latents.device.type, dtype=torch.bfloat16, enabled=config.bf16):
-            occupancy = self.prior.decode(latents)
+            occupancy = (decoding or self.prior.decode)(latents)
         occupancy = occupancy.float().reshape(len(rows), -1)
         loss, satisfied = constraint_terms(
-            occupancy, self.constraints.rows(rows), config.delta, config.occupied, config.contact_term
+            occupancy, constraints.rows(rows), config.delta, config.occupied, config.contact_term
         )
         if config.prior_term != "none":
             log_p = self.prior.log_prob(latents, LatentDistribution(self.mean[rows], self.log_var[rows])).float()
@@ -179,6 +209,15 @@ class _Objective:
             else:
                 loss = loss - config.hinge_weight * torch.minimum(log_p.clamp(min=-1e4), self.floor[rows])
         return occupancy, loss, satisfied
+
+
+VOXELS_PER_CHUNK = 500_000
+"""Rows go through the decoder in chunks of about this many row-voxels, so that a chunk's
+activations stay in cache (on 2 cores: 2× faster than the whole batch at once)."""
+
+
+def _chunks(rows: torch.Tensor, voxels: int) -> tuple[torch.Tensor, ...]:
+    return rows.split(max(1, VOXELS_PER_CHUNK // max(voxels, 1)))
 
 
 def project(
@@ -192,23 +231,36 @@ def project(
 ) -> ProjectionResult:
     """Project B latents (B, D) onto their constraints, all rows in one batch. mean, log_var
     (B, D): each row's prior distribution (from the encoder); floor (B,): the hinge floor (needed
-    for prior_term "hinge"). Tensors on the prior's device."""
-    objective = _Objective(prior, mean, log_var, constraints, config, floor)
+    for prior_term "hinge"). Tensors on the prior's device.
+
+    Each step decodes only where the loss reads: without gradients at every constraint voxel
+    (the loss, the verdict and the stopping rule, exactly as on the whole grid), then with
+    gradients at the voxels that have one: the known-free voxels some row occupies above δ
+    (max(W − δ, 0) is flat below δ) and the CHS voxels. Outside them the loss is 0 and so is
+    its gradient, so each step's gradient is that of the whole-grid loss."""
+    objective = _Objective(prior, mean, log_var, config, floor)
+    decoding = prior.decoder_at(constraints.voxels())
+    local = constraints.restricted(decoding.voxels)
+    free_any = local.free[local.row_free.unique()].any(0)  # (Q,)
+    chs_local = torch.cat(local.chs) if local.chs else free_any.new_zeros(0, dtype=torch.long)
     B = len(latents)
     psi = latents.detach().float().clone()
     first, second = torch.zeros_like(psi), torch.zeros_like(psi)
     outcome = torch.full((B,), -1, dtype=torch.long, device=psi.device)
     steps = torch.zeros(B, dtype=torch.long, device=psi.device)
     final_loss = torch.full((B,), math.nan, device=psi.device)
-    occupancy_out: torch.Tensor | None = None
     active = torch.arange(B, device=psi.device)
     beta1, beta2, eps = 0.9, 0.999, 1e-8
     for step in range(config.max_steps + 1):
-        x = psi[active].requires_grad_(True)
-        occupancy, loss, satisfied = objective(x, active)
-        if occupancy_out is None:
-            occupancy_out = occupancy.new_zeros((B, occupancy.shape[1]))
-        loss_now = loss.detach()
+        losses, verdicts, peak = [], [], None  # peak (Q,): the highest W over the rows
+        with torch.no_grad():
+            for rows in _chunks(active, len(decoding.voxels)):
+                occupancy, loss, satisfied = objective(decoding, local, psi[rows], rows)
+                losses.append(loss)
+                verdicts.append(satisfied)
+                highest = occupancy.amax(0)
+                peak = highest if peak is None else torch.maximum(peak, highest)
+        loss_now, satisfied = torch.cat(losses), torch.cat(verdicts)
         finite = torch.isfinite(loss_now)
         previous = final_loss[active]
         stalled = (
@@ -225,14 +277,15 @@ def project(
         done = ended >= 0
         final_loss[active] = loss_now
         if done.any():
-            rows = active[done]
-            outcome[rows] = ended[done]
-            occupancy_out[rows] = occupancy[done].detach()
+            outcome[active[done]] = ended[done]
         keep = ~done
         if not keep.any():
             break
-        (grad,) = torch.autograd.grad(loss[keep].sum(), x)
-        rows, grad = active[keep], grad[keep]
+        rows = active[keep]
+        # a superset of the voxels with a gradient: known-free for some row, above δ in some row
+        violated = (peak > config.delta) & free_any
+        graded = torch.cat([violated.nonzero()[:, 0], chs_local]).unique()
+        grad = _gradient(objective, prior, constraints, decoding.voxels[graded], psi[rows], rows)
         t = step + 1  # every active row has taken the same number of steps
         first[rows] = beta1 * first[rows] + (1 - beta1) * grad
         second[rows] = beta2 * second[rows] + (1 - beta2) * grad * grad
@@ -240,7 +293,33 @@ def project(
         psi[rows] = psi[rows] - (config.lr / (1 - beta1**t)) * first[rows] / denom
         steps[rows] += 1
         active = rows
-    return ProjectionResult(psi, occupancy_out, outcome, steps, final_loss)
+    return ProjectionResult(psi, _decode_grids(prior, psi, config.bf16), outcome, steps, final_loss)
+
+
+def _gradient(objective, prior, constraints, voxels, latents, rows) -> torch.Tensor:
+    """(K, D) gradient of the loss of latents (K, D) for ``rows`` (K,), decoding only ``voxels``
+    (every voxel whose loss term has a gradient, or fewer where the decoding adds siblings)."""
+    decoding = prior.decoder_at(voxels if len(voxels) else constraints.voxels()[:1])
+    local = constraints.restricted(decoding.voxels)
+    grads = []
+    for index in _chunks(torch.arange(len(rows), device=rows.device), len(decoding.voxels)):
+        x = latents[index].requires_grad_(True)
+        _, loss, _ = objective(decoding, local, x, rows[index])
+        grads.append(torch.autograd.grad(loss.sum(), x)[0])
+    return torch.cat(grads)
+
+
+@torch.no_grad()
+def _decode_grids(prior: ShapePrior, latents: torch.Tensor, bf16: bool) -> torch.Tensor:
+    """(B, N) float32 occupancy of latents (B, D) on the whole grid (through decoder_at, which
+    may be faster than decode)."""
+    N = prior.resolution**3
+    decoding = prior.decoder_at(torch.arange(N, device=latents.device))
+    out = latents.new_zeros((len(latents), N))
+    for rows in _chunks(torch.arange(len(latents), device=latents.device), N):
+        with torch.autocast(latents.device.type, dtype=torch.bfloat16, enabled=bf16):
+            out[rows[:, None], decoding.voxels] = decoding(latents[rows]).float()
+    return out
 
 
 def project_sequential(
@@ -254,7 +333,7 @@ def project_sequential(
 ) -> ProjectionResult:
     """The unbatched reference (as the original ran): one row at a time with torch.optim.Adam,
     same objective and stopping rules as :func:`project`. For tests and benchmarks."""
-    objective = _Objective(prior, mean, log_var, constraints, config, floor)
+    objective = _Objective(prior, mean, log_var, config, floor)
     results = []
     for b in range(len(latents)):
         row = torch.tensor([b], device=latents.device)
@@ -262,7 +341,7 @@ def project_sequential(
         optimizer = torch.optim.Adam([psi], lr=config.lr)
         previous = math.nan
         for step in range(config.max_steps + 1):
-            occupancy, loss, satisfied = objective(psi, row)
+            occupancy, loss, satisfied = objective(None, constraints, psi, row)
             value = float(loss.detach())
             if not math.isfinite(value):
                 outcome = Outcome.NOT_FINITE

@@ -40,6 +40,29 @@ class LatentDistribution:
         return -0.5 * (((latent - self.mean) ** 2) / var + self.log_var + torch.log(torch.tensor(2 * torch.pi))).sum(-1)
 
 
+class VoxelDecoding:
+    """A prior's decoder at some voxels (ShapePrior.decoder_at). ``voxels`` (Q,) long: the voxels
+    it evaluates, distinct, flattened (i, j, k) row-major, in the plugin's order: every voxel asked
+    for, and possibly others that come at no extra cost. Called on latents (B, D), it gives (B, Q)
+    occupancy probabilities at them, differentiable."""
+
+    voxels: torch.Tensor
+
+    @abc.abstractmethod
+    def __call__(self, latent: torch.Tensor) -> torch.Tensor:
+        """(B, Q) occupancy probabilities at ``voxels`` of latents (B, D)."""
+
+
+class WholeGridDecoding(VoxelDecoding):
+    """The default: decode the whole grid, then pick the voxels asked for (in their order)."""
+
+    def __init__(self, prior: ShapePrior, voxels: torch.Tensor):
+        self.prior, self.voxels = prior, voxels.reshape(-1).long()
+
+    def __call__(self, latent: torch.Tensor) -> torch.Tensor:
+        return self.prior.decode(latent).flatten(1)[:, self.voxels]
+
+
 class ShapePrior(abc.ABC, torch.nn.Module):
     """Base class of shape-prior plugins.
 
@@ -62,6 +85,14 @@ class ShapePrior(abc.ABC, torch.nn.Module):
     @abc.abstractmethod
     def decode(self, latent: torch.Tensor) -> torch.Tensor:
         """(B, R, R, R) occupancy probabilities in [0, 1] of latents (B, D); differentiable."""
+
+    def decoder_at(self, voxels: torch.Tensor) -> VoxelDecoding:
+        """The decoder restricted to voxels (Q,) long, distinct, flattened (i, j, k) row-major on
+        the R³ grid (:class:`VoxelDecoding`). CLASP's projection builds one per projection and calls it
+        at every step, since its loss reads the constraint voxels only. This default decodes the
+        whole grid and picks the voxels; a plugin whose decoder can evaluate a voxel subset
+        overrides it."""
+        return WholeGridDecoding(self, voxels)
 
     def log_prob(self, latent: torch.Tensor, distribution: LatentDistribution) -> torch.Tensor:
         """(..., B) log-density of latents (..., B, D) under ``distribution`` (CLASP's L_prior)."""

@@ -28,7 +28,7 @@ class BoxPrior(ShapePrior):
         self.depth_guess = depth_guess
         self.resolution, self.voxel_size, self.latent_dim = resolution, 1.0, 6
         self.sharpness = sharpness
-        self.decode_batches: list[int] = []
+        self.decode_batches: list[tuple[int, bool]] = []  # (rows, with gradients) of each decode
         self.register_buffer("centres", torch.arange(resolution, dtype=torch.float32) + 0.5)
 
     def encode(self, known_occupied, known_free) -> LatentDistribution:
@@ -45,7 +45,7 @@ class BoxPrior(ShapePrior):
         return LatentDistribution(mean, log_var)
 
     def decode(self, latent: torch.Tensor) -> torch.Tensor:
-        self.decode_batches.append(len(latent))
+        self.decode_batches.append((len(latent), torch.is_grad_enabled()))
         s, c = self.sharpness, self.centres
         factors = [
             torch.sigmoid(s * (c - latent[:, a, None])) * torch.sigmoid(s * (latent[:, a + 3, None] - c))

@@ -79,7 +79,7 @@ def test_a_contact_inside_known_free_space_cannot_be_explained():
 def test_a_satisfied_start_takes_no_step():
     result, prior = run([box(7.0)], problem([1], [], []))
     assert result.outcome.tolist() == [Outcome.SATISFIED] and result.steps.tolist() == [0]
-    assert prior.decode_batches == [1]
+    assert prior.decode_batches == [(1, False), (1, False)]  # the verdict, then the whole grid
 
 
 def test_batched_rows_match_the_sequential_reference_and_leave_the_batch_when_done():
@@ -94,9 +94,12 @@ def test_batched_rows_match_the_sequential_reference_and_leave_the_batch_when_do
     assert batched.steps.tolist() == reference.steps.tolist()
     torch.testing.assert_close(batched.latents, reference.latents, atol=1e-4, rtol=0)
     torch.testing.assert_close(batched.occupancy, reference.occupancy, atol=1e-4, rtol=0)
-    # each row is decoded once per step it takes plus once to find that it is done
-    assert sum(prior.decode_batches) == int((batched.steps + 1).sum())
-    assert prior.decode_batches[0] == 5 and prior.decode_batches[-1] == 1
+    # without gradients, each row is decoded once per step it takes plus once to find that it is
+    # done, and once more on the whole grid at the end; with gradients once per step it takes
+    plain = [rows for rows, grad in prior.decode_batches if not grad]
+    graded = [rows for rows, grad in prior.decode_batches if grad]
+    assert sum(plain) == int((batched.steps + 1).sum()) + 5 and sum(graded) == int(batched.steps.sum())
+    assert plain[0] == 5 and plain[-2] == 1 and plain[-1] == 5
 
 
 def test_the_hinge_prior_term_pulls_only_below_its_floor():
@@ -138,3 +141,39 @@ def test_the_log_contact_term_reaches_a_contact_the_paper_term_cannot():
     assert outcomes["log"] == Outcome.SATISFIED
     with pytest.raises(ClaspError, match="contact term"):
         ProjectionConfig(contact_term="bogus")
+
+
+def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference():
+    """project decodes the constraint voxels only (the octree path of the shipped PSSNet) and
+    takes gradients at the violated ones; project_sequential decodes the whole grid through the
+    ConvTranspose3d decoder with torch's Adam. Same verdicts, steps and latents."""
+    from clasp_perception.priors.interface import load_prior
+
+    prior = load_prior("pssnet", "pssnet_aab").eval().requires_grad_(False)
+    r = prior.resolution
+    occupied, free_view = torch.zeros(1, r, r, r), torch.zeros(1, r, r, r)
+    occupied[0, 20, 24:40, 0:20] = 1  # a face seen along +x, the space in front of it free
+    free_view[0, :20, 24:40, 0:20] = 1
+    distribution = prior.encode(occupied, free_view)
+    latents = distribution.sample(4, torch.Generator().manual_seed(0))[:, 0].repeat(2, 1)
+    far = int((prior.decode(distribution.mean)[0] > 0.5).nonzero()[:, 0].max())
+    swept = torch.zeros(r, r, r, dtype=torch.bool)
+    swept[far - 3 :] = True  # carves the far side of the mean shape
+    contact = torch.zeros(r, r, r, dtype=torch.bool)
+    contact[20:23, 30:34, 22:25] = True
+    constraints = Constraints(
+        swept.reshape(1, -1),
+        torch.zeros(8, dtype=torch.long),
+        [contact.reshape(-1).nonzero()[:, 0]],
+        (torch.arange(8) >= 4)[:, None],  # the last four rows must explain the contact
+    )
+    mean, log_var = distribution.mean.expand(8, -1), distribution.log_var.expand(8, -1)
+    config = ProjectionConfig(max_steps=25)
+    sparse = project(prior, latents, mean, log_var, constraints, config)
+    dense = project_sequential(prior, latents, mean, log_var, constraints, config)
+    assert sparse.outcome.tolist() == dense.outcome.tolist()
+    assert sparse.steps.tolist() == dense.steps.tolist()
+    assert int(sparse.satisfied.sum()) >= 4 and int(sparse.steps.sum()) >= 40  # both kinds of row, and real work
+    torch.testing.assert_close(sparse.latents, dense.latents, rtol=0, atol=1e-5)
+    torch.testing.assert_close(sparse.occupancy, dense.occupancy, rtol=0, atol=1e-5)
+    torch.testing.assert_close(sparse.loss, dense.loss, rtol=1e-5, atol=1e-5)

@@ -71,6 +71,50 @@ def test_encode_decode_shapes_and_latent_gradient(make):
         prior.encode(torch.zeros(1, 8, 8, 8), torch.zeros(1, 8, 8, 8))
 
 
+def voxel_sets(resolution: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Voxel subsets of an R³ grid: a slab (clustered, as swept free space is), scattered voxels,
+    one voxel, and the whole grid."""
+    g = torch.Generator().manual_seed(seed)
+    r = resolution
+    slab = torch.zeros(r, r, r, dtype=torch.bool)
+    slab[r // 2 :, : r // 3] = True
+    return {
+        "slab": slab.reshape(-1).nonzero()[:, 0],
+        "scattered": torch.randperm(r**3, generator=g)[: r**3 // 50],
+        "one": torch.tensor([r**3 - 1]),
+        "whole grid": torch.arange(r**3),
+    }
+
+
+@pytest.mark.parametrize("keep_all", [0.0, 0.9, 1.01])  # always keep all children, the default, always gather
+@pytest.mark.parametrize("make", [small_pssnet, small_vae_gan, lambda: load_prior("pssnet", "pssnet_aab")])
+def test_the_voxel_query_equals_the_dense_decoder_with_its_gradient(make, keep_all):
+    """VoxelQuery (the octree path) against the ConvTranspose3d decoder, values and gradients."""
+    from clasp_perception.plugins.voxel_vae import VoxelQuery
+
+    prior = make().eval()
+    torch.manual_seed(1)
+    latent = torch.randn(3, prior.latent_dim)
+    dense = prior.decoder(latent).flatten(1)
+    scale = float(dense.abs().max())
+    for name, voxels in voxel_sets(prior.resolution).items():
+        query = VoxelQuery(prior.decoder, voxels, keep_all)
+        got = query.voxels
+        assert len(got.unique()) == len(got) and torch.isin(voxels, got).all(), name
+        if keep_all > 1:
+            assert torch.equal(got.sort().values, voxels.unique()), name  # gathering everywhere: those asked for
+        torch.testing.assert_close(query.logits(latent), dense[:, got], rtol=0, atol=1e-6 * scale, msg=name)
+        weight = torch.randn(len(got))  # a loss that weighs every voxel differently
+        x = latent.clone().requires_grad_(True)
+        (grad,) = torch.autograd.grad((query(x) * weight).sum(), x)
+        y = latent.clone().requires_grad_(True)
+        (reference,) = torch.autograd.grad((prior.decode(y).flatten(1)[:, got] * weight).sum(), y)
+        torch.testing.assert_close(grad, reference, rtol=1e-4, atol=1e-4 * float(reference.abs().max()), msg=name)
+    assert isinstance(prior.decoder_at(torch.arange(5)), VoxelQuery)
+    with pytest.raises(ValueError, match="voxel indices"):
+        VoxelQuery(prior.decoder, torch.tensor([prior.resolution**3]))
+
+
 @pytest.mark.parametrize("make, key", [(small_pssnet, "loss"), (small_vae_gan, "vae")])
 def test_training_steps_decrease_the_loss(make, key):
     prior = make()
