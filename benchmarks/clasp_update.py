@@ -37,7 +37,8 @@ sequential reference costs about 8 ms per particle-step. At paper size the refer
 --max-steps 5 --reference-particles 2 for a look in minutes).
 
     python benchmarks/clasp_update.py [--prior original|pssnet_aab] [--particles 100] [--max-steps 100]
-        [--reference-particles K (default 16 on cpu, all on cuda)] [--bf16] [--device cpu|cuda] [--log DIR] [--repeats 1]
+        [--reference-particles K (default 16 on cpu, all on cuda)] [--bf16] [--device cpu|cuda]
+        [--log DIR] [--repeats 1]
 
 Goals (issue 15): with pssnet_aab on CPU the default ≥ 10× the sequential reference in
 particle-steps/s, and a 100-particle contact update ≤ 5 s; on a GPU one update of 100 particles
