@@ -3,7 +3,7 @@
 Inputs are files as a user gives them: a folder of board images, a CSV of gripper poses
 (``image,tx,ty,tz,qx,qy,qz,qw``: per image file name, T_world_gripper in TUM order) and camera
 intrinsics (a camera JSON or a clasp log's meta.json). The record is what ``clasp calibrate``
-writes (format "clasp-calibration", version 1), which the log reader applies for eye-to-hand.
+writes (:mod:`clasp_perception.io.calibration`), which the log reader applies for eye-to-hand.
 """
 
 from __future__ import annotations
@@ -17,12 +17,14 @@ from clasp_perception.calib.charuco import MIN_CORNERS, CharucoBoard, detect_boa
 from clasp_perception.calib.handeye import MIN_POSES, solve_hand_eye
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.io.log_v1 import load_json
+from clasp_perception.io.calibration import CAMERA_KEYS, calibration_record
+from clasp_perception.io.files import load_json
 from clasp_perception.types import CameraIntrinsics, transform_from_tum
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 POSE_COLUMNS = ["image", "tx", "ty", "tz", "qx", "qy", "qz", "qw"]
-CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy")
+PINHOLE_KEYS = tuple(k for k in CAMERA_KEYS if k != "depth_scale")
+"""The camera keys an intrinsics file must hold (depth_scale is optional)."""
 
 
 def calibrate(
@@ -81,18 +83,18 @@ def calibrate(
         {"image": name, "translation_mm": float(t), "rotation_deg": float(r)}
         for name, t, r in zip(used, result.translation_residuals_mm, result.rotation_residuals_deg)
     ]
-    return {
-        "format": "clasp-calibration",
-        "version": 1,
-        "mode": result.mode,
-        result.camera_pose_name: result.camera_pose.tolist(),
-        result.board_pose_name: result.board_pose.tolist(),
-        "intrinsics": camera.to_dict(),
-        "board": board.to_dict(),
-        "residuals": residuals,
-        "mean_translation_mm": float(result.translation_residuals_mm.mean()),
-        "mean_rotation_deg": float(result.rotation_residuals_deg.mean()),
-    }
+    return calibration_record(
+        {
+            "mode": result.mode,
+            result.camera_pose_name: result.camera_pose.tolist(),
+            result.board_pose_name: result.board_pose.tolist(),
+            "intrinsics": camera.to_dict(),
+            "board": board.to_dict(),
+            "residuals": residuals,
+            "mean_translation_mm": float(result.translation_residuals_mm.mean()),
+            "mean_rotation_deg": float(result.rotation_residuals_deg.mean()),
+        }
+    )
 
 
 def read_intrinsics(path: Path) -> CameraIntrinsics:
@@ -101,10 +103,10 @@ def read_intrinsics(path: Path) -> CameraIntrinsics:
     camera = data.get("camera", data) if isinstance(data, dict) else None
     if not isinstance(camera, dict):
         raise ClaspError('expected a JSON object with width,height,fx,fy,cx,cy or a "camera" object', path)
-    missing = [k for k in CAMERA_KEYS if k not in camera]
+    missing = [k for k in PINHOLE_KEYS if k not in camera]
     if missing:
         raise ClaspError(f"camera intrinsics lack {', '.join(missing)}", path)
-    keys = CAMERA_KEYS + (("depth_scale",) if "depth_scale" in camera else ())
+    keys = [k for k in CAMERA_KEYS if k in camera]
     try:
         return CameraIntrinsics(**{k: camera[k] for k in keys})
     except ClaspError as exc:

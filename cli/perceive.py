@@ -58,8 +58,8 @@ def command(
     """Segment every frame of LOG into objects and fuse each object's known-occupied and known-free
     voxels, in a grid placed in the robot's frame."""
     from clasp_perception import checks
+    from clasp_perception.io import open_log
     from clasp_perception.io.atomic import atomic_directory, check_output, write_json
-    from clasp_perception.io.log_v1 import open_log
     from clasp_perception.io.objects import write_object
     from clasp_perception.perception.pipeline import PerceptionConfig, perceive_log
     from clasp_perception.perception.voxelize import GridConfig

@@ -90,8 +90,7 @@ class GroundTruth:
     def from_log(cls, reader) -> GroundTruth | None:
         """The ground truth of a log reader; None when ``reader`` is None or its log has none (a real
         recording, a TUM folder, an empty objects.json)."""
-        read = getattr(reader, "groundtruth", None)
-        objects = read() if read is not None else None
+        objects = reader.groundtruth() if reader is not None else None
         return cls(objects) if objects else None
 
     @property

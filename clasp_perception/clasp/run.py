@@ -81,7 +81,7 @@ class RunSettings:
 
 
 def _robot(reader, notes: list[str]):
-    meta = getattr(reader, "meta", None)
+    meta = reader.meta
     if meta is None or meta.robot is None or not meta.has_joints:
         notes.append("vision only: the log has no robot measurements (no robot section or joints.csv)")
         return None, []

@@ -31,52 +31,41 @@ import cv2
 import numpy as np
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.io.log_v1 import LogMeta, LogWriter, RobotMeta, _parse_objects, load_json, located
-from clasp_perception.io.tum import associate
-from clasp_perception.types import (
-    CameraIntrinsics,
-    JointSample,
-    RGBDFrame,
-    check_camera_pose,
-    invert_transform,
-    make_transform,
-    matrix_to_quaternion,
-    quaternion_to_matrix,
+from clasp_perception.io.files import load_json, located
+from clasp_perception.io.groundtruth import read_objects
+from clasp_perception.io.log_v1 import LogMeta, LogWriter, RobotMeta
+from clasp_perception.io.ros_messages import (
+    CAMERA_INFO,
+    COLOUR_ENCODINGS,
+    COMPRESSED,
+    DEPTH_ENCODINGS,
+    IMAGE,
+    JOINT_STATE,
+    LABEL_ENCODINGS,
+    REP118_DEPTH,
+    STRING,
+    TF_MESSAGE,
+    TF_TOPICS,
+    ImageStream,
+    TfTree,
+    Undistort,
+    check_stamp,
+    decode_image,
+    frame_id,
+    message_field,
+    stamp_ns,
+    warn_gaps,
 )
+from clasp_perception.io.tum import associate
+from clasp_perception.types import CameraIntrinsics, JointSample, RGBDFrame, check_camera_pose
 
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
-IMAGE = "sensor_msgs/msg/Image"
-COMPRESSED = "sensor_msgs/msg/CompressedImage"
-CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-JOINT_STATE = "sensor_msgs/msg/JointState"
-TF_MESSAGE = "tf2_msgs/msg/TFMessage"
-TF_TOPICS = ("/tf", "/tf_static")
 LOG_URDF = "robot.urdf"  # where clasp convert puts a --urdf file or /robot_description in the log
 ROBOT_DESCRIPTION = "/robot_description"  # std_msgs/String: the URDF, when no --urdf is given
-STRING = "std_msgs/msg/String"
-DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
-REP118_DEPTH = ("16UC1", "32FC1")
-"""Encodings that make an Image topic a depth topic when topics are chosen by type (REP 118's;
-mono16 depth must be named with --depth-topic, as mono16 is also a mask encoding)."""
-COLOUR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8")
-LABEL_ENCODINGS = ("mono16", "16UC1", "mono8", "8UC1")
-_PIXEL = {  # encoding → (numpy dtype, channels)
-    "16UC1": ("u2", 1),
-    "mono16": ("u2", 1),
-    "32FC1": ("f4", 1),
-    "mono8": ("u1", 1),
-    "8UC1": ("u1", 1),
-    "rgb8": ("u1", 3),
-    "bgr8": ("u1", 3),
-    "rgba8": ("u1", 4),
-    "bgra8": ("u1", 4),
-}
 _TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB}
 DEPTH_SCALE = 1000.0
 """The intrinsics' depth_scale: 16-bit depth is in millimetres (REP 118)."""
 UNDISTORTABLE = ("plumb_bob", "rational_polynomial")
-GAP_FACTOR = 5.0
-"""A step between consecutive stamps longer than this many median steps is reported as a gap."""
 
 
 def is_bag(path: str | Path) -> bool:
@@ -188,172 +177,6 @@ def bag_topics(path: str | Path) -> list[TopicInfo]:
     return infos
 
 
-def _stamp_ns(msg) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
-def _field(msg, name: str):
-    """A field spelt lower-case in ROS 2 and upper-case in ROS 1 (CameraInfo's d, k)."""
-    return getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper())
-
-
-def _frame_id(name: str) -> str:
-    return name.lstrip("/")  # ROS 1 frame ids may start with '/', tf2's never do
-
-
-def _transform(translation, rotation) -> np.ndarray:
-    R = quaternion_to_matrix(rotation.x, rotation.y, rotation.z, rotation.w)
-    return make_transform(R, [translation.x, translation.y, translation.z])
-
-
-def _slerp(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
-    """The transform a fraction ``alpha`` of the way from T0 to T1 (4, 4): translation linear,
-    rotation by spherical linear interpolation."""
-    q0, q1 = matrix_to_quaternion(T0[:3, :3]), matrix_to_quaternion(T1[:3, :3])
-    dot = float(np.dot(q0, q1))
-    if dot < 0:
-        q1, dot = -q1, -dot
-    theta = math.acos(min(dot, 1.0))
-    if theta < 1e-9:
-        q = q0
-    else:
-        q = (math.sin((1 - alpha) * theta) * q0 + math.sin(alpha * theta) * q1) / math.sin(theta)
-    return make_transform(quaternion_to_matrix(*(q / np.linalg.norm(q))), (1 - alpha) * T0[:3, 3] + alpha * T1[:3, 3])
-
-
-class _Edge:
-    """The transforms T_parent_child of one tf edge: one static, or stamped ones in time order."""
-
-    def __init__(self, parent: str, static: bool):
-        self.parent, self.static = parent, static
-        self.stamps: list[int] = []
-        self.transforms: list[np.ndarray] = []
-
-    def at(self, t_ns: int) -> np.ndarray | None:
-        """T_parent_child (4, 4) at ``t_ns``, interpolated between the bracketing transforms; None
-        outside their time span (tf2 does not extrapolate)."""
-        if self.static:
-            return self.transforms[-1]
-        k = int(np.searchsorted(self.stamps, t_ns, side="right"))
-        if k and self.stamps[k - 1] == t_ns:
-            return self.transforms[k - 1]
-        if k == 0 or k == len(self.stamps):
-            return None
-        s0, s1 = self.stamps[k - 1], self.stamps[k]
-        return _slerp(self.transforms[k - 1], self.transforms[k], (t_ns - s0) / (s1 - s0))
-
-
-class _TfTree:
-    """The tf tree of a bag's /tf and /tf_static messages."""
-
-    def __init__(self, path: Path):
-        self.path = path
-        self.edges: dict[str, _Edge] = {}  # by child frame
-
-    def add(self, topic: str, msg) -> None:
-        static = topic == "/tf_static"
-        for ts in msg.transforms:
-            parent, child = _frame_id(ts.header.frame_id), _frame_id(ts.child_frame_id)
-            edge = self.edges.setdefault(child, _Edge(parent, static))
-            if edge.parent != parent:
-                raise ClaspError(f"{topic}: frame {child!r} has two parents, {edge.parent!r} and {parent!r}", self.path)
-            with located(self.path):
-                T = _transform(ts.transform.translation, ts.transform.rotation)
-            stamp = _stamp_ns(ts)
-            if not edge.static and edge.stamps and stamp < edge.stamps[-1]:
-                raise ClaspError(
-                    f"{topic}: header stamp {stamp * 1e-9:.9f} s of {parent} -> {child} goes backwards "
-                    f"(previous {edge.stamps[-1] * 1e-9:.9f} s)",
-                    self.path,
-                )
-            edge.stamps.append(stamp)
-            edge.transforms.append(T)
-
-    def ancestors(self, frame: str) -> list[str]:
-        """``frame`` and its parents up to the root of its tree."""
-        chain = [frame]
-        while chain[-1] in self.edges:
-            chain.append(self.edges[chain[-1]].parent)
-            if len(chain) > len(self.edges) + 1:
-                raise ClaspError(f"the tf tree has a cycle through {frame!r}", self.path)
-        return chain
-
-    def lookup(self, target: str, source: str, t_ns: int) -> np.ndarray | None:
-        """T_target_source (4, 4) at ``t_ns`` chained through the tree; None where an edge has no
-        transform at that time. ClaspError if no path joins the frames."""
-        up_source, up_target = self.ancestors(source), self.ancestors(target)
-        common = next((f for f in up_source if f in up_target), None)
-        if common is None:
-            known = ", ".join(sorted({*self.edges, *(e.parent for e in self.edges.values())})) or "none"
-            raise ClaspError(
-                f"no tf path from {target!r} to {source!r} (frames in /tf, /tf_static: {known})", self.path
-            )
-
-        def to_common(chain: list[str]) -> np.ndarray | None:
-            T = np.eye(4)
-            for frame in chain[: chain.index(common)]:
-                T_parent_frame = self.edges[frame].at(t_ns)
-                if T_parent_frame is None:
-                    return None
-                T = T_parent_frame @ T
-            return T
-
-        T_common_source, T_common_target = to_common(up_source), to_common(up_target)
-        if T_common_source is None or T_common_target is None:
-            return None
-        return invert_transform(T_common_target) @ T_common_source
-
-
-class _Stream:
-    """One image topic's header stamps (ns, bag order) and its first message's encoding."""
-
-    def __init__(self, topic: str, msgtype: str):
-        self.topic, self.msgtype = topic, msgtype
-        self.stamps: list[int] = []
-        self.encoding: str | None = None
-
-    def peek(self, msg) -> None:
-        """Take the encoding (Image) or format (CompressedImage) of a message of the topic."""
-        self.encoding = msg.encoding if self.msgtype == IMAGE else msg.format
-
-    def add(self, msg, path: Path) -> None:
-        _check_stamp(self.topic, self.stamps, _stamp_ns(msg), path, repeat=False)
-        self.stamps.append(_stamp_ns(msg))
-
-    @property
-    def kind(self) -> str:
-        """ "depth", "colour" or "other", from the encoding (or CompressedImage format)."""
-        if self.msgtype == COMPRESSED:
-            return "depth" if "compresseddepth" in (self.encoding or "").lower() else "colour"
-        return "depth" if self.encoding in REP118_DEPTH else "colour" if self.encoding in COLOUR_ENCODINGS else "other"
-
-
-def _check_stamp(topic: str, stamps: list[int], stamp: int, path: Path, repeat: bool = True) -> None:
-    """Refuse a header stamp (ns) of 0, one earlier than the topic's previous one and, unless
-    ``repeat``, one equal to it."""
-    if stamp == 0:
-        raise ClaspError(f"{topic}: message without a header stamp (0): it cannot be timed", path)
-    if stamps and (stamp < stamps[-1] or (stamp == stamps[-1] and not repeat)):
-        went = "goes backwards" if stamp < stamps[-1] else "repeats"
-        raise ClaspError(
-            f"{topic}: header stamp {stamp * 1e-9:.9f} s {went} (previous {stamps[-1] * 1e-9:.9f} s)", path
-        )
-
-
-def _warn_gaps(topic: str, stamps: list[int], path: Path) -> None:
-    steps = np.diff(np.asarray(stamps, dtype=np.int64)) * 1e-9
-    if len(steps) < 2:
-        return
-    median = float(np.median(steps))
-    gaps = steps > GAP_FACTOR * median
-    if median > 0 and gaps.any():
-        warnings.warn(
-            f"{path}: {topic}: {int(gaps.sum())} gap(s) in the header stamps, the longest {steps.max():.3f} s "
-            f"(median step {median:.3f} s)",
-            stacklevel=3,
-        )
-
-
 def _choose(
     path: Path, role: str, option: str, given: str | None, candidates: list[str], types: dict, expected: tuple
 ) -> str | None:
@@ -370,63 +193,6 @@ def _choose(
     return candidates[0] if candidates else None
 
 
-def _decode_image(msg, msgtype: str, topic: str, path: Path) -> tuple[np.ndarray, str]:
-    """Pixels of an Image or CompressedImage message as stored: (H, W) or (H, W, C) array (uint8,
-    uint16, or float32 metres for a 32FC1 compressedDepth image) and its encoding."""
-    if msgtype == IMAGE:
-        encoding = msg.encoding
-        if encoding not in _PIXEL:
-            raise ClaspError(f"{topic}: image encoding {encoding!r} is not supported ({', '.join(_PIXEL)})", path)
-        kind, channels = _PIXEL[encoding]
-        dtype = np.dtype(kind).newbyteorder(">" if msg.is_bigendian else "<")
-        h, w, step, data = int(msg.height), int(msg.width), int(msg.step), np.asarray(msg.data, dtype=np.uint8)
-        row = w * channels * dtype.itemsize
-        if h < 1 or w < 1 or step < row or len(data) < step * h:
-            raise ClaspError(f"{topic}: {w}x{h} {encoding} image holds {len(data)} bytes (step {step})", path)
-        pixels = data[: step * h].reshape(h, step)[:, :row].copy().view(dtype).reshape(h, w, channels)
-        pixels = pixels.astype(dtype.newbyteorder("="))
-        return (pixels[:, :, 0] if channels == 1 else pixels), encoding
-    fmt = msg.format
-    data = np.asarray(msg.data, dtype=np.uint8)
-    if "compresseddepth" in fmt.lower():
-        encoding = fmt.split(";")[0].strip()
-        if "rvl" in fmt.lower():
-            raise ClaspError(f"{topic}: compressedDepth format {fmt!r}: only png is supported, not rvl", path)
-        if encoding not in ("16UC1", "32FC1") or len(data) <= 12:
-            raise ClaspError(f"{topic}: compressedDepth format {fmt!r} is not supported (16UC1 or 32FC1 png)", path)
-        # compressed_depth_image_transport's ConfigHeader: int32 format, float32 depthParam[2]
-        _, quant_a, quant_b = struct.unpack("<iff", data[:12].tobytes())
-        raw = cv2.imdecode(data[12:], cv2.IMREAD_UNCHANGED)
-        if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
-            raise ClaspError(f"{topic}: compressedDepth data is not a 16-bit single-channel PNG", path)
-        if encoding == "16UC1":
-            return raw, encoding
-        # 32FC1 is stored as quantised inverse depth: depth = a / (value - b), 0 = no reading
-        # (decodeCompressedDepthImage in compressed_depth_image_transport/src/codec.cpp)
-        valid = raw > 0
-        depth = np.zeros(raw.shape, np.float32)
-        depth[valid] = np.float32(quant_a) / (raw[valid].astype(np.float32) - np.float32(quant_b))
-        return depth, encoding
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise ClaspError(f"{topic}: compressed image (format {fmt!r}) cannot be decoded", path)
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB if image.shape[2] == 3 else cv2.COLOR_BGRA2RGB)
-        return image, "rgb8"
-    return image, "mono16" if image.dtype == np.uint16 else "mono8"
-
-
-class _Undistort:
-    """Remaps images of a CameraInfo's distorted camera onto the pinhole camera of its K."""
-
-    def __init__(self, K: np.ndarray, D: np.ndarray, size: tuple[int, int]):
-        self.maps = cv2.initUndistortRectifyMap(K, D, None, K, size, cv2.CV_32FC1)
-
-    def __call__(self, image: np.ndarray, nearest: bool) -> np.ndarray:
-        interpolation = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-        return cv2.remap(image, *self.maps, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-
-
 class _Frame(NamedTuple):
     depth: int  # header stamps (ns) of the frame's messages
     rgb: int
@@ -435,8 +201,8 @@ class _Frame(NamedTuple):
 
 
 class BagReader:
-    """Reader of a ROS bag with LogReader's interface (``path``, ``meta``, ``intrinsics``,
-    ``frames()``, ``joints()``, ``groundtruth()``, ``len()``).
+    """Reader of a ROS bag: a :class:`~clasp_perception.io.source.LogSource` with LogReader's
+    ``joints()`` and ``T_world_camera``, and the robot's ``urdf_file`` or ``urdf_text``.
 
     Opening reads everything but the images: camera info, tf, joint states and each image
     topic's stamps. Each depth image is paired with the nearest rgb (and mask) image closer than
@@ -488,13 +254,13 @@ class BagReader:
         path = folder / "objects.json"
         if not path.is_file():
             raise ClaspError("--groundtruth: no objects.json in this folder", folder)
-        return _parse_objects(load_json(path), folder, path)
+        return read_objects(path)
 
     def _choose_topics(self, reader) -> None:
         """self.topics: role → topic (None where the bag has none); self.streams: image topics."""
         o, types, path = self.options, self.types, self.path
         images = [t for t, m in types.items() if m in (IMAGE, COMPRESSED)]
-        self.streams = {t: _Stream(t, types[t]) for t in images}
+        self.streams = {t: ImageStream(t, types[t]) for t in images}
         for connection, _, raw in reader.messages([c for c in reader.connections if c.topic in images]):
             stream = self.streams[connection.topic]
             if stream.encoding is None:
@@ -550,7 +316,7 @@ class BagReader:
                 f"{topic}: image encoding {encoding!r} is not supported for {role} ({', '.join(allowed)})", self.path
             )
 
-    def _scan(self, reader) -> tuple[list, _TfTree, list, str | None]:
+    def _scan(self, reader) -> tuple[list, TfTree, list, str | None]:
         """One pass over the bag: the CameraInfo messages, the tf tree, the JointState messages,
         the last /robot_description (None: none, or --urdf given), and the stamps of the image
         topics in use."""
@@ -559,7 +325,7 @@ class BagReader:
         wanted = used | {topics["camera_info"], topics["joints"]} | {t for t in TF_TOPICS if t in self.types}
         if self.options.urdf is None and self.types.get(ROBOT_DESCRIPTION) == STRING:
             wanted.add(ROBOT_DESCRIPTION)
-        info, joints, tf, description = [], [], _TfTree(path), None
+        info, joints, tf, description = [], [], TfTree(path), None
         for connection, _, raw in reader.messages([c for c in reader.connections if c.topic in wanted]):
             topic, msg = connection.topic, reader.deserialize(raw, connection.msgtype)
             if topic == ROBOT_DESCRIPTION:
@@ -569,17 +335,17 @@ class BagReader:
             elif topic == topics["camera_info"]:
                 info.append(msg)
             elif topic == topics["joints"]:
-                _check_stamp(topic, [_stamp_ns(joints[-1])] if joints else [], _stamp_ns(msg), path)
+                check_stamp(topic, [stamp_ns(joints[-1])] if joints else [], stamp_ns(msg), path)
                 joints.append(msg)
             elif connection.msgtype == TF_MESSAGE:
                 tf.add(topic, msg)
         for topic in used:
-            _warn_gaps(topic, self.streams[topic].stamps, path)
+            warn_gaps(topic, self.streams[topic].stamps, path)
         if joints:
-            _warn_gaps(topics["joints"], [_stamp_ns(m) for m in joints], path)
+            warn_gaps(topics["joints"], [stamp_ns(m) for m in joints], path)
         return info, tf, joints, description
 
-    def _camera(self, infos: list) -> tuple[CameraIntrinsics, _Undistort | None]:
+    def _camera(self, infos: list) -> tuple[CameraIntrinsics, Undistort | None]:
         """The intrinsics (depth_scale 1000) of the CameraInfo messages, which must all agree, and
         the undistortion of a distorted camera (None if D is all zero)."""
         topic, path = self.topics["camera_info"], self.path
@@ -587,11 +353,11 @@ class BagReader:
             raise ClaspError(f"{topic}: no CameraInfo message", path)
         first = infos[0]
         self._info_frame = first.header.frame_id
-        K = np.asarray(_field(first, "k"), dtype=np.float64).reshape(3, 3)
-        D = np.asarray(_field(first, "d"), dtype=np.float64)
+        K = np.asarray(message_field(first, "k"), dtype=np.float64).reshape(3, 3)
+        D = np.asarray(message_field(first, "d"), dtype=np.float64)
         key = (first.width, first.height, K.tobytes(), D.tobytes(), first.distortion_model)
         for msg in infos[1:]:
-            k, d = np.asarray(_field(msg, "k"), np.float64), np.asarray(_field(msg, "d"), np.float64)
+            k, d = np.asarray(message_field(msg, "k"), np.float64), np.asarray(message_field(msg, "d"), np.float64)
             if (msg.width, msg.height, k.tobytes(), d.tobytes(), msg.distortion_model) != key:
                 raise ClaspError(f"{topic}: the camera's size, K or D changes during the recording", path)
         if K[0, 1] != 0 or not np.array_equal(K[2], [0.0, 0.0, 1.0]):
@@ -610,7 +376,7 @@ class BagReader:
                 f"undistorted (supported: {', '.join(UNDISTORTABLE)})",
                 path,
             )
-        return intrinsics, _Undistort(K, D, (intrinsics.width, intrinsics.height))
+        return intrinsics, Undistort(K, D, (intrinsics.width, intrinsics.height))
 
     def _joint_samples(self, messages: list) -> tuple[list[str], list[JointSample]]:
         """Joint names (those of the first message, which every message must repeat) and the
@@ -623,7 +389,7 @@ class BagReader:
         names = list(messages[0].name)
         samples = []
         for msg in messages:
-            t = _stamp_ns(msg) * 1e-9
+            t = stamp_ns(msg) * 1e-9
             if list(msg.name) != names:
                 raise ClaspError(f"{topic}: joint names at t={t:.9f} s differ from the first message's {names}", path)
             positions = np.asarray(msg.position, dtype=np.float64)
@@ -635,20 +401,20 @@ class BagReader:
             raise ClaspError(f"{topic}: some JointState messages carry efforts and some do not", path)
         return names, samples
 
-    def _pair(self, tf: _TfTree) -> list[_Frame]:
+    def _pair(self, tf: TfTree) -> list[_Frame]:
         """The frames: depth stamps paired with rgb (and mask) stamps, posed through tf."""
         o, path = self.options, self.path
-        camera = _frame_id(o.camera_frame) if o.camera_frame else None
+        camera = frame_id(o.camera_frame) if o.camera_frame else None
         if camera is None:
-            camera = _frame_id(self._info_frame)
+            camera = frame_id(self._info_frame)
         if not camera:
             raise ClaspError("CameraInfo has no header.frame_id: give the camera frame with --camera-frame", path)
         tf_frames = {*tf.edges, *(e.parent for e in tf.edges.values())}
-        for what, frame in (("camera", camera), ("world", o.world_frame and _frame_id(o.world_frame))):
+        for what, frame in (("camera", camera), ("world", o.world_frame and frame_id(o.world_frame))):
             if frame and frame not in tf_frames:
                 known = ", ".join(sorted(tf_frames)) or "none"
                 raise ClaspError(f"{what} frame {frame!r} is not in /tf or /tf_static (frames: {known})", path)
-        world = _frame_id(o.world_frame) if o.world_frame else tf.ancestors(camera)[-1]
+        world = frame_id(o.world_frame) if o.world_frame else tf.ancestors(camera)[-1]
         stamps = {role: np.asarray(self.streams[t].stamps) for role, t in self.topics.items() if t in self.streams}
         depth, seconds = stamps["depth"], stamps["depth"] * 1e-9
         matches = {}
@@ -714,7 +480,7 @@ class BagReader:
         with open_bag(self.path) as reader, _bag_errors(self.path):
             for connection, _, raw in reader.messages([c for c in reader.connections if c.topic in roles]):
                 msg = reader.deserialize(raw, connection.msgtype)
-                index = wanted[connection.topic].get(_stamp_ns(msg))
+                index = wanted[connection.topic].get(stamp_ns(msg))
                 if index is None or index < emitted:
                     continue
                 pending.setdefault(index, {})[roles[connection.topic]] = self._image(connection.topic, msg)
@@ -740,7 +506,7 @@ class BagReader:
         """A message of the depth, rgb or mask topic as the frame holds it: depth (H, W) float32
         metres (0 = no reading), rgb (H, W, 3) uint8 RGB, mask (H, W) uint16 labels; undistorted."""
         role = next(r for r in ("depth", "rgb", "mask") if self.topics[r] == topic)
-        pixels, encoding = _decode_image(msg, self.types[topic], topic, self.path)
+        pixels, encoding = decode_image(msg, self.types[topic], topic, self.path)
         self._check_encoding(role, topic, encoding if self.types[topic] == IMAGE else msg.format)
         cam = self.intrinsics
         if pixels.shape[:2] != (cam.height, cam.width):
@@ -756,7 +522,7 @@ class BagReader:
             else:
                 image = np.where(np.isfinite(pixels) & (pixels > 0), pixels, 0).astype(np.float32)
             if not image.any():
-                raise ClaspError(f"{topic}: no valid depth reading at t={_stamp_ns(msg) * 1e-9:.9f} s", self.path)
+                raise ClaspError(f"{topic}: no valid depth reading at t={stamp_ns(msg) * 1e-9:.9f} s", self.path)
         elif role == "rgb":
             image = np.repeat(pixels[:, :, None], 3, axis=2) if pixels.ndim == 2 else pixels
             image = cv2.cvtColor(image, _TO_RGB[encoding]) if encoding in _TO_RGB else image

@@ -29,7 +29,8 @@ import torch
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.atomic import atomic_directory, write_json, write_npz
-from clasp_perception.io.log_v1 import _parse_objects, load_json, resolve_inside
+from clasp_perception.io.files import load_json, resolve_inside
+from clasp_perception.io.groundtruth import read_objects
 from clasp_perception.perception.voxelize import (
     GridConfig,
     known_free_from_rays,
@@ -300,7 +301,7 @@ def read_evidence(folder: str | Path) -> Evidence:
         _read_measurement(p, i) for i, p in enumerate(_file_list(raw, "measurements", folder, path, required=False))
     ]
     gt_path = folder / "groundtruth" / "objects.json"
-    groundtruth = _parse_objects(load_json(gt_path), gt_path.parent, gt_path) if gt_path.exists() else None
+    groundtruth = read_objects(gt_path) if gt_path.exists() else None
     return Evidence(objects, views, measurements, grid, groundtruth, folder)
 
 

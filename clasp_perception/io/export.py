@@ -44,7 +44,7 @@ import numpy as np
 from clasp_perception import checks
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.atomic import atomic_file, check_output, write_npz
-from clasp_perception.io.log_v1 import located
+from clasp_perception.io.files import located
 from clasp_perception.io.objects import read_arrays, read_scalar, read_voxel_size
 from clasp_perception.types import VoxelGrid, as_transform, invert_transform, transform_points
 

@@ -1,22 +1,17 @@
 """Recorded log format, version 1 (see DESIGN.md): a folder with meta.json, frames.csv, rgb/,
-depth/, optional masks/, joints.csv and groundtruth/.
+depth/, optional masks/, joints.csv, calibration.json and groundtruth/.
 
 :class:`LogReader` streams frames and joint samples one at a time and refuses bad input with a
 :class:`~clasp_perception.errors.ClaspError` naming the file (and CSV line); :class:`LogWriter`
-writes a log atomically. :func:`open_log` also opens TUM RGB-D folders. The PNG and path helpers
-here are shared with :mod:`clasp_perception.io.tum`.
+writes a log atomically. :func:`clasp_perception.io.open_log` opens this and the other formats.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
-import json
 import math
 import shutil
-import struct
-import warnings
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -26,6 +21,17 @@ import numpy as np
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.atomic import atomic_directory, write_json
+from clasp_perception.io.calibration import CALIBRATION_FILE, CAMERA_KEYS, read_camera_pose
+from clasp_perception.io.files import (
+    check_header,
+    check_time_order,
+    load_json,
+    located,
+    parse_number,
+    resolve_inside,
+)
+from clasp_perception.io.groundtruth import parse_objects, read_objects
+from clasp_perception.io.png import read_frame_images
 from clasp_perception.types import (
     CameraIntrinsics,
     JointSample,
@@ -38,225 +44,7 @@ from clasp_perception.types import (
 
 LOG_FORMAT = "clasp-log"
 LOG_VERSION = 1
-CALIBRATION_FORMAT = "clasp-calibration"
-CALIBRATION_VERSION = 1
-CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "depth_scale")
 POSE_COLUMNS = ("tx", "ty", "tz", "qx", "qy", "qz", "qw")
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-MAX_PNG_PIXELS = 100_000_000
-"""Most pixels a PNG may claim (each is also checked against the camera's size where known)."""
-_PNG_BIT_DEPTHS = {0: (1, 2, 4, 8, 16), 2: (8, 16), 4: (8, 16), 6: (8, 16)}  # by colour type
-_PNG_SAMPLES = {0: 1, 2: 3, 4: 2, 6: 4}
-_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
-_INFLATE_BLOCK = 1 << 20
-
-# --------------------------------------------------------------------------------------------
-# Helpers shared with the TUM reader: PNG decoding, frame images, paths, numbers
-# --------------------------------------------------------------------------------------------
-
-
-@contextlib.contextmanager
-def located(path: Path, line: int | None = None) -> Iterator[None]:
-    """Re-raise a ClaspError that names no file as one located at ``path`` (and ``line``)."""
-    try:
-        yield
-    except ClaspError as exc:
-        if exc.path is not None:
-            raise
-        raise ClaspError(str(exc), path, line) from None
-
-
-def _png_chunks(data: bytes, path: Path) -> list[tuple[bytes, bytes]]:
-    """(type, payload) of each chunk after the signature, up to IEND; each must be complete with a
-    matching CRC, and IHDR (13 bytes) must come first."""
-    pos, chunks = len(PNG_SIGNATURE), []
-    while not chunks or chunks[-1][0] != b"IEND":
-        if pos + 12 > len(data):
-            raise ClaspError("truncated PNG (file ends before the IEND chunk)", path)
-        (length,) = struct.unpack(">I", data[pos : pos + 4])
-        chunk_type = data[pos + 4 : pos + 8]
-        name = chunk_type.decode("ascii", "backslashreplace")
-        end = pos + 8 + length
-        if end + 4 > len(data):
-            raise ClaspError(f"truncated PNG (file ends inside a {name} chunk)", path)
-        (crc,) = struct.unpack(">I", data[end : end + 4])
-        if zlib.crc32(data[pos + 4 : end]) != crc:
-            raise ClaspError(f"corrupt PNG (CRC mismatch in a {name} chunk)", path)
-        if (chunk_type == b"IHDR") != (not chunks) or (chunk_type == b"IHDR" and length != 13):
-            raise ClaspError("corrupt PNG (it must start with one 13-byte IHDR chunk)", path)
-        chunks.append((chunk_type, data[pos + 8 : end]))
-        pos = end + 4
-    return chunks
-
-
-def _png_layout(ihdr: bytes, size: tuple[int, int] | None, path: Path) -> tuple[np.ndarray, int]:
-    """Check an IHDR payload and the image size it gives against ``size`` (width, height), or
-    against MAX_PNG_PIXELS without one. Returns the offsets of the rows' filter bytes in the
-    inflated image data and that data's total length."""
-    width, height, bit_depth, colour, compression, filtering, interlace = struct.unpack(">IIBBBBB", ihdr)
-    if colour == 3:
-        raise ClaspError("palette PNGs are not supported (store grey or RGB(A) samples)", path)
-    if bit_depth not in _PNG_BIT_DEPTHS.get(colour, ()) or (compression, filtering) != (0, 0) or interlace > 1:
-        raise ClaspError(f"corrupt PNG (invalid IHDR: {bit_depth}-bit colour type {colour})", path)
-    if size is not None and (width, height) != tuple(size):
-        raise ClaspError(f"image is {width}x{height} but the camera is {size[0]}x{size[1]}", path)
-    if not 0 < width * height <= MAX_PNG_PIXELS:
-        raise ClaspError(f"image is {width}x{height} (PNGs may hold 1 to {MAX_PNG_PIXELS} pixels)", path)
-    bits_per_pixel = bit_depth * _PNG_SAMPLES[colour]
-    starts, offset = [], 0
-    for x0, y0, dx, dy in _ADAM7 if interlace else ((0, 0, 1, 1),):
-        w, h = max(0, (width - x0 + dx - 1) // dx), max(0, (height - y0 + dy - 1) // dy)
-        if w and h:
-            stride = 1 + (w * bits_per_pixel + 7) // 8
-            starts.append(offset + stride * np.arange(h, dtype=np.int64))
-            offset += stride * h
-    return np.concatenate(starts), offset
-
-
-def _check_image_data(image_data: bytes, row_starts: np.ndarray, size: int, path: Path) -> None:
-    """Inflate the IDAT data a block at a time (never more than ``size`` bytes, the length the
-    header gives): one complete zlib stream of exactly ``size`` bytes, each row's filter byte
-    (at ``row_starts``) a valid filter type."""
-    stream, offset, pending = zlib.decompressobj(), 0, image_data
-    try:
-        while not stream.eof:
-            block = stream.decompress(pending, _INFLATE_BLOCK)
-            pending = stream.unconsumed_tail
-            if offset + len(block) > size:
-                raise ClaspError(f"corrupt PNG (more image data than the {size} bytes its header gives)", path)
-            lo, hi = np.searchsorted(row_starts, [offset, offset + len(block)])
-            if np.any(np.frombuffer(block, np.uint8)[row_starts[lo:hi] - offset] > 4):
-                raise ClaspError("corrupt PNG (invalid row filter type)", path)
-            offset += len(block)
-            if not block and not pending:
-                break
-    except zlib.error as exc:
-        raise ClaspError(f"corrupt PNG (image data: {exc})", path) from None
-    if not stream.eof or offset != size:
-        raise ClaspError("corrupt PNG (image data ends early)", path)
-    if stream.unused_data:
-        raise ClaspError("corrupt PNG (data after the end of the image data)", path)
-
-
-def _png_chunk(chunk_type: bytes, payload: bytes) -> bytes:
-    return struct.pack(">I", len(payload)) + chunk_type + payload + struct.pack(">I", zlib.crc32(chunk_type + payload))
-
-
-def read_png(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
-    """Strictly decode the PNG file at ``path``, of ``size`` (width, height) pixels if given.
-
-    Returns (H, W) grey or (H, W, 3 | 4) RGB(A), uint8 or uint16 as stored. A missing file, a
-    file without the PNG signature, a truncated or corrupt one and one of another size are
-    refused with a ClaspError naming the file. The size is read from the IHDR chunk before
-    anything is inflated, and the image data is inflated in bounded blocks, so that a small file
-    claiming a huge image costs nothing. libpng (which prints to stderr) only sees a rebuilt file
-    of the checked IHDR and image data: ancillary chunks are dropped.
-    """
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise ClaspError("image file not found", path) from None
-    except OSError as exc:
-        raise ClaspError(f"cannot read image file ({exc.strerror})", path) from None
-    if not data.startswith(PNG_SIGNATURE):
-        raise ClaspError("not a PNG file (bad 8-byte signature)", path)
-    if len(data) < len(PNG_SIGNATURE) + 25 or data[12:16] != b"IHDR":
-        raise ClaspError("truncated PNG (no IHDR chunk)" if len(data) < 33 else "corrupt PNG (no IHDR chunk)", path)
-    row_starts, raw_size = _png_layout(data[16:29], size, path)
-    chunks = _png_chunks(data, path)
-    image_data = b"".join(payload for chunk_type, payload in chunks if chunk_type == b"IDAT")
-    _check_image_data(image_data, row_starts, raw_size, path)
-    checked = PNG_SIGNATURE + _png_chunk(b"IHDR", chunks[0][1]) + _png_chunk(b"IDAT", image_data)
-    image = cv2.imdecode(np.frombuffer(checked + _png_chunk(b"IEND", b""), np.uint8), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise ClaspError("corrupt PNG (cannot be decoded)", path)
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB if image.shape[2] == 3 else cv2.COLOR_BGRA2RGBA)
-    return image
-
-
-def _describe(image: np.ndarray) -> str:
-    channels = 1 if image.ndim == 2 else image.shape[2]
-    return f"{image.dtype.itemsize * 8}-bit with {channels} channel(s)"
-
-
-def read_frame_images(
-    intrinsics: CameraIntrinsics, depth_path: Path, rgb_path: Path, mask_path: Path | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Load one frame's images, checked against ``intrinsics``.
-
-    Returns depth (H, W) float32 metres (value / depth_scale, 0 = no reading), rgb (H, W, 3) uint8
-    RGB and mask (H, W) uint16 labels (None without ``mask_path``). Depth must be 16-bit
-    single-channel with at least one reading, rgb 8-bit colour (an alpha channel is dropped), the
-    mask 8- or 16-bit single-channel; all of the camera's size.
-    """
-    size = (intrinsics.width, intrinsics.height)
-    raw = read_png(depth_path, size)
-    if raw.dtype != np.uint16 or raw.ndim != 2:
-        raise ClaspError(f"depth image must be 16-bit single-channel, got {_describe(raw)}", depth_path)
-    if not raw.any():
-        raise ClaspError("no valid depth reading (every pixel is 0)", depth_path)
-    depth = (raw / intrinsics.depth_scale).astype(np.float32)
-
-    rgb = read_png(rgb_path, size)
-    if rgb.dtype != np.uint8 or rgb.ndim != 3:
-        raise ClaspError(f"rgb image must be 8-bit colour, got {_describe(rgb)}", rgb_path)
-    rgb = np.ascontiguousarray(rgb[:, :, :3])
-
-    mask = None
-    if mask_path is not None:
-        mask = read_png(mask_path, size)
-        if mask.ndim != 2:
-            raise ClaspError(f"mask image must be single-channel labels, got {_describe(mask)}", mask_path)
-        mask = mask.astype(np.uint16)
-    return depth, rgb, mask
-
-
-def resolve_inside(root: Path, name: str, listed_in: Path, line: int | None) -> Path:
-    """``root / name`` for a file named on ``line`` of ``listed_in``; refuses an empty name, an
-    absolute path and one that leaves ``root`` (through ``..`` or a symlink)."""
-    if not name:
-        raise ClaspError("empty file name", listed_in, line)
-    if "\0" in name:
-        raise ClaspError(f"path {name!r} holds a NUL character", listed_in, line)
-    relative = Path(name)
-    if relative.is_absolute():
-        raise ClaspError(f"absolute path {name!r} (paths must be relative to {root})", listed_in, line)
-    try:
-        inside = (root / relative).resolve().is_relative_to(root.resolve())
-    except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop
-        raise ClaspError(f"path {name!r} cannot be resolved ({exc})", listed_in, line) from None
-    if not inside:
-        raise ClaspError(f"path {name!r} leaves the folder {root}", listed_in, line)
-    return root / relative
-
-
-def parse_number(text: str, what: str, path: Path, line: int) -> float:
-    """``text`` as a finite float; ClaspError naming ``what`` at ``path:line`` otherwise."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise ClaspError(f"{what} {text!r} is not a number", path, line) from None
-    if not math.isfinite(value):
-        raise ClaspError(f"{what} is {text!r} (must be finite)", path, line)
-    return value
-
-
-def check_time_order(t: float, previous: float | None, path: Path, line: int) -> None:
-    """Refuse a timestamp ``t`` earlier than the ``previous`` line's."""
-    if previous is not None and t < previous:
-        raise ClaspError(f"timestamp {t!r} goes backwards (previous line has {previous!r})", path, line)
-
-
-def load_json(path: Path):
-    """Parsed contents of the JSON file at ``path``; ClaspError if it cannot be read or parsed."""
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ClaspError(f"cannot read file ({exc.strerror})", path) from None
-    except (UnicodeDecodeError, ValueError) as exc:  # ValueError: JSONDecodeError, or an over-long integer
-        raise ClaspError(f"invalid JSON ({exc})", path) from None
-
 
 # --------------------------------------------------------------------------------------------
 # Metadata
@@ -307,14 +95,7 @@ class LogMeta:
 
 
 def _parse_meta(path: Path) -> tuple[CameraIntrinsics, np.ndarray, RobotMeta | None]:
-    meta = load_json(path)
-    if not isinstance(meta, dict):
-        raise ClaspError("must hold a JSON object", path)
-    if meta.get("format") != LOG_FORMAT:
-        raise ClaspError(f"format is {meta.get('format')!r}, expected {LOG_FORMAT!r}", path)
-    version = meta.get("version")
-    if version != LOG_VERSION or isinstance(version, bool):
-        raise ClaspError(f"unsupported log version {version!r} (this reader supports version {LOG_VERSION})", path)
+    meta = check_header(load_json(path), path, LOG_FORMAT, LOG_VERSION, "log")
     camera = meta.get("camera")
     if not isinstance(camera, dict):
         raise ClaspError("missing 'camera' object", path)
@@ -333,68 +114,6 @@ def _parse_meta(path: Path) -> tuple[CameraIntrinsics, np.ndarray, RobotMeta | N
             keys = ("urdf", "joints", "contact_torque_threshold")
             robot = RobotMeta(**{k: robot[k] for k in keys if k in robot})
     return intrinsics, T_world_camera, robot
-
-
-def _parse_calibration(path: Path) -> np.ndarray | None:
-    """T_world_camera (4, 4) of an eye-to-hand calibration.json; None (with a warning) for an
-    eye-in-hand one, which needs forward kinematics to apply."""
-    calib = load_json(path)
-    if not isinstance(calib, dict) or calib.get("format") != CALIBRATION_FORMAT:
-        raise ClaspError(f"not a calibration file (format must be {CALIBRATION_FORMAT!r})", path)
-    version = calib.get("version")
-    if version != CALIBRATION_VERSION or isinstance(version, bool):
-        raise ClaspError(
-            f"unsupported calibration version {version!r} (this reader supports version {CALIBRATION_VERSION})",
-            path,
-        )
-    mode = calib.get("mode")
-    if mode == "eye_in_hand":
-        warnings.warn(
-            f"{path}: eye_in_hand calibration ignored (applying it needs forward kinematics); "
-            "using meta.json's T_world_camera",
-            stacklevel=3,
-        )
-        return None
-    if mode != "eye_to_hand":
-        raise ClaspError(f"mode is {mode!r}, expected 'eye_to_hand' or 'eye_in_hand'", path)
-    with located(path):
-        return check_camera_pose(as_transform(calib.get("T_world_camera"), "T_world_camera"))
-
-
-def _parse_objects(raw, groundtruth_dir: Path, path: Path) -> list[dict]:
-    """Checked copy of an objects.json list: "mesh" as an absolute Path (the file must exist),
-    "T_world_object" as (4, 4) float64, optional "scale" as (3,) float64."""
-    if not isinstance(raw, list):
-        raise ClaspError("must hold a JSON list of objects", path)
-    objects = []
-    for i, obj in enumerate(raw):
-        where = f"object {i}"
-        if not isinstance(obj, dict):
-            raise ClaspError(f"{where} is not a JSON object", path)
-        missing = [k for k in ("id", "name", "class", "mesh", "T_world_object") if k not in obj]
-        if missing:
-            raise ClaspError(f"{where} is missing {', '.join(missing)}", path)
-        if not isinstance(obj["id"], int) or isinstance(obj["id"], bool) or not 0 < obj["id"] <= 65535:
-            raise ClaspError(f"{where} id must be a mask label in 1..65535, got {obj['id']!r}", path)
-        if not isinstance(obj["mesh"], str):
-            raise ClaspError(f"{where} mesh must be a path, got {obj['mesh']!r}", path)
-        mesh = resolve_inside(groundtruth_dir, obj["mesh"], path, None).absolute()
-        if not mesh.is_file():
-            raise ClaspError(f"{where} mesh file {obj['mesh']!r} not found", path)
-        parsed = {**obj, "mesh": mesh}
-        with located(path):
-            parsed["T_world_object"] = as_transform(obj["T_world_object"], f"{where} T_world_object")
-        if "scale" in obj:
-            scale = np.asarray(obj["scale"], dtype=np.float64) if _is_numeric_list(obj["scale"]) else None
-            if scale is None or scale.shape != (3,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
-                raise ClaspError(f"{where} scale must be 3 positive numbers, got {obj['scale']!r}", path)
-            parsed["scale"] = scale
-        objects.append(parsed)
-    return objects
-
-
-def _is_numeric_list(value) -> bool:
-    return isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
 
 
 # --------------------------------------------------------------------------------------------
@@ -476,15 +195,20 @@ class LogReader:
     then meta.json.
     """
 
+    urdf_file: Path | None = None
+    """A URDF file named outside the log (a bag's --urdf); a v1 log names its own in meta.json."""
+    urdf_text: str | None = None
+    """A URDF the log holds as text (a bag's /robot_description)."""
+
     def __init__(self, path: str | Path):
         self.path = Path(path)
         meta_path = self.path / "meta.json"
         if not meta_path.is_file():
             raise _missing_meta(self.path)
         intrinsics, T_world_camera, robot = _parse_meta(meta_path)
-        calibration = self.path / "calibration.json"
+        calibration = self.path / CALIBRATION_FILE
         if calibration.is_file():
-            T = _parse_calibration(calibration)
+            T = read_camera_pose(calibration)
             T_world_camera = T_world_camera if T is None else T
         (line, header), rows = _open_csv(self._frames_csv)
         rows.close()
@@ -583,11 +307,11 @@ class LogReader:
             yield JointSample(t=t, positions=positions, tau_ext=tau, contact=contact, line=line)
 
     def groundtruth(self) -> list[dict] | None:
-        """groundtruth/objects.json as a list of dicts (see :func:`_parse_objects`), or None."""
+        """groundtruth/objects.json as a list of dicts (see io.groundtruth.parse_objects), or None."""
         path = self.path / "groundtruth" / "objects.json"
         if not path.exists():
             return None
-        return _parse_objects(load_json(path), path.parent, path)
+        return read_objects(path)
 
 
 def _missing_meta(path: Path) -> ClaspError:
@@ -597,24 +321,6 @@ def _missing_meta(path: Path) -> ClaspError:
         "not found (not a clasp log; a TUM RGB-D folder would have rgb.txt and depth.txt instead)",
         path / "meta.json",
     )
-
-
-def open_log(path: str | Path, bag=None):
-    """A BagReader for a ROS bag (see :func:`clasp_perception.io.bag.is_bag`) read with ``bag``
-    (BagOptions, None = defaults), a LogReader for a folder with meta.json, a TumReader for a TUM
-    RGB-D folder (rgb.txt and depth.txt, no meta.json); ClaspError otherwise, and for bag options
-    given with a log that is no bag. All have ``.path``, ``.intrinsics``, ``.frames()`` and ``len()``."""
-    from clasp_perception.io.bag import BagReader, is_bag
-    from clasp_perception.io.tum import TumReader
-
-    path = Path(path)
-    if is_bag(path):
-        return BagReader(path, bag)
-    if bag is not None and bag.given():
-        raise ClaspError(f"{', '.join(bag.given())}: for ROS bags only, and this is no bag", path)
-    if not (path / "meta.json").exists() and (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
-        return TumReader(path)
-    return LogReader(path)
 
 
 # --------------------------------------------------------------------------------------------
@@ -815,6 +521,6 @@ class LogWriter:
             except OSError as exc:
                 raise ClaspError(f"cannot copy ground-truth file ({exc.strerror})", content) from None
         plain = [{k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in obj.items()} for obj in objects]
-        _parse_objects(plain, gt, objects_json)
+        parse_objects(plain, gt, objects_json)
         write_json(objects_json, plain)
         self._groundtruth_written = True

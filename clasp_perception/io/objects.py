@@ -17,7 +17,7 @@ import torch
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.atomic import write_npz
-from clasp_perception.io.log_v1 import located
+from clasp_perception.io.files import located
 from clasp_perception.types import ObjectObservation, VoxelGrid, as_transform
 
 

@@ -2,7 +2,7 @@
 
 Depth PNGs are 16-bit with metres = value / 5000. groundtruth.txt holds ``timestamp tx ty tz qx
 qy qz qw``: the pose of the colour camera's optical centre in the motion-capture world, i.e.
-T_world_camera. Images are validated as :mod:`clasp_perception.io.log_v1` validates them.
+T_world_camera. Images are validated as a version-1 log's are (:mod:`clasp_perception.io.png`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.io.log_v1 import check_time_order, located, parse_number, read_frame_images, resolve_inside
+from clasp_perception.io.files import check_time_order, located, parse_number, resolve_inside
+from clasp_perception.io.png import read_frame_images
 from clasp_perception.types import CameraIntrinsics, RGBDFrame, check_camera_pose, transform_from_tum
 
 TUM_DEPTH_SCALE = 5000.0
@@ -90,6 +91,9 @@ class TumReader:
     is set to 5000, the benchmark's fixed scale.
     """
 
+    meta = None
+    """No log metadata: a TUM folder has no robot, joint states or masks."""
+
     def __init__(self, path: str | Path, intrinsics: CameraIntrinsics | None = None, max_time_difference: float = 0.02):
         self.path = Path(path)
         if not self.path.is_dir():
@@ -158,3 +162,7 @@ class TumReader:
                 rgb=rgb,
                 index=index,
             )
+
+    def groundtruth(self) -> None:
+        """None: a TUM folder has no ground-truth objects (groundtruth.txt is the camera's trajectory)."""
+        return None

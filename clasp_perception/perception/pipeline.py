@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.io.log_v1 import located
+from clasp_perception.io.files import located
 from clasp_perception.perception.segmentation import Segmentation, Segmenter
 from clasp_perception.perception.voxelize import GridConfig, ObjectVolume, carve_limits, place_object_grid
 from clasp_perception.types import ObjectObservation, RGBDFrame, check_camera_pose

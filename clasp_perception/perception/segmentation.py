@@ -169,5 +169,5 @@ class TablePlaneClusterSegmenter:
 def default_segmenter_name(log) -> str:
     """The segmenter a log calls for: "masks" when it carries instance masks (a format-v1 log with
     a mask column), else "table_clusters" (e.g. a TUM RGB-D folder)."""
-    meta = getattr(log, "meta", None)
+    meta = log.meta
     return "masks" if meta is not None and meta.has_masks else "table_clusters"

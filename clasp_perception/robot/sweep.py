@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.io.log_v1 import resolve_inside
+from clasp_perception.io.files import resolve_inside
 from clasp_perception.robot.chs import CollisionHypotheses
 from clasp_perception.robot.contact import ContactConfig, Measurement, split_measurements
 from clasp_perception.robot.model import RobotModel
@@ -46,8 +46,8 @@ def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotMo
         raise ClaspError("has no 'robot' section: no robot to sweep", log / "meta.json")
     if not reader.meta.has_joints:
         raise ClaspError("not found: the log has no joint states", log / "joints.csv")
-    urdf_file = getattr(reader, "urdf_file", None)  # a URDF the user named (a bag's --urdf), not the log
-    urdf_text = getattr(reader, "urdf_text", None)  # a URDF the log holds as text (a bag's /robot_description)
+    urdf_file = reader.urdf_file  # a URDF the user named (a bag's --urdf), not the log
+    urdf_text = reader.urdf_text  # a URDF the log holds as text (a bag's /robot_description)
     if urdf_file is not None:
         model = RobotModel.load(urdf_file)
     elif urdf_text is not None:

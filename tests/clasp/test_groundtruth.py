@@ -15,7 +15,7 @@ from logfixtures import write_valid_log
 
 from clasp_perception.clasp.groundtruth import GroundTruth, contacted_voxels, match_objects
 from clasp_perception.errors import ClaspError
-from clasp_perception.io.log_v1 import open_log
+from clasp_perception.io import open_log
 from clasp_perception.perception.pipeline import perceive_frames
 from clasp_perception.perception.segmentation import MaskSegmenter, default_segmenter_name
 from clasp_perception.priors.data import SURFACE_BAND

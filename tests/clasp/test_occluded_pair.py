@@ -9,8 +9,7 @@ import open3d as o3d
 import pytest
 
 from clasp_perception.clasp.scene import Scene
-from clasp_perception.io import LogReader
-from clasp_perception.io.log_v1 import open_log
+from clasp_perception.io import LogReader, open_log
 from clasp_perception.perception.pipeline import perceive_log
 from clasp_perception.priors.interface import load_prior
 from clasp_perception.robot.sweep import load_log_robot

@@ -19,7 +19,7 @@ from clitools import run_cli
 from harness import assert_refused
 from logfixtures import BAD_LOG_CASES, write_valid_log
 
-from clasp_perception.io.log_v1 import PNG_SIGNATURE
+from clasp_perception.io.png import PNG_SIGNATURE
 
 WEIGHTS = Path(__file__).resolve().parents[2] / "plugins" / "weights"
 IIWA_JOINTS = [f"iiwa_joint_{i}" for i in range(1, 8)]
@@ -202,7 +202,7 @@ def test_png_bomb_is_refused_cheaply(tmp_path):
     import tracemalloc
 
     from clasp_perception.errors import ClaspError
-    from clasp_perception.io.log_v1 import read_png
+    from clasp_perception.io.png import read_png
 
     bomb = tmp_path / "bomb.png"
     bomb.write_bytes(bomb_png())

@@ -23,8 +23,8 @@ from logfixtures import write_valid_log
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io import LogReader
-from clasp_perception.io.log_v1 import read_frame_images, read_png
 from clasp_perception.io.objects import read_object
+from clasp_perception.io.png import read_frame_images, read_png
 
 FUZZ_EXAMPLES = 60
 SLOW_FUZZ_EXAMPLES = 2000
