@@ -9,10 +9,8 @@ yaw about z (``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``).
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import functools
-import io
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -21,6 +19,7 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.types import make_transform
@@ -48,16 +47,7 @@ def shipped_robots() -> list[str]:
 
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """(3, 3) rotation of URDF fixed-axis roll-pitch-yaw: ``Rz(yaw) @ Ry(pitch) @ Rx(roll)``."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    return Rotation.from_euler("xyz", [roll, pitch, yaw]).as_matrix()  # lower case: fixed axes
 
 
 # --------------------------------------------------------------------------------------------
@@ -179,15 +169,15 @@ class RobotModel:
         self,
         name: str,
         urdf_path: Path,
-        urdf_xml: str,
         joints: dict[str, JointSpec],
         collision: dict[str, list[CollisionShape]],
     ):
         self.name = name
         self.urdf_path = urdf_path
         self.joints = joints
-        chain = _build_chain(urdf_xml, joints, urdf_path)
+        chain = _build_chain(joints)
         self._chains = {(torch.float64, torch.device("cpu")): chain}
+        self._serial_chains = {}  # (link, dtype, device) → (SerialChain, its joints' columns in q)
         self.joint_names: list[str] = list(chain.get_joint_parameter_names())
         self.link_names: list[str] = [chain.idx_to_frame[i] for i in range(len(chain.idx_to_frame))]
         self.base_link = self.link_names[0]
@@ -251,7 +241,7 @@ class RobotModel:
             ]
             for el in root.findall("link")
         }
-        return cls(root.get("name") or path.stem, path, ET.tostring(root, encoding="unicode"), joints, collision)
+        return cls(root.get("name") or path.stem, path, joints, collision)
 
     # ---- tree queries ----------------------------------------------------------------------
 
@@ -284,15 +274,41 @@ class RobotModel:
         Returns link name → (B, 4, 4) tensor on q's device, float64 if q is float64, else float32.
         Differentiable in q.
         """
+        q = self._configurations(q)
+        T = self._chain(q.dtype, q.device).forward_kinematics_tensor(q)  # (links, B, 4, 4)
+        return dict(zip(self.link_names, T.unbind(0)))
+
+    def jacobian(self, q, link: str, points, with_pose: bool = False):
+        """Geometric Jacobian of points fixed on ``link``, expressed in the world frame (base link).
+
+        q: (B, n) or (n,) as in :meth:`forward_kinematics`. points: (3,) one point, or (B, 3) one per
+        configuration, in ``link``'s frame (m). Returns J (B, 6, n), device and dtype as
+        forward_kinematics: rows 0-2 the points' world velocity per joint velocity (m/rad; m/m for
+        prismatic joints), rows 3-5 the link's world angular velocity (rad/rad); columns in
+        joint_names order, zero for joints that do not move ``link``. with_pose: (J, T) with T
+        (B, 4, 4) the link's world pose moved to the points (``T[:, :3, 3]`` their world positions),
+        from the same forward kinematics. ClaspError for points of another shape or an unknown link.
+        """
+        q = self._configurations(q)
+        self._check_link(link)
+        points = torch.as_tensor(points, dtype=q.dtype, device=q.device)
+        if points.shape not in ((3,), (len(q), 3)):
+            raise ClaspError(f"Jacobian points must have shape (3,) or ({len(q)}, 3), got {tuple(points.shape)}")
+        serial, columns = self._serial_chain(link, q.dtype, q.device)
+        J_serial, T = serial.jacobian(q[:, columns], locations=points, ret_eef_pose=True)
+        J = q.new_zeros(len(q), 6, self.n_joints)
+        J[:, :, columns] = J_serial
+        return (J, T) if with_pose else J
+
+    def _configurations(self, q) -> torch.Tensor:
+        """q as a (B, n) float64 (if float64) or float32 tensor; ClaspError for another shape."""
         q = torch.as_tensor(q)
-        dtype = torch.float64 if q.dtype == torch.float64 else torch.float32
-        q = torch.atleast_2d(q.to(dtype))
+        q = torch.atleast_2d(q.to(torch.float64 if q.dtype == torch.float64 else torch.float32))
         if q.ndim != 2 or q.shape[1] != self.n_joints:
             raise ClaspError(
                 f"configurations must have shape (B, {self.n_joints}) for {self.name}, got {tuple(q.shape)}"
             )
-        T = self._chain(dtype, q.device).forward_kinematics_tensor(q)  # (links, B, 4, 4)
-        return dict(zip(self.link_names, T.unbind(0)))
+        return q
 
     def _chain(self, dtype: torch.dtype, device: torch.device):
         key = (dtype, device)
@@ -300,6 +316,17 @@ class RobotModel:
             exact = self._chains[(torch.float64, torch.device("cpu"))]
             self._chains[key] = copy.deepcopy(exact).to(dtype=dtype, device=device)
         return self._chains[key]
+
+    def _serial_chain(self, link: str, dtype: torch.dtype, device: torch.device):
+        """pytorch-kinematics SerialChain from the base to ``link`` and the (k,) columns of q it takes."""
+        key = (link, dtype, device)
+        if key not in self._serial_chains:
+            import pytorch_kinematics as pk
+
+            serial = pk.SerialChain(self._chain(dtype, device), link, dtype=dtype, device=device)
+            columns = [self.joint_names.index(name) for name in serial.get_joint_parameter_names()]
+            self._serial_chains[key] = serial, torch.tensor(columns, dtype=torch.long, device=device)
+        return self._serial_chains[key]
 
     # ---- checks on external data -----------------------------------------------------------
 
@@ -362,32 +389,32 @@ class RobotModel:
 # --------------------------------------------------------------------------------------------
 
 
-def _build_chain(urdf_xml: str, joints: dict[str, JointSpec], urdf_path: Path):
-    """float64 pytorch-kinematics chain of the URDF, with the joint origins and axes parsed here:
-    pytorch-kinematics turns ``rpy`` into rotations in float32 (errors ~1e-7), and it would apply a
-    ``<link><origin>``, which URDF does not define."""
+def _build_chain(joints: dict[str, JointSpec]):
+    """float64 pytorch-kinematics chain of the parsed joints, their origins and axes kept in float64
+    (its URDF reader turns ``rpy`` into rotations in float32, errors ~1e-7, and would apply a
+    ``<link><origin>``, which URDF does not define). Children in URDF joint order, as that reader."""
     import pytorch_kinematics as pk
-    import pytorch_kinematics.transforms as tf
 
-    try:
-        with contextlib.redirect_stderr(io.StringIO()):  # urdf_parser_py warns on unknown tags
-            chain = pk.build_chain_from_urdf(urdf_xml)
-    except Exception as exc:
-        detail = " ".join(str(exc).split())  # one line
-        raise ClaspError(
-            f"pytorch-kinematics cannot build a chain ({type(exc).__name__}: {detail})", urdf_path
-        ) from None
-    root = chain.find_frame(chain.idx_to_frame[0])
-    stack = [root]
-    while stack:
-        frame = stack.pop()
-        stack.extend(frame.children)
-        frame.link.offset = None
-        spec = joints.get(frame.joint.name)
+    children: dict[str, list[JointSpec]] = {}
+    for spec in joints.values():
+        children.setdefault(spec.parent, []).append(spec)
+
+    def frame(link: str, spec: JointSpec | None) -> pk.Frame:
+        node = pk.Frame(link, link=pk.Link(link))
         if spec is not None:
-            frame.joint.offset = tf.Transform3d(matrix=torch.from_numpy(spec.T_parent_child))
-            frame.joint.axis = torch.from_numpy(spec.axis)
-    return pk.Chain(root, dtype=torch.float64)
+            node.joint = pk.Joint(
+                spec.name,
+                offset=pk.Transform3d(matrix=torch.from_numpy(spec.T_parent_child)),
+                joint_type="revolute" if spec.type == "continuous" else spec.type,
+                axis=torch.from_numpy(spec.axis),
+                dtype=torch.float64,
+                limits=(spec.lower, spec.upper),
+            )
+        node.children = [frame(child.child, child) for child in children.get(link, [])]
+        return node
+
+    (root,) = set(children) - {spec.child for spec in joints.values()}  # _parse_joints checked one tree
+    return pk.Chain(frame(root, None), dtype=torch.float64)
 
 
 def _locate_urdf(urdf: str | Path) -> Path:
@@ -437,7 +464,7 @@ def _origin(el: ET.Element, path: Path, what: str) -> np.ndarray:
 
 def _parse_joints(root: ET.Element, links: list[str], path: Path) -> dict[str, JointSpec]:
     """Every ``<joint>``, checked to form one tree over ``links``. Movable joints without ``<axis>``
-    get the URDF default (1, 0, 0) written into the element (pytorch-kinematics would assume z)."""
+    get the URDF default (1, 0, 0)."""
     if not links:
         raise ClaspError("URDF has no <link>", path)
     if len(set(links)) != len(links):
@@ -468,11 +495,7 @@ def _parse_joints(root: ET.Element, links: list[str], path: Path) -> dict[str, J
         axis = np.array([1.0, 0.0, 0.0])
         lower = upper = 0.0
         if kind in _MOVABLE:
-            axis_el = el.find("axis")
-            if axis_el is None:
-                ET.SubElement(el, "axis", xyz="1 0 0")
-            else:
-                axis = _floats(axis_el, "xyz", 3, "1 0 0", path, f"{what} <axis>")
+            axis = _floats(el.find("axis"), "xyz", 3, "1 0 0", path, f"{what} <axis>")
             norm = np.linalg.norm(axis)
             if norm < 1e-9:
                 raise ClaspError(f"{what} has a zero <axis>", path)
@@ -494,6 +517,13 @@ def _parse_joints(root: ET.Element, links: list[str], path: Path) -> dict[str, J
     if len(roots) != 1:
         detail = f"roots {', '.join(roots)}" if roots else "no root (a cycle)"
         raise ClaspError(f"URDF links do not form one tree ({detail})", path)
+    for link in links:  # every link must lead up to the root
+        above = {link}
+        while link in parent_of:
+            link = joints[parent_of[link]].parent
+            if link in above:
+                raise ClaspError(f"URDF links do not form one tree (a cycle through '{link}')", path)
+            above.add(link)
     return joints
 
 

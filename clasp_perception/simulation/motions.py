@@ -7,12 +7,12 @@ until collision-free. Each later motion aims the probe (by default the outer fac
 finger) at a point of an object's surface that the camera does not see, first among the points
 that another object hides (where vision cannot tell which object is there, so the contact has more
 than one candidate, paper 4.3), else among those the object hides itself: a collision-free
-pre-contact configuration ``standoff`` outside that point (batched damped-least-squares IK over
-random restarts, probe position + gripper orientation), a path to it checked with python-fcl at
-every logged sample (a joint-space line, else random via-points), then a joint-space line towards
-``overshoot`` through the point that stops at the first sample fcl reports in collision. The arm
-holds that configuration ``contact_hold`` s, retraces its approach back to the pre-contact
-configuration and rests ``rest_time`` s.
+pre-contact configuration ``standoff`` outside that point (batched damped-least-squares IK,
+clasp_perception.robot.ik, over random restarts, probe position + gripper orientation), a path to
+it checked with python-fcl at every logged sample (a joint-space line, else random via-points),
+then a joint-space line towards ``overshoot`` through the point that stops at the first sample fcl
+reports in collision. The arm holds that configuration ``contact_hold`` s, retraces its approach
+back to the pre-contact configuration and rests ``rest_time`` s.
 
 Every logged sample moves each joint by at most ``step = min(planning_step, max_joint_speed /
 rate_hz)`` and is the configuration that fcl checked, so a contact penetrates by at most one step
@@ -35,27 +35,21 @@ from typing import TYPE_CHECKING, Sequence
 
 import fcl
 import numpy as np
+import open3d as o3d
 import torch
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.robot.collision import RobotCollider, mesh_collision_object
-from clasp_perception.types import JointSample
+from clasp_perception.robot.ik import solve_ik
+from clasp_perception.types import JointSample, invert_transform, transform_points
 
 if TYPE_CHECKING:
-    import open3d
-
     from clasp_perception.robot.model import RobotModel
 
 # Raised home configurations of the shipped robots (radians, joint_names order): gripper tip about
 # 0.45 m in front of the base and 0.65 m up, pointing down. Other robots start at q = 0 (clipped).
 HOMES = {"iiwa14": (0.0, 0.15, 0.0, -1.1, 0.0, 1.85, 0.0)}
 
-IK_ITERATIONS = 120
-IK_POSITION_TOL = 2e-3  # m
-IK_ANGLE_TOL = math.radians(2.0)
-IK_DAMPING = 0.05
-IK_STALL_ITERATION, IK_STALL_DISTANCE = 40, 0.05  # rows still this far (m) after this many give up
-IK_ROTATION_WEIGHT = 0.2  # m per rad of axis misalignment
 IK_SEEDS = 8  # restarts per IK target (the current configuration and random ones)
 TARGETS_PER_BATCH = 8  # occluded surface points solved in one batched IK call
 TARGET_BATCHES = 3  # batches tried per object before the next object
@@ -156,8 +150,8 @@ class ProbeMotion:
 
 def plan_probing_motions(
     model: RobotModel,
-    objects: Sequence[open3d.geometry.TriangleMesh],
-    table: open3d.geometry.TriangleMesh,
+    objects: Sequence[o3d.geometry.TriangleMesh],
+    table: o3d.geometry.TriangleMesh,
     camera_position,
     config: ProbingConfig | None = None,
     object_names: Sequence[str] | None = None,
@@ -213,96 +207,12 @@ def motions_to_joint_samples(motions: Sequence[ProbeMotion]) -> list[JointSample
 
 
 # --------------------------------------------------------------------------------------------
-# Kinematics: point Jacobians and batched damped-least-squares IK
-# --------------------------------------------------------------------------------------------
-
-
-class _Kinematics:
-    """Batched FK (numpy views of model.forward_kinematics) and geometric point Jacobians."""
-
-    def __init__(self, model: RobotModel):
-        self.model = model
-        joints = [model.joints[name] for name in model.joint_names]
-        self.children = [j.child for j in joints]
-        self.axes = np.stack([j.axis for j in joints])  # (n, 3) in the child link frames
-        self.prismatic = np.array([j.type == "prismatic" for j in joints])
-        self.moves = {
-            link: np.array([link in model.links_from_joint(name) for name in model.joint_names])
-            for link in model.link_names
-        }
-
-    def frames(self, q: np.ndarray) -> dict[str, np.ndarray]:
-        """Link name → (B, 4, 4) T_world_link for q (B, n)."""
-        with torch.no_grad():
-            poses = self.model.forward_kinematics(torch.as_tensor(q, dtype=torch.float64))
-        return {link: T.numpy() for link, T in poses.items()}
-
-    def jacobian(self, frames: dict[str, np.ndarray], link: str, points: np.ndarray) -> np.ndarray:
-        """(B, 6, n) Jacobian of world points (B, 3) fixed on ``link``: rows 0-2 d p / d q (m/rad),
-        rows 3-5 the link's angular velocity per joint velocity. Zero for joints not moving it."""
-        R = np.stack([frames[c][:, :3, :3] for c in self.children], axis=1)  # (B, n, 3, 3)
-        origins = np.stack([frames[c][:, :3, 3] for c in self.children], axis=1)  # (B, n, 3)
-        z = np.einsum("bnij,nj->bni", R, self.axes)
-        linear = np.where(self.prismatic[None, :, None], z, np.cross(z, points[:, None, :] - origins))
-        angular = np.where(self.prismatic[None, :, None], 0.0, z)
-        J = np.concatenate([linear, angular], axis=2) * self.moves[link][None, :, None]
-        return J.transpose(0, 2, 1)
-
-    def solve(
-        self,
-        seeds: np.ndarray,
-        link: str,
-        point: np.ndarray,
-        targets: np.ndarray,
-        axes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Damped least squares from seeds (B, n): put ``point`` ((3,), link frame) at targets
-        (B, 3) world and turn each link axis a ((3,), unit) onto its world direction (B, 3).
-        Returns q (B, n) within the limits and converged (B,) bool."""
-        q = np.clip(seeds, self.model.lower, self.model.upper).astype(np.float64)
-        done = np.zeros(len(q), dtype=bool)
-        active = np.arange(len(q))  # rows still iterating
-        for iteration in range(IK_ITERATIONS + 1):
-            frames = self.frames(q[active])
-            T = frames[link]
-            p = T[:, :3, :3] @ point + T[:, :3, 3]
-            error = [targets[active] - p]
-            distance = np.linalg.norm(error[0], axis=1)
-            angle = np.zeros(len(active))
-            turn = np.zeros_like(p)
-            for a_link, a_world in axes:
-                a = T[:, :3, :3] @ a_link
-                turn += np.cross(a, a_world[active])
-                angle = np.maximum(angle, np.arccos(np.clip(np.sum(a * a_world[active], axis=1), -1.0, 1.0)))
-            converged = (distance < IK_POSITION_TOL) & (angle < IK_ANGLE_TOL)
-            done[active[converged]] = True
-            going = ~converged & ((distance < IK_STALL_DISTANCE) | (iteration < IK_STALL_ITERATION))
-            if iteration == IK_ITERATIONS or not going.any():
-                break
-            J = self.jacobian({k: v[going] for k, v in frames.items()}, link, p[going])
-            if axes:
-                error.append(IK_ROTATION_WEIGHT * turn)
-                J[:, 3:] *= IK_ROTATION_WEIGHT
-            else:
-                J = J[:, :3]
-            e = np.concatenate(error, axis=1)[going]
-            JJt = J @ J.transpose(0, 2, 1) + IK_DAMPING**2 * np.eye(J.shape[1])
-            dq = np.einsum("bji,bj->bi", J, np.linalg.solve(JJt, e[..., None])[..., 0])
-            dq *= np.minimum(1.0, 0.3 / np.maximum(np.abs(dq).max(axis=1, keepdims=True), 1e-12))
-            active = active[going]
-            q[active] = np.clip(q[active] + dq, self.model.lower, self.model.upper)
-        return q, done
-
-
-# --------------------------------------------------------------------------------------------
 # Scene queries: fcl collision, visibility from the camera, closest surface points
 # --------------------------------------------------------------------------------------------
 
 
 class _Scene:
     def __init__(self, model: RobotModel, objects, table, camera: np.ndarray):
-        import open3d as o3d
-
         self.collider = RobotCollider(model)
         self.objects = [mesh_collision_object(m) for m in objects]
         self.table = mesh_collision_object(table)
@@ -324,8 +234,6 @@ class _Scene:
 
     def _camera_rays(self, points: np.ndarray) -> tuple[np.ndarray, dict]:
         """Distances (N,) from the camera to world points (N, 3) and open3d's hits of their rays."""
-        import open3d as o3d
-
         offset = points - self.camera
         dist = np.linalg.norm(offset, axis=1)
         rays = np.concatenate([np.broadcast_to(self.camera, points.shape), offset / dist[:, None]], axis=1)
@@ -346,16 +254,12 @@ class _Scene:
 
     def outward(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """normals (N, 3) at surface points (N, 3), flipped where they point into an object."""
-        import open3d as o3d
-
         probe = (points + 2e-3 * normals).astype(np.float32)
         inside = self.rays.compute_occupancy(o3d.core.Tensor(probe)).numpy() > 0
         return np.where(inside[:, None], -normals, normals)
 
     def closest(self, point: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         """Closest object surface point (3,), its outward normal (3,) and the object's index."""
-        import open3d as o3d
-
         found = self.rays.compute_closest_points(o3d.core.Tensor(point[None].astype(np.float32)))
         p = found["points"].numpy()[0].astype(np.float64)
         n = found["primitive_normals"].numpy()[0].astype(np.float64)
@@ -403,15 +307,16 @@ class _Scene:
 @dataclass
 class _Probe:
     """A planned contact: samples after the motion's start up to the pre-contact configuration (path),
-    the free approach samples (k, n), the stopping configuration and what it touches."""
+    the free approach samples (k, n), the stopping configuration, what it touches and the (n,)
+    torque J_c^T f it causes there (module docstring)."""
 
     path: np.ndarray
     approach: np.ndarray
     stop: np.ndarray
     link: str
     point: np.ndarray
-    normal: np.ndarray
     index: int
+    torque: np.ndarray
 
 
 class _Planner:
@@ -421,7 +326,6 @@ class _Planner:
         self.names = names
         if config.probe_link not in model.link_names:
             raise ClaspError(f"probing probe_link '{config.probe_link}' is not a link of {model.name}")
-        self.kin = _Kinematics(model)
         self.scene = _Scene(model, objects, table, camera)
         self.rng = np.random.default_rng(config.seed)
         self.step = min(config.planning_step, config.max_joint_speed / config.rate_hz)
@@ -473,7 +377,7 @@ class _Planner:
                 contact[first : first + len(stops)] = True
             tau = self.rng.normal(0.0, c.torque_noise, size=(len(q), n))
             if probe is not None:
-                tau[contact] += self._contact_torque(probe)
+                tau[contact] += probe.torque
             t = t0 + np.arange(len(q)) / c.rate_hz
             t0 = t[-1] + 1.0 / c.rate_hz
             motions.append(
@@ -489,13 +393,6 @@ class _Planner:
                 )
             )
         return motions
-
-    def _contact_torque(self, probe: _Probe) -> np.ndarray:
-        """(n,) J_c^T f with |f| such that the largest |tau| is contact_torque."""
-        frames = self.kin.frames(probe.stop[None])
-        J = self.kin.jacobian(frames, probe.link, probe.point[None])[0, :3]
-        tau = J.T @ probe.normal
-        return tau * (self.config.contact_torque / np.abs(tau).max())
 
     # ---- motion 0: to the goal behind the objects ---------------------------------------------
 
@@ -513,7 +410,7 @@ class _Planner:
         down = [(self.down_axis, np.tile([0.0, 0.0, -1.0], (len(targets), 1)))]
         for axes in (down, []):  # pointing down, else any orientation
             seeds = self._seeds(start, len(GOAL_RAISES))
-            q, ok = self.kin.solve(seeds, self.config.probe_link, self.tip_point, targets, axes)
+            q, ok = solve_ik(self.model, seeds, self.config.probe_link, self.tip_point, targets, axes)
             for row in sorted(self._by_distance(q, ok, start), key=lambda r: heights[r]):
                 if self.scene.clear(q[row]):
                     path = self._connect(start, q[row])
@@ -576,7 +473,7 @@ class _Planner:
                 per_target = variants * IK_SEEDS
                 targets = np.repeat(p + c.standoff * n, per_target, axis=0)
                 seeds = self._seeds(start, len(p) * variants)
-                q, ok = self.kin.solve(seeds, c.probe_link, self.probe_point, targets, axes)
+                q, ok = solve_ik(self.model, seeds, c.probe_link, self.probe_point, targets, axes)
                 for i in range(len(p)):
                     rows = slice(i * per_target, (i + 1) * per_target)
                     for row in self._by_distance(q[rows], ok[rows], start)[:3]:
@@ -609,7 +506,7 @@ class _Planner:
         """Approach from q_pre towards the probe at ``through`` (keeping the IK axes, (1, 3) each);
         a _Probe if it first touches an object at a point hidden from the camera, away from the
         points ``touched`` before, and a free path from start to q_pre exists."""
-        q_end, ok = self.kin.solve(q_pre[None], self.config.probe_link, self.probe_point, through[None], axes)
+        q_end, ok = solve_ik(self.model, q_pre[None], self.config.probe_link, self.probe_point, through[None], axes)
         if not ok[0]:
             return None
         line = _line(q_pre, q_end[0], self.step)
@@ -624,13 +521,16 @@ class _Planner:
             return None
         if any(np.linalg.norm(point - p) <= MIN_TARGET_SPACING for p in touched):
             return None
-        J = self.kin.jacobian(self.kin.frames(line[hit][None]), link, point[None])[0, :3]
-        if np.abs(J.T @ normal).max() < 1e-6:
+        T_world_link = self.model.forward_kinematics(line[hit])[link][0].numpy()
+        point_link = transform_points(invert_transform(T_world_link), point)
+        tau = self.model.jacobian(line[hit], link, point_link)[0, :3].numpy().T @ normal  # push f = normal
+        if np.abs(tau).max() < 1e-6:
             return None
         path = self._connect(start, q_pre)
         if path is None:
             return None
-        return _Probe(path, line[:hit], line[hit], link, point, normal, index)
+        torque = tau * (self.config.contact_torque / np.abs(tau).max())
+        return _Probe(path, line[:hit], line[hit], link, point, index, torque)
 
     # ---- paths -------------------------------------------------------------------------------
 
@@ -661,14 +561,13 @@ class _Planner:
     def _lift_vias(self, q_a: np.ndarray, q_b: np.ndarray) -> list[list[np.ndarray]]:
         """Via-point lists: the gripper LIFT above the middle of both ends, and LIFT above each end
         in turn, pointing down (IK, seeded at the ends)."""
-        frames = self.kin.frames(np.stack([q_a, q_b]))
-        T = frames[self.config.probe_link]
+        T = self.model.forward_kinematics(np.stack([q_a, q_b]))[self.config.probe_link].numpy()
         tips = T[:, :3, :3] @ self.tip_point + T[:, :3, 3]
         top = max(tips[:, 2].max(), max(self.scene.tops)) + LIFT
         targets = np.array([[*tips.mean(axis=0)[:2], top], [*tips[0, :2], top], [*tips[1, :2], top]])
         seeds = np.stack([0.5 * (q_a + q_b), q_a, q_b])
         down = np.tile([0.0, 0.0, -1.0], (3, 1))
-        q, ok = self.kin.solve(seeds, self.config.probe_link, self.tip_point, targets, [(self.down_axis, down)])
+        q, ok = solve_ik(self.model, seeds, self.config.probe_link, self.tip_point, targets, [(self.down_axis, down)])
         options = []
         if ok[0]:
             options.append([q[0]])

@@ -1,5 +1,6 @@
-"""RobotModel: URDF parsing, mesh resolution, tree queries, and forward kinematics against an
-independent numpy composition of the URDF's joint origins and axes."""
+"""RobotModel: URDF parsing, mesh resolution, tree queries, forward kinematics against an
+independent numpy composition of the URDF's joint origins and axes, and the Jacobian against central
+finite differences of forward kinematics."""
 
 from __future__ import annotations
 
@@ -125,6 +126,60 @@ def test_fk_is_differentiable(iiwa):
     iiwa.forward_kinematics(q)["iiwa_flange"][0, 0, 3].backward()
     # straight up: turning joint 2 (axis world +y) by dq moves the flange by 0.946 dq along +x
     assert q.grad[0, 1].item() == pytest.approx(1.306 - 0.36, abs=1e-9)
+
+
+def _finite_difference_jacobian(model, q: np.ndarray, link: str, point: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """(6, n) central differences of forward kinematics: the world position of ``point`` (link
+    frame) and the link's world angular velocity (from dR/dq R^T)."""
+    R = model.forward_kinematics(q)[link][0, :3, :3].numpy()
+    J = np.zeros((6, model.n_joints))
+    for j in range(model.n_joints):
+        dq = np.zeros(model.n_joints)
+        dq[j] = h
+        T_plus, T_minus = (model.forward_kinematics(q + s * dq)[link][0].numpy() for s in (1.0, -1.0))
+        J[:3, j] = (T_plus[:3, :3] @ point + T_plus[:3, 3] - T_minus[:3, :3] @ point - T_minus[:3, 3]) / (2 * h)
+        W = (T_plus[:3, :3] - T_minus[:3, :3]) / (2 * h) @ R.T  # skew matrix of the angular velocity
+        J[3:, j] = W[2, 1], W[0, 2], W[1, 0]
+    return J
+
+
+@pytest.mark.parametrize("which", ["iiwa", "three_link"])
+def test_jacobian_matches_finite_differences_of_fk(which, request):
+    """Every link (base, branches, the prismatic joint of three_link), one point per configuration."""
+    model = request.getfixturevalue(which)
+    rng = np.random.default_rng(3)
+    q = rng.uniform(model.lower, model.upper, size=(3, model.n_joints))
+    points = rng.normal(scale=0.1, size=(3, 3))
+    for link in model.link_names:
+        J = model.jacobian(q, link, points)
+        assert J.shape == (3, 6, model.n_joints) and J.dtype == torch.float64
+        moves = np.array([link in model.links_from_joint(j) for j in model.joint_names])
+        for b in range(len(q)):
+            expected = _finite_difference_jacobian(model, q[b], link, points[b])
+            np.testing.assert_allclose(J[b].numpy(), expected, rtol=0, atol=2e-9, err_msg=link)
+            assert not J[b][:, ~moves].any(), link
+
+
+def test_jacobian_shapes_dtypes_and_errors(iiwa):
+    q = np.random.default_rng(5).uniform(iiwa.lower, iiwa.upper, size=(4, 7))
+    point = np.array([0.0, 0.051, 0.10])
+    shared = iiwa.jacobian(q, "gripper_palm", point)
+    assert torch.equal(shared, iiwa.jacobian(q, "gripper_palm", np.tile(point, (4, 1))))
+    single = iiwa.jacobian(q[1], "gripper_palm", point)
+    assert single.shape == (1, 6, 7) and torch.allclose(single[0], shared[1], rtol=0, atol=1e-14)
+    J32 = iiwa.jacobian(torch.tensor(q, dtype=torch.float32), "gripper_palm", point)
+    assert J32.dtype == torch.float32 and torch.allclose(J32.double(), shared, rtol=0, atol=1e-5)
+    assert not iiwa.jacobian(q, "iiwa_link_0", point).any()  # nothing moves the base
+    J, T = iiwa.jacobian(q, "gripper_palm", point, with_pose=True)
+    T_palm = iiwa.forward_kinematics(q)["gripper_palm"]
+    assert torch.equal(J, shared) and torch.allclose(T[:, :3, :3], T_palm[:, :3, :3], rtol=0, atol=1e-15)
+    assert torch.allclose(T[:, :3, 3], T_palm[:, :3, :3] @ torch.from_numpy(point) + T_palm[:, :3, 3], atol=1e-15)
+    with pytest.raises(ClaspError, match=r"shape \(3,\) or \(4, 3\), got \(2, 3\)"):
+        iiwa.jacobian(q, "gripper_palm", np.zeros((2, 3)))
+    with pytest.raises(ClaspError, match="unknown link 'nope'"):
+        iiwa.jacobian(q, "nope", point)
+    with pytest.raises(ClaspError, match=r"shape \(B, 7\)"):
+        iiwa.jacobian(np.zeros((2, 6)), "gripper_palm", point)
 
 
 def test_iiwa14_structure(iiwa):
@@ -253,6 +308,21 @@ def test_bad_urdfs_name_the_file(tmp_path, text, message):
         RobotModel.load(urdf)
         return
     with pytest.raises(ClaspError, match=message) as exc:
+        RobotModel.load(urdf)
+    assert str(exc.value).startswith(str(urdf))
+
+
+def test_a_joint_cycle_beside_the_tree_is_refused(tmp_path):
+    urdf = tmp_path / "cycle.urdf"
+    urdf.write_text(
+        """<robot name="cycle">
+          <link name="a"/><link name="b"/><link name="c"/><link name="d"/>
+          <joint name="ab" type="fixed"><parent link="a"/><child link="b"/></joint>
+          <joint name="cd" type="fixed"><parent link="c"/><child link="d"/></joint>
+          <joint name="dc" type="fixed"><parent link="d"/><child link="c"/></joint>
+        </robot>"""
+    )
+    with pytest.raises(ClaspError, match=r"do not form one tree \(a cycle through 'c'\)") as exc:
         RobotModel.load(urdf)
     assert str(exc.value).startswith(str(urdf))
 
