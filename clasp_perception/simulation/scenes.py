@@ -2,7 +2,7 @@
 
 The robot's base is the world origin (z up). A 1.2 × 1.2 m table has its top at z = 0.25 m; the
 objects stand on it about 0.6–0.7 m in front of the robot; the camera sits at the robot's head,
-(0, 0, 0.5), at about the objects' height, looking at them, so that it sees their front faces
+(0, 0, 0.43), at the objects' height, looking at them, so that it sees their front faces
 (shallow_box and deep_box give nearly the same image). Objects with a handle (shape frame +y)
 are turned so that the handle points away from the camera; the user's mesh (scene "mesh") is
 turned so that its most informative side is hidden (:func:`hidden_side_yaw`). Each seed jitters
@@ -26,7 +26,12 @@ from clasp_perception.simulation.tabletop import DEFAULT_CAMERA, SceneObject, Ta
 from clasp_perception.types import make_transform, transform_points
 
 TABLE_TOP = 0.25
-HEAD_CAMERA = np.array([0.0, 0.0, 0.5])  # about the height of the objects (paper 5.1)
+HEAD_CAMERA = np.array([0.0, 0.0, 0.43])
+"""At the height of the objects (paper 5.1): 3 cm below the tops of the Cheez-It boxes (table top
+0.25 m + 0.21 m), so that the camera does not see their top faces and a deep box looks like a
+shallow one. From 0.5 m it saw the 18 cm top face of deep_box and the prior completed its depth
+from vision alone (mean vision-only Chamfer over seeds 0–2, 32 particles: 0.87 cm from 0.5 m,
+1.17 cm from 0.45 m)."""
 CHEEZIT = shapes.CHEEZIT_SIZE  # depth along the view, width, height (m)
 
 

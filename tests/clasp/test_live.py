@@ -206,7 +206,7 @@ def test_late_frame_projects_clasp_particles_out(prior, log):
     live.add(frame)
     live.start()
     free_before = live.estimator.scene.objects[0].vision_free.clone()
-    shapes_before = live.estimator.shapes()[:, 0]
+    shapes_before = live.estimator.shapes()[:, 0].clone()  # shapes() is a view of the belief
     live.add(_deeper(frame, 0.015))
     new_free = live.estimator.scene.objects[0].vision_free & ~free_before
     assert new_free.sum() > 50 and (shapes_before[:, new_free] > 0.5).any()  # voxels to project out

@@ -95,7 +95,7 @@ def test_the_voxel_query_equals_the_dense_decoder_with_its_gradient(make, keep_a
     prior = make().eval()
     torch.manual_seed(1)
     latent = torch.randn(3, prior.latent_dim)
-    dense = prior.decoder(latent).flatten(1)
+    dense = prior.decoder(latent).flatten(1).detach()
     scale = float(dense.abs().max())
     for name, voxels in voxel_sets(prior.resolution).items():
         query = VoxelQuery(prior.decoder, voxels, keep_all)
