@@ -33,7 +33,9 @@ def command(
     checkpoint: Optional[str] = typer.Option(
         None, "--checkpoint", help="NAME for every scene, or SCENE=NAME,... (default: the scene's class prior)."
     ),
-    bf16: bool = typer.Option(False, "--bf16", help="Decode under bfloat16 autocast (fast on CPUs with AMX)."),
+    bf16: bool = typer.Option(
+        False, "--bf16", help="Decode under bfloat16 autocast (fp32 is faster: sparse decoding)."
+    ),
     prior_term: str = typer.Option("paper", "--prior-term", help="CLASP's L_prior: paper or hinge."),
     contact_term: str = typer.Option("log", "--contact-term", help="CLASP's L_occ: log or paper (1 − max W)."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),

@@ -92,7 +92,9 @@ def command(
     particles: int = typer.Option(100, "--particles"),
     seed: int = typer.Option(0, "--seed"),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
-    bf16: bool = typer.Option(False, "--bf16", help="Decode under bfloat16 autocast (fast on CPUs with AMX)."),
+    bf16: bool = typer.Option(
+        False, "--bf16", help="Decode under bfloat16 autocast (fp32 is faster: sparse decoding)."
+    ),
     prior_term: str = typer.Option("paper", "--prior-term", help="CLASP's L_prior: paper (α·−log p) or hinge."),
     contact_term: str = typer.Option(
         "log", "--contact-term", help="CLASP's L_occ: log (−log max W, the default) or paper (1 − max W)."
@@ -150,7 +152,7 @@ def demo(
     out: Path = typer.Option(Path("out/demo"), "--out", help="Output folder."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="The rerun recording (default: OUT.rrd beside OUT)."),
     particles: int = typer.Option(8, "--particles"),
-    bf16: bool = typer.Option(True, "--bf16/--no-bf16", help="bfloat16 autocast (fast on CPUs with AMX)."),
+    bf16: bool = typer.Option(False, "--bf16/--no-bf16", help="bfloat16 autocast (fp32 is faster: sparse decoding)."),
     force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:

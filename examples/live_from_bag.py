@@ -56,25 +56,14 @@ from clasp_perception.io import open_log
 from clasp_perception.io.bag import BagOptions
 from clasp_perception.perception.segmentation import default_segmenter_name
 from clasp_perception.priors.interface import load_prior
-from clasp_perception.robot.model import RobotModel
-from clasp_perception.robot.sweep import log_urdf
-from clasp_perception.types import JointSample
+from clasp_perception.robot.sweep import log_joint_samples, log_robot_model
 
 
-def stream(reader, joint_order):
-    """The reader's frames and joint samples (in the robot's joint order: indices joint_order)
-    merged by timestamp, lazily: (t, item)."""
+def stream(reader, robot):
+    """The reader's frames and (with a robot) its joint samples in the robot's joint order, merged
+    by timestamp, lazily: (t, item)."""
     frames = ((f.t, 0, f) for f in reader.frames())
-    joints = (
-        (
-            s.t,
-            1,
-            JointSample(
-                s.t, s.positions[joint_order], None if s.tau_ext is None else s.tau_ext[joint_order], s.contact
-            ),
-        )
-        for s in (reader.joints() if joint_order is not None else ())
-    )
+    joints = ((s.t, 1, s) for s in (log_joint_samples(reader, robot) if robot is not None else ()))
     for t, _, item in heapq.merge(frames, joints, key=lambda x: (x[0], x[1])):
         yield t, item
 
@@ -103,11 +92,9 @@ def main() -> None:
 
     reader = open_log(args.log, BagOptions(mask_topic=args.mask_topic, urdf=args.urdf))
     meta = reader.meta
-    robot, joint_order, threshold = None, None, 2.0
+    robot, threshold = None, 2.0
     if meta.robot is not None and meta.has_joints:
-        log = Path(reader.path)
-        robot = RobotModel.load(log_urdf(log, meta.robot.urdf), [log] if log.is_dir() else [])
-        joint_order = robot.check_joint_names(meta.robot.joints, str(log / "meta.json"))
+        robot = log_robot_model(reader)  # as clasp run finds it: the log's URDF, a bag's --urdf or its description
         threshold = meta.robot.contact_torque_threshold
     prior = load_prior("pssnet", args.checkpoint).eval().requires_grad_(False)
     config = LiveConfig(method=args.method, particles=args.particles, torque_threshold=threshold)
@@ -115,7 +102,7 @@ def main() -> None:
     live = LiveEstimator(prior, segmenter, robot, config, GroundTruth.from_log(reader))
 
     wall0 = t0 = None
-    for t, item in stream(reader, joint_order):
+    for t, item in stream(reader, robot):
         if args.realtime:
             wall0, t0 = (time.perf_counter(), t) if wall0 is None else (wall0, t0)
             time.sleep(max(0.0, (t - t0) - (time.perf_counter() - wall0)))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,36 +35,43 @@ def log_urdf(log: Path, urdf: str) -> str | Path:
     return resolve_inside(log, urdf, log / "meta.json", None)
 
 
-def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotModel, list[Measurement]]:
-    """The robot model of a log reader's meta (a v1 log's meta.json, a bag's --urdf) and its joint
-    states split into measurements (joint columns reordered to the model's joint order). A log
-    folder is searched for the URDF's meshes; a single-file log (a bag) has none; a URDF file the
-    user names (the reader's ``urdf_file``) finds its meshes beside it, and one the log holds as
-    text (``urdf_text``, a bag's /robot_description) only by absolute paths."""
+def log_robot_model(reader) -> RobotModel:
+    """The robot model of a log reader's meta (a v1 log's meta.json, a bag's --urdf). A log folder
+    is searched for the URDF's meshes; a single-file log (a bag) has none; a URDF file the user
+    names (the reader's ``urdf_file``) finds its meshes beside it, and one the log holds as text
+    (``urdf_text``, a bag's /robot_description) only by absolute paths."""
     log = Path(reader.path)
     robot = reader.meta.robot
     if robot is None:
         raise ClaspError("has no 'robot' section: no robot to sweep", log / "meta.json")
+    if reader.urdf_file is not None:  # a URDF the user named (a bag's --urdf), not the log
+        return RobotModel.load(reader.urdf_file)
+    if reader.urdf_text is not None:  # a URDF the log holds as text (a bag's /robot_description)
+        return RobotModel.from_text(reader.urdf_text, f"{log}:{robot.urdf}")
+    return RobotModel.load(log_urdf(log, robot.urdf), [log] if log.is_dir() else [])
+
+
+def log_joint_samples(reader, model: RobotModel) -> Iterator[JointSample]:
+    """The log's joint states in the model's joint order, lazily; ClaspError for joint names the
+    model lacks."""
+    idx = model.check_joint_names(reader.meta.robot.joints, str(Path(reader.path) / "meta.json"))
+    for s in reader.joints():
+        yield JointSample(s.t, s.positions[idx], None if s.tau_ext is None else s.tau_ext[idx], s.contact, s.line)
+
+
+def load_log_robot(reader, config: ContactConfig | None = None) -> tuple[RobotModel, list[Measurement]]:
+    """The robot model of a log reader (:func:`log_robot_model`) and its joint states, checked
+    against the model's limits and split into measurements."""
+    log = Path(reader.path)
+    model = log_robot_model(reader)
     if not reader.meta.has_joints:
         raise ClaspError("not found: the log has no joint states", log / "joints.csv")
-    urdf_file = reader.urdf_file  # a URDF the user named (a bag's --urdf), not the log
-    urdf_text = reader.urdf_text  # a URDF the log holds as text (a bag's /robot_description)
-    if urdf_file is not None:
-        model = RobotModel.load(urdf_file)
-    elif urdf_text is not None:
-        model = RobotModel.from_text(urdf_text, f"{log}:{robot.urdf}")
-    else:
-        model = RobotModel.load(log_urdf(log, robot.urdf), [log] if log.is_dir() else [])
-    idx = model.check_joint_names(robot.joints, str(log / "meta.json"))
-    samples = [
-        JointSample(s.t, s.positions[idx], None if s.tau_ext is None else s.tau_ext[idx], s.contact, s.line)
-        for s in reader.joints()
-    ]
+    samples = list(log_joint_samples(reader, model))
     if samples:
         q = np.stack([s.positions for s in samples])
         model.check_configurations(q, log / "joints.csv", LOG_JOINT_TOLERANCE, [s.line for s in samples])
     measurements = split_measurements(
-        samples, model.joint_names, robot.contact_torque_threshold, config, source=str(log / "joints.csv")
+        samples, model.joint_names, reader.meta.robot.contact_torque_threshold, config, source=str(log / "joints.csv")
     )
     return model, measurements
 
