@@ -40,30 +40,35 @@ class PluginEntry:
         return self.error is None
 
 
+def _entry(kind: str, ep: metadata.EntryPoint) -> PluginEntry:
+    """The entry point, loaded; a plugin that fails to import keeps its error instead."""
+    package = ep.dist.name if ep.dist is not None else "?"
+    entry = PluginEntry(kind=kind, name=ep.name, value=ep.value, package=package)
+    try:
+        entry.obj = ep.load()
+    except Exception as exc:  # a broken plugin is reported, never fatal
+        entry.error = f"{type(exc).__name__}: {exc}"
+    return entry
+
+
 def discover(kind: str) -> list[PluginEntry]:
     """Load every entry point of ``kind`` (a key of GROUPS), sorted by name."""
-    group = GROUPS[kind]
-    entries = []
-    for ep in metadata.entry_points(group=group):
-        package = ep.dist.name if ep.dist is not None else "?"
-        entry = PluginEntry(kind=kind, name=ep.name, value=ep.value, package=package)
-        try:
-            entry.obj = ep.load()
-        except Exception as exc:  # a broken plugin is reported, never fatal
-            entry.error = f"{type(exc).__name__}: {exc}"
-        entries.append(entry)
+    entries = [_entry(kind, ep) for ep in metadata.entry_points(group=GROUPS[kind])]
     return sorted(entries, key=lambda e: e.name)
 
 
 def load(kind: str, name: str) -> Any:
-    """The object registered as ``name`` in ``kind``; ClaspError listing the valid names if none."""
+    """The object registered as ``name`` in ``kind``, importing that entry point only; ClaspError
+    listing the valid names if none."""
     from clasp_perception.errors import ClaspError
 
-    entries = discover(kind)
-    for entry in entries:
-        if entry.name == name:
+    points = metadata.entry_points(group=GROUPS[kind])
+    label = kind[:-1].replace("_", " ")
+    for ep in points:
+        if ep.name == name:
+            entry = _entry(kind, ep)
             if not entry.ok:
-                raise ClaspError(f"{kind[:-1].replace('_', ' ')} plugin '{name}' failed to load: {entry.error}")
+                raise ClaspError(f"{label} plugin '{name}' failed to load: {entry.error}")
             return entry.obj
-    valid = ", ".join(e.name for e in entries) or "none installed"
-    raise ClaspError(f"unknown {kind[:-1].replace('_', ' ')} '{name}' (valid: {valid})")
+    valid = ", ".join(sorted({ep.name for ep in points})) or "none installed"
+    raise ClaspError(f"unknown {label} '{name}' (valid: {valid})")

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 import torch
 from clasp_perception.plugins.voxel_vae import (
     RealNVP,
-    TrainablePrior,
     VoxelDecoder,
     VoxelEncoder,
+    VoxelVAE,
     VoxelVAEConfig,
     gaussian_nll,
     kl_to_standard,
@@ -53,7 +53,7 @@ class PSSNetConfig(VoxelVAEConfig):
         return cls(channels=(8, 16, 32, 64), flow_hidden=(128, 128))
 
 
-class PSSNet(TrainablePrior):
+class PSSNet(VoxelVAE):
     """PSSNet: encoder → Gaussian over (shape dims, box flow code); decoder → occupancy."""
 
     name = "pssnet"

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import torch
 from clasp_perception.plugins.voxel_vae import (
-    TrainablePrior,
     VoxelDecoder,
     VoxelEncoder,
+    VoxelVAE,
     VoxelVAEConfig,
     kl_to_standard,
 )
@@ -73,7 +73,7 @@ class Critic(nn.Module):
         return self.dense(self.convs(torch.cat([views, occupancy[:, None]], dim=1)).flatten(1))[:, 0]
 
 
-class VAEGAN(TrainablePrior):
+class VAEGAN(VoxelVAE):
     """VAE-GAN: a plain voxel VAE (KL over all latent dims) trained against a conditional critic."""
 
     name = "vae_gan"

@@ -11,14 +11,14 @@ origin at the outer corner of voxel (0, 0, 0). A box covering voxels lo..hi alon
 a where its bit ba is 1, else the min (``itertools.product((min, max), repeat=3)`` order); an
 oriented box keeps the same order of its own edges.
 
-Training interface (``TrainablePrior``): ``configure_optimizers(lr)`` gives the optimizers and
-``training_step(batch, optimizers)`` runs forward, backward and steps on a batch with keys
-"known_occupied", "known_free", "target" (B, R, R, R) float and "box_corners" (B, 8, 3); a prior
-with the best-of-many objective (PSSNet) also takes ``samples_per_view`` (K posterior samples
-decoded per view, the reconstruction term of the best) and ``hidden_weight`` (the weight of
-target-occupied voxels the view leaves unknown), whose defaults 1 and 1.0 give the plain loss;
-``validation_metrics(batch, n_samples)`` gives IoU of the mean-latent decode and best-of-n IoU;
-``save(path, extra)`` writes a checkpoint.
+Training interface (priors.interface.TrainablePrior, implemented by ``VoxelVAE``):
+``configure_optimizers(lr)`` gives the optimizers and ``training_step(batch, optimizers)`` runs
+forward, backward and steps on a batch with keys "known_occupied", "known_free", "target"
+(B, R, R, R) float and "box_corners" (B, 8, 3); a prior with the best-of-many objective (PSSNet)
+also takes ``samples_per_view`` (K posterior samples decoded per view, the reconstruction term of
+the best) and ``hidden_weight`` (the weight of target-occupied voxels the view leaves unknown),
+whose defaults 1 and 1.0 give the plain loss; ``validation_metrics(batch, n_samples)`` gives IoU
+of the mean-latent decode and best-of-n IoU; ``save(path, extra)`` writes a checkpoint.
 
 Checkpoints: NAME.safetensors (the state dict) + NAME.json ({"plugin", "config", ...extra}) beside
 it; ``load`` never unpickles.
@@ -26,7 +26,6 @@ it; ``load`` never unpickles.
 
 from __future__ import annotations
 
-import abc
 import contextlib
 import json
 import math
@@ -41,7 +40,7 @@ from torch import nn
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.atomic import atomic_file
-from clasp_perception.priors.interface import LatentDistribution, ShapePrior, VoxelDecoding
+from clasp_perception.priors.interface import LatentDistribution, TrainablePrior, VoxelDecoding
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -306,8 +305,8 @@ def kl_to_standard(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
     return 0.5 * (mean**2 + torch.exp(log_var) - 1 - log_var).sum(-1)
 
 
-class TrainablePrior(ShapePrior):
-    """A voxel VAE prior with a dataclass config, checkpoints and the training interface.
+class VoxelVAE(TrainablePrior):
+    """A voxel VAE prior (priors.interface.TrainablePrior) with a dataclass config and checkpoints.
 
     Subclasses set ``name`` and ``config_class``, build ``encoder`` (features split into mean and
     log-variance) and ``decoder`` in ``__init__(config)``, and implement ``configure_optimizers``
@@ -356,18 +355,6 @@ class TrainablePrior(ShapePrior):
         terms = nn.functional.binary_cross_entropy_with_logits(logits, target, weight=weight, reduction="none")
         return terms.flatten(1).sum(-1)
 
-    # --- training interface -------------------------------------------------------------------
-
-    @abc.abstractmethod
-    def configure_optimizers(self, lr: float = 1e-3) -> list[torch.optim.Optimizer]:
-        """The optimizers ``training_step`` steps, in its order."""
-
-    @abc.abstractmethod
-    def training_step(
-        self, batch: dict[str, torch.Tensor], optimizers: list[torch.optim.Optimizer]
-    ) -> dict[str, float]:
-        """One forward, backward and step of every optimizer on ``batch``; the loss terms."""
-
     @torch.no_grad()
     def validation_metrics(
         self, batch: dict[str, torch.Tensor], n_samples: int = 10, generator: torch.Generator | None = None
@@ -400,7 +387,7 @@ class TrainablePrior(ShapePrior):
         return names
 
     @classmethod
-    def load(cls, checkpoint: str | Path, device: str | torch.device = "cpu") -> TrainablePrior:
+    def load(cls, checkpoint: str | Path, device: str | torch.device = "cpu") -> VoxelVAE:
         """The prior of a ``.safetensors`` path (JSON config beside it) or a shipped name; ClaspError
         naming the file when it is missing, of another plugin, not safetensors, its config does
         not match its tensors or a tensor holds NaN or infinite values."""
@@ -442,7 +429,7 @@ class TrainablePrior(ShapePrior):
         return prior.to(device).eval()
 
 
-def _resolve_checkpoint(cls: type[TrainablePrior], checkpoint: str | Path) -> Path:
+def _resolve_checkpoint(cls: type[VoxelVAE], checkpoint: str | Path) -> Path:
     path = Path(checkpoint)
     if path.suffix == ".safetensors" or len(path.parts) > 1:
         if not path.is_file():
@@ -455,7 +442,7 @@ def _resolve_checkpoint(cls: type[TrainablePrior], checkpoint: str | Path) -> Pa
     raise ClaspError(f"no checkpoint '{checkpoint}' for {cls.name}: not a .safetensors path nor shipped ({names})")
 
 
-def save_checkpoint(prior: TrainablePrior, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+def save_checkpoint(prior: VoxelVAE, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """Write ``prior`` as NAME.safetensors + NAME.json ({"plugin", "config", **extra}) for
     ``path`` NAME[.safetensors]; both land (by rename) only once both are written. The .safetensors path."""
     path = Path(path)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import abc
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, ClassVar
 
 import torch
 
@@ -108,6 +109,44 @@ class ShapePrior(abc.ABC, torch.nn.Module):
     def checkpoints(cls) -> list[str]:
         """Names of the checkpoints this plugin ships."""
         return []
+
+
+class TrainablePrior(ShapePrior):
+    """A shape prior that ``clasp train`` (clasp_perception.priors.train) can train; a third-party
+    plugin implements this to be trainable without importing a built-in one.
+
+    Class attribute ``config_class``: its config dataclass, with ``from_dict(dict)`` (ClaspError on
+    bad values), ``to_dict()`` and classmethods for named presets (``clasp train --config NAME``
+    calls ``config_class.NAME()``). ``__init__(config=None)`` builds freshly initialised weights
+    (from torch's global seed); instances keep ``config``. Batches are dicts of tensors with keys
+    "known_occupied", "known_free", "target" (B, R, R, R) float and "box_corners" (B, 8, 3)."""
+
+    config_class: ClassVar[type]
+    config: Any
+
+    @abc.abstractmethod
+    def configure_optimizers(self, lr: float = 1e-3) -> list[torch.optim.Optimizer]:
+        """The optimizers ``training_step`` steps, in its order."""
+
+    @abc.abstractmethod
+    def training_step(
+        self, batch: dict[str, torch.Tensor], optimizers: list[torch.optim.Optimizer]
+    ) -> dict[str, float]:
+        """One forward, backward and step of every optimizer on ``batch``; the loss terms. A
+        prior with the best-of-many objective also takes ``samples_per_view`` and
+        ``hidden_weight`` keywords (priors.train.TrainConfig.objective)."""
+
+    @abc.abstractmethod
+    def validation_metrics(
+        self, batch: dict[str, torch.Tensor], n_samples: int = 10, generator: torch.Generator | None = None
+    ) -> dict[str, float]:
+        """Validation figures on ``batch``, at least "iou" (mean-latent decode) and "best_iou"
+        (best of ``n_samples`` sampled latents), both mean IoU at 0.5 against batch["target"]."""
+
+    @abc.abstractmethod
+    def save(self, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+        """Write a checkpoint that ``load`` reads, with ``extra`` JSON-ready metadata; the path
+        written."""
 
 
 def load_prior(name: str, checkpoint: str | Path | None = None, device: str | torch.device = "cpu") -> ShapePrior:

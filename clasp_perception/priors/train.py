@@ -1,11 +1,11 @@
 """Training shape priors on data made on the fly, on CPU or GPU, alone or under torchrun (DDP).
 
-A trainable prior provides ``configure_optimizers(lr)``, ``training_step(batch, optimizers)``
-(forward, backward and optimizer steps; returns scalar losses), ``validation_metrics(batch,
-n_samples)`` and ``save(path, extra)``. Under ``torchrun --nproc_per_node=N`` every process builds
-the same initial weights from the seed, takes its own disjoint slice of each step's samples, and
-the optimizers average gradients across processes before stepping (gloo on CPU, nccl on GPU);
-rank 0 alone validates and writes.
+A trainable prior (priors.interface.TrainablePrior) provides ``configure_optimizers(lr)``,
+``training_step(batch, optimizers)`` (forward, backward and optimizer steps; returns scalar
+losses), ``validation_metrics(batch, n_samples)`` and ``save(path, extra)``. Under ``torchrun
+--nproc_per_node=N`` every process builds the same initial weights from the seed, takes its own
+disjoint slice of each step's samples, and the optimizers average gradients across processes
+before stepping (gloo on CPU, nccl on GPU); rank 0 alone validates and writes.
 
 Output folder: ``last.safetensors`` + ``last.json`` (weights, config, step), ``last.optim.safetensors``
 (optimizer state, for ``resume``), ``best.safetensors`` + ``best.json`` (best validation IoU),
@@ -31,6 +31,7 @@ from clasp_perception import registry
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.atomic import atomic_file, mark_output, write_json
 from clasp_perception.priors.data import DataConfig, make_batch
+from clasp_perception.priors.interface import TrainablePrior
 
 
 @dataclass
@@ -108,8 +109,8 @@ def build_prior(config: TrainConfig):
     """A freshly initialised prior of ``config.plugin`` (same weights for the same seed); ClaspError
     if it cannot be trained with ``config.objective()``."""
     cls = registry.load("shape_priors", config.plugin)
-    if not hasattr(cls, "training_step"):
-        raise ClaspError(f"shape prior '{config.plugin}' cannot be trained (no training_step)")
+    if not (isinstance(cls, type) and issubclass(cls, TrainablePrior)):
+        raise ClaspError(f"shape prior '{config.plugin}' cannot be trained (not a TrainablePrior)")
     if missing := sorted(set(config.objective()) - set(inspect.signature(cls.training_step).parameters)):
         raise ClaspError(f"shape prior '{config.plugin}' has no best-of-many objective ({', '.join(missing)})")
     torch.manual_seed(config.seed)

@@ -318,3 +318,20 @@ def test_plugins_list_shows_the_broken_plugin_and_exits_0(throwaway_plugins, cap
     assert "checkpoints: tiny" in lines["test_good"]
     assert "clasp-test-priors" in lines["test_good"]
     assert "checkpoints: pssnet_aab" in lines["pssnet"] and "checkpoints: vae_gan_aab" in lines["vae_gan"]
+
+
+def test_a_prior_that_is_no_trainable_prior_is_refused_by_training(throwaway_plugins):
+    """test_good implements ShapePrior only: training names the missing contract."""
+    from clasp_perception.priors.interface import TrainablePrior
+    from clasp_perception.priors.train import TrainConfig, build_prior
+
+    assert issubclass(type(small_pssnet()), TrainablePrior) and issubclass(type(small_vae_gan()), TrainablePrior)
+    with pytest.raises(ClaspError, match="'test_good' cannot be trained \\(not a TrainablePrior\\)"):
+        build_prior(TrainConfig(plugin="test_good"))
+
+
+def test_loading_one_plugin_imports_no_other(throwaway_plugins):
+    assert registry.load("shape_priors", "test_good").checkpoints() == ["tiny"]
+    assert "clasp_test_broken_prior" not in sys.modules  # the broken one was never imported
+    with pytest.raises(ClaspError, match=r"unknown shape prior 'nope' \(valid: pssnet, test_broken, test_good, vae_gan"):
+        registry.load("shape_priors", "nope")
