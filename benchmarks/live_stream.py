@@ -9,6 +9,7 @@ on a rosbag2 written with rosbags' Writer by tests/io/test_bag.py's ``bag_from_l
 ``--bag-frames`` of these frames).
 
     python benchmarks/live_stream.py [LOG] [--frames 10000] [--batch-frames 2000] [--bag-frames 100]
+        [--device cpu|cuda]
 
 Goals (issue 14): growth < 50 MB, >= 30 frames/s on 2 CPU cores.
 """
@@ -26,7 +27,9 @@ import time
 from itertools import cycle, islice
 from pathlib import Path
 
-from clasp_perception.clasp.live import LiveEstimator
+from timing import check_device, device_argument
+
+from clasp_perception.clasp.live import LiveConfig, LiveEstimator
 from clasp_perception.io import LogWriter, open_log
 from clasp_perception.io.bag import BagOptions, BagReader
 from clasp_perception.perception.pipeline import perceive_frames
@@ -77,9 +80,13 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=10_000)
     parser.add_argument("--batch-frames", type=int, default=2_000)
     parser.add_argument("--bag-frames", type=int, default=100)
+    device_argument(parser)
     args = parser.parse_args()
+    check_device(parser, args.device)
 
-    live = LiveEstimator(None, MaskSegmenter())
+    config = LiveConfig()
+    config.perception.device = args.device  # where the grids are carved
+    live = LiveEstimator(None, MaskSegmenter(), config=config)
     rates, rss, window = [], {}, time.perf_counter()
     for frame in stream(args.log, args.frames):
         live.add_frame(frame)
@@ -93,7 +100,7 @@ def main() -> None:
     live_rate = statistics.median(rates)
 
     start = time.perf_counter()
-    perceive_frames(stream(args.log, args.batch_frames), MaskSegmenter())
+    perceive_frames(stream(args.log, args.batch_frames), MaskSegmenter(), dataclasses.replace(config.perception))
     batch_rate = args.batch_frames / (time.perf_counter() - start)
     bag_rate = bag_throughput(args.log, args.bag_frames)
 

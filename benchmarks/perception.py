@@ -11,7 +11,9 @@ Times, as medians over repeated runs on the same frame:
 - ``open3d``: Open3D's path for the same three 64³ grids: VoxelGrid.create_dense +
   VoxelGrid.carve_depth_map with the frame's depth and camera.
 
-    python benchmarks/perception.py [--runs 30]
+    python benchmarks/perception.py [--runs 30] [--device cpu|cuda]
+
+(with --device cuda the clasp rows carve on the GPU; Open3D stays on the CPU)
 
 Prints medians and minima and the ratio open3d / clasp (medians). Goal (issue 2): ≤ 10 ms per frame on 2 CPU cores
 and ≥ 20× the Open3D path.
@@ -26,9 +28,9 @@ import statistics
 import numpy as np
 import open3d as o3d
 import torch
-from timing import run_times
+from timing import check_device, device_argument, run_times
 
-from clasp_perception.perception.pipeline import Perception
+from clasp_perception.perception.pipeline import Perception, PerceptionConfig
 from clasp_perception.perception.segmentation import MaskSegmenter, TablePlaneClusterSegmenter
 from clasp_perception.simulation.tabletop import (
     DEFAULT_CAMERA,
@@ -46,9 +48,9 @@ def three_object_frame():
     return scene.render(DEFAULT_CAMERA, head_camera_pose())
 
 
-def timed_ms(fn, runs: int) -> tuple[float, float]:
+def timed_ms(fn, runs: int, device: str = "cpu") -> tuple[float, float]:
     """(median, minimum) milliseconds of ``fn`` over ``runs`` calls after one warm-up."""
-    times = run_times(fn, runs)
+    times = run_times(fn, runs, device)
     return 1e3 * statistics.median(times), 1e3 * min(times)
 
 
@@ -67,11 +69,14 @@ def open3d_carve(frame, grids) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=30)
+    device_argument(parser)
     args = parser.parse_args()
+    check_device(parser, args.device)
 
     frame = three_object_frame()
-    fresh = lambda: Perception(MaskSegmenter()).add_frame(frame)  # noqa: E731
-    perception = Perception(MaskSegmenter())
+    config = PerceptionConfig(device=args.device)
+    fresh = lambda: Perception(MaskSegmenter(), config).add_frame(frame)  # noqa: E731
+    perception = Perception(MaskSegmenter(), config)
     perception.add_frame(frame)
     assert len(perception.volumes) == 3, "the benchmark scene must give three objects"
     grids = [(vol.T_world_grid[:3, 3], vol.config.side, vol.config.voxel_size) for vol in perception.volumes.values()]
@@ -81,20 +86,23 @@ def main() -> None:
     for threads in sorted({torch.get_num_threads(), 1}, reverse=True):
         torch.set_num_threads(threads)
         rows += [
-            (f"clasp, masks, new grids ({threads} torch threads)", timed_ms(fresh, args.runs)),
+            (f"clasp, masks, new grids ({threads} torch threads)", timed_ms(fresh, args.runs, args.device)),
             (
                 f"clasp, masks, fused frame ({threads} torch threads)",
-                timed_ms(lambda: perception.add_frame(frame), args.runs),
+                timed_ms(lambda: perception.add_frame(frame), args.runs, args.device),
             ),
         ]
     rows += [
         (
             "clasp, table_clusters, new grids (1 thread)",
-            timed_ms(lambda: Perception(TablePlaneClusterSegmenter()).add_frame(frame), few),
+            timed_ms(lambda: Perception(TablePlaneClusterSegmenter(), config).add_frame(frame), few, args.device),
         ),
         ("open3d create_dense + carve_depth_map", timed_ms(lambda: open3d_carve(frame, grids), few)),
     ]
-    print(f"640x480 frame -> three 64^3 grids; {os.cpu_count()} cpus; {args.runs} runs ({few} for the slow rows)")
+    print(
+        f"640x480 frame -> three 64^3 grids on {args.device}; {os.cpu_count()} cpus; {args.runs} runs "
+        f"({few} for the slow rows)"
+    )
     print(f"  {'':52s} {'median':>9s} {'min':>9s}")
     for name, (median, fastest) in rows:
         print(f"  {name:52s} {median:7.2f}ms {fastest:7.2f}ms")

@@ -12,7 +12,7 @@ deep_box) is simulated per seed (noisy RGBD from a camera a little above the obj
 and its one object completed from the view as the front end placed it and after priors.placement,
 against the true voxels; it also counts the true voxels the placed grid leaves out.
 
-    python benchmarks/placement.py --boxes 16 --scenes shallow_box,deep_box --seeds 0,1,2
+    python benchmarks/placement.py --boxes 16 --scenes shallow_box,deep_box --seeds 0,1,2 [--device cpu|cuda]
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from clasp_perception.plugins.voxel_vae import iou
+from timing import check_device, device_argument
 
 from clasp_perception.clasp.groundtruth import GroundTruth, match_objects
 from clasp_perception.io import open_log
@@ -36,7 +37,10 @@ from clasp_perception.simulation.simulator import SimulationConfig, simulate
 
 
 def completion_ious(prior, target, occ, placement, generator, samples) -> tuple[float, float]:
-    """(mean-latent IoU, best-of-samples IoU) against target of the view occ under placement."""
+    """(mean-latent IoU, best-of-samples IoU) against target of the view occ under placement, on
+    the prior's device."""
+    device = next(prior.parameters()).device
+    target, occ = target.to(device), occ.to(device)
     view_occ, view_free = orthographic_view(placement.apply(occ))
     with torch.no_grad():
         dist = prior.encode(view_occ[None].float(), view_free[None].float())
@@ -86,8 +90,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scenes", default="shallow_box,deep_box", help="front-end views of these ('' for none)")
     parser.add_argument("--seeds", default="0,1,2", help="of the scenes")
+    device_argument(parser)
     args = parser.parse_args()
-    prior = load_prior("pssnet", args.checkpoint).eval()
+    check_device(parser, args.device)
+    prior = load_prior("pssnet", args.checkpoint, args.device).eval()
     R, voxel = prior.resolution, prior.voxel_size
     rng = np.random.default_rng(args.seed)
     figures = {"home": [], "moved, as seen": [], "moved, placed": []}

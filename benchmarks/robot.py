@@ -12,7 +12,7 @@ robot/voxelize.py's module docstring), in the same run:
 It also prints how many voxels of the two kernels' unions differ (robot/voxelize.py: only
 voxels whose centre lies within √3/2 voxel of the eroded surface may).
 
-    python benchmarks/robot.py [--configs 2000] [--repeats 5] [--device cpu]
+    python benchmarks/robot.py [--configs 2000] [--repeats 5] [--device cpu|cuda]
 
 Goal (issue 15): >= 10,000 configurations/s for the swept union on CPU.
 """
@@ -24,7 +24,7 @@ import statistics
 
 import numpy as np
 import torch
-from timing import run_times
+from timing import check_device, device_argument, run_times
 
 from clasp_perception.robot.model import RobotModel
 from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
@@ -32,13 +32,13 @@ from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
 VOXEL = 0.01
 
 
-def rates(fn, configs: int, repeats: int) -> dict[str, float]:
+def rates(fn, configs: int, repeats: int, device: str) -> dict[str, float]:
     """Median configurations per second of ``fn(reference)`` for both kernels, timed alternately
     (one warm-up each), and the median of the per-repeat ratios column / sample."""
     times = {False: [], True: []}
     for _ in range(repeats):
         for reference in times:
-            times[reference] += run_times(lambda reference=reference: fn(reference), 1)
+            times[reference] += run_times(lambda reference=reference: fn(reference), 1, device)
     ratios = [s / c for c, s in zip(times[False], times[True])]
     return {
         "columns": configs / statistics.median(times[False]),
@@ -51,8 +51,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--configs", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--device", default="cpu")
+    device_argument(parser)
     args = parser.parse_args()
+    check_device(parser, args.device)
 
     model = RobotModel.load("iiwa14")
     voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=VOXEL), device=args.device)
@@ -70,11 +71,13 @@ def main() -> None:
         lambda reference: voxelizer.occupancy(q_torch, workspace, T_workspace, union=True, reference=reference),
         args.configs,
         args.repeats,
+        args.device,
     )
     per_config = rates(
         lambda reference: voxelizer.occupancy(q_torch[:n_hand], hand, T_hand, reference=reference),
         n_hand,
         args.repeats,
+        args.device,
     )
     columns, samples = (
         voxelizer.occupancy(q_torch, workspace, T_workspace, union=True, reference=reference)
