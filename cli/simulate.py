@@ -30,8 +30,8 @@ def command(
     from clasp_perception.simulation.scenes import SCENES
 
     if list_scenes:
-        for name, build in SCENES.items():
-            typer.echo(f"{name:14s} {build.__doc__.strip().splitlines()[0]}")
+        for name, spec in SCENES.items():
+            typer.echo(f"{name:14s} {spec.build.__doc__.strip().splitlines()[0]}")
         typer.echo(
             f"{'mesh':14s} Your own mesh (--mesh FILE [--scale sx,sy,sz]) placed with its most informative side hidden."
         )

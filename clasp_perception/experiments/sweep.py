@@ -54,8 +54,6 @@ RESULT_COLUMNS = (
     "likelihood",
 )
 DEFAULT_CHECKPOINT = "pssnet_aab"
-# Scenes whose object class has its own prior; used when that checkpoint ships, else the default.
-CLASS_CHECKPOINTS = {"mug": "pssnet_mugs", "pitcher": "pssnet_pitchers"}
 
 
 @dataclass(frozen=True)
@@ -184,11 +182,13 @@ def parse_seeds(text: str) -> list[int]:
 def parse_checkpoints(text: str | None, scenes: list[str], prior: str) -> dict[str, str]:
     """Scene → checkpoint. ``text``: None (defaults), "NAME" (every scene) or
     "scene=NAME,scene=NAME" (those scenes; defaults elsewhere). The default is the scene's class
-    prior (CLASS_CHECKPOINTS) where ``prior`` ships it, else DEFAULT_CHECKPOINT."""
+    prior (its SceneSpec's class_checkpoint) where ``prior`` ships it, else DEFAULT_CHECKPOINT."""
     from clasp_perception.registry import load
+    from clasp_perception.simulation.scenes import SCENES
 
     shipped = load("shape_priors", prior).checkpoints()
-    chosen = {s: CLASS_CHECKPOINTS[s] if CLASS_CHECKPOINTS.get(s) in shipped else DEFAULT_CHECKPOINT for s in scenes}
+    own = {name: spec.class_checkpoint for name, spec in SCENES.items()}
+    chosen = {s: own[s] if own.get(s) in shipped else DEFAULT_CHECKPOINT for s in scenes}
     if not text:
         return chosen
     if "=" not in text:

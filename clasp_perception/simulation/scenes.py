@@ -12,7 +12,7 @@ positions (±1 cm) and yaw (±5°) and samples the random shapes' dimensions.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -103,18 +103,40 @@ def occluded_pair(rng):
     return [_place(rng, shapes.box(CHEEZIT), 1, front_xy, yaw), _place(rng, shapes.box(CHEEZIT), 2, back_xy, yaw)]
 
 
-SCENES: dict[str, Callable[[np.random.Generator], list[SceneObject]]] = {
-    "shallow_box": shallow_box,
-    "deep_box": deep_box,
-    "mug": mug,
-    "pitcher": pitcher,
-    "multi_object": multi_object,
-    "occluded_pair": occluded_pair,
-}
-
-
 MESH_SCENE = "mesh"
 MESH_SCENE_PREFIX = "mesh:"
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """A simulated scene: its name, its builder (rng -> objects), whether the report checks that CLASP's
+    Chamfer distance falls after each contact (``contact_checks``), and the checkpoint of its object
+    class's prior (``class_checkpoint``), which a sweep uses by default where the prior ships it."""
+
+    name: str
+    build: Callable[[np.random.Generator], list[SceneObject]]
+    contact_checks: bool = False
+    class_checkpoint: str | None = None
+
+    def __post_init__(self):
+        if not self.name or self.name == MESH_SCENE or self.name.startswith(MESH_SCENE_PREFIX):
+            raise ClaspError(f"scene name {self.name!r} is empty or reserved for mesh scenes")
+
+
+SCENES: dict[str, SceneSpec] = {
+    spec.name: spec
+    for spec in (
+        SceneSpec("shallow_box", shallow_box, contact_checks=True),
+        SceneSpec("deep_box", deep_box, contact_checks=True),
+        SceneSpec("mug", mug, class_checkpoint="pssnet_mugs"),
+        SceneSpec("pitcher", pitcher, class_checkpoint="pssnet_pitchers"),
+        SceneSpec("multi_object", multi_object),
+        SceneSpec("occluded_pair", occluded_pair),
+    )
+}
+"""The simulated scenes by name."""
+
+
 MESH_SUFFIXES = (".obj", ".ply", ".stl")
 MESH_XY = (0.65, 0.0)
 HIDDEN_SIDE_YAWS = np.radians(np.arange(0.0, 360.0, 15.0))
@@ -200,7 +222,7 @@ def build_scene(
         shape = shapes.mesh_file(mesh, scale)
         objects = [_place(rng, shape, 1, MESH_XY, hidden_side_yaw(shape, MESH_XY))]
     elif name in SCENES:
-        objects = SCENES[name](rng)
+        objects = SCENES[name].build(rng)
     else:
         raise ClaspError(f"unknown scene '{name}' (valid: {', '.join([*SCENES, MESH_SCENE])})")
     return TabletopScene(objects=objects, table=table_mesh(), table_height=TABLE_TOP), camera_pose(objects)

@@ -4,12 +4,17 @@ check, the figures, the Markdown and HTML, and bad inputs."""
 
 import csv
 import json
+from dataclasses import asdict, fields
+from html.parser import HTMLParser
 
 import pytest
 from matplotlib.image import imread
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.experiments.report import COLUMNS, Spread, checks, summarize, write_report
+from clasp_perception.experiments.report import write_report
+from clasp_perception.experiments.statistics import checks, summarize
+from clasp_perception.experiments.sweep import RESULT_COLUMNS as COLUMNS
+from clasp_perception.experiments.types import Spread, Verdicts
 
 X = None  # a rejected particle
 INF = float("inf")
@@ -185,13 +190,63 @@ def test_figures_are_linked_valid_small_pngs(sweep):
             assert f"](figures/{scene}_{kind}.png)" in report
 
 
+class _Tables(HTMLParser):
+    """The tables of an HTML page, each a list of rows of cell texts."""
+
+    def __init__(self):
+        super().__init__()
+        self.tables, self.cell = [], None
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table":
+            self.tables.append([])
+        elif tag == "tr":
+            self.tables[-1].append([])
+        elif tag in ("th", "td"):
+            self.cell = []
+
+    def handle_endtag(self, tag):
+        if tag in ("th", "td"):
+            self.tables[-1][-1].append("".join(self.cell))
+            self.cell = None
+
+    def handle_data(self, data):
+        if self.cell is not None:
+            self.cell.append(data)
+
+
+def markdown_tables(text):
+    """The tables of a Markdown text, each a list of rows of cell texts (the --- row left out)."""
+    tables, rows = [], None
+    for line in text.splitlines() + [""]:
+        if line.startswith("| "):
+            rows = [] if rows is None else rows
+            if not line.startswith("| --- "):
+                rows.append([c.replace("\\|", "|") for c in line[2:-2].split(" | ")])
+        elif rows is not None:
+            tables.append(rows)
+            rows = None
+    return tables
+
+
 def test_html_has_the_same_tables_escaped(sweep):
     page = (sweep[0] / "report.html").read_text(encoding="utf-8")
-    assert "<td>&lt;bad &amp; &#x27;x&#x27;&gt; | pipe</td>" in page
+    assert "<td>&lt;bad &amp; 'x'&gt; | pipe</td>" in page
     assert "<bad" not in page
-    assert "<td>shallow_box</td><td>clasp</td><td>6.00 ± 1.00</td><td>4.50 ± 1.50</td>" in page
+    parser = _Tables()
+    parser.feed(page)
+    assert parser.tables == markdown_tables(sweep[1])
+    assert len(parser.tables) == 6 and ["shallow_box", "clasp", "6.00 ± 1.00", "4.50 ± 1.50"] in parser.tables[2]
     assert '<img src="figures/mesh_cup_chamfer.png"' in page
-    assert page.count("<table>") == sweep[1].count("\n| --- ")
+    assert "<h2>Checks</h2>" in page and "<h3>mesh:cup</h3>" in page
+
+
+def test_checks_json_is_the_verdicts_as_dicts(sweep):
+    saved = json.loads((sweep[0] / "checks.json").read_text())
+    verdicts = {scene: s.verdicts for scene, s in summarize(sweep[0]).items()}
+    assert all(isinstance(v, Verdicts) for v in verdicts.values())
+    assert saved == {scene: asdict(v) for scene, v in verdicts.items()}
+    assert list(saved["shallow_box"]) == [f.name for f in fields(Verdicts)]
 
 
 @pytest.mark.parametrize(

@@ -333,5 +333,7 @@ def test_a_prior_that_is_no_trainable_prior_is_refused_by_training(throwaway_plu
 def test_loading_one_plugin_imports_no_other(throwaway_plugins):
     assert registry.load("shape_priors", "test_good").checkpoints() == ["tiny"]
     assert "clasp_test_broken_prior" not in sys.modules  # the broken one was never imported
-    with pytest.raises(ClaspError, match=r"unknown shape prior 'nope' \(valid: pssnet, test_broken, test_good, vae_gan"):
+    with pytest.raises(
+        ClaspError, match=r"unknown shape prior 'nope' \(valid: pssnet, test_broken, test_good, vae_gan"
+    ):
         registry.load("shape_priors", "nope")

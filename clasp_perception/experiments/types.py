@@ -1,0 +1,92 @@
+"""The report's data: per-observation statistics of the sweep's results, their summaries over seeds and the
+verdicts of the checks. Chamfer distances in cm."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Observation:
+    """One (scene, method, seed, observation): its event, the likelihood of the ground truth (1/m), the number of
+    particles and the Chamfer distances of the accepted ones (cm)."""
+
+    event: str
+    likelihood: float
+    particles: int = 0
+    chamfers_cm: list[float] = field(default_factory=list)
+
+    @property
+    def mean_cm(self) -> float | None:
+        return float(np.mean(self.chamfers_cm)) if self.chamfers_cm else None
+
+
+Track = dict[int, Observation]  # observation index -> its statistics, for one (scene, method, seed)
+
+
+@dataclass(frozen=True)
+class Spread:
+    """Per-seed mean Chamfer distances (cm) over seeds: mean and population std over the seeds with a valid
+    (accepted) particle, None when no seed has one; ``empty`` of the ``seeds`` seeds had none."""
+
+    mean: float | None
+    std: float | None
+    empty: int
+    seeds: int
+
+    @classmethod
+    def of(cls, values: list[float | None]) -> Spread:
+        valid = [v for v in values if v is not None]
+        if not valid:
+            return cls(None, None, len(values), len(values))
+        mean = float(np.mean(valid))
+        std = float(np.std(valid)) if math.isfinite(mean) else math.nan
+        return cls(mean, std, len(values) - len(valid), len(values))
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    """One method on one scene. first: observation 0; last: each seed's last observation (cm).
+    accepted_last: seed -> (accepted, particles) at its last observation; first_empty: seed -> first observation
+    with no accepted particle (None: never)."""
+
+    first: Spread
+    last: Spread
+    accepted_last: dict[int, tuple[int, int]]
+    first_empty: dict[int, int | None]
+
+
+@dataclass(frozen=True)
+class Verdicts:
+    """One scene's checks at the last observation (statistics.TIE_RULE, FALL_RULE); checks.json holds them as
+    ``dataclasses.asdict``. winner: the ranked method with the lowest mean (None: none ranked), its and CLASP's
+    mean and std over seeds (cm; CLASP's None when it is not ranked); best_or_tied: None when CLASP was not run;
+    falls_after_contacts: None when the scene has no contact checks or CLASP made no contact; contacts, falls and
+    the exceptions (text) of that check."""
+
+    winner: str | None
+    winner_mean_cm: float | None
+    winner_std_cm: float | None
+    clasp_mean_cm: float | None
+    clasp_std_cm: float | None
+    best_or_tied: bool | None
+    falls_after_contacts: bool | None
+    contacts: int
+    falls: int
+    exceptions: list[str]
+
+
+@dataclass(frozen=True)
+class SceneSummary:
+    """One scene: its prior, seeds, most common event per observation, methods, whether its contact checks apply
+    (its SceneSpec) and the verdicts."""
+
+    prior: str
+    seeds: list[int]
+    events: dict[int, str]
+    methods: dict[str, MethodSummary]
+    contact_checks: bool
+    verdicts: Verdicts
