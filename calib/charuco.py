@@ -89,17 +89,23 @@ class CharucoBoard:
         }
 
 
-def detect_board_pose(
-    image: np.ndarray, board: CharucoBoard, intrinsics: CameraIntrinsics, min_corners: int = MIN_CORNERS
-) -> np.ndarray | None:
-    """T_camera_board (4, 4) of ``board`` seen in ``image`` ((H, W) grey or (H, W, 3) BGR uint8,
-    undistorted, taken with ``intrinsics``), or None when fewer than ``min_corners`` chessboard
-    corners are found or they all lie on one line."""
+def detect_board_corners(
+    image: np.ndarray, board: CharucoBoard, min_corners: int = MIN_CORNERS
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The chessboard corners of ``board`` found in ``image`` ((H, W) grey or (H, W, 3) BGR uint8,
+    undistorted): (object points (M, 3) board frame m, image points (M, 2) px) float64, or None
+    when fewer than ``min_corners`` are found or they all lie on one line."""
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
     corners, ids, _, _ = board.detector.detectBoard(grey)
     if ids is None or len(ids) < min_corners or board.cv_board.checkCharucoCornersCollinear(ids):
         return None
     object_points, image_points = board.cv_board.matchImagePoints(corners, ids)
+    return object_points.reshape(-1, 3).astype(np.float64), image_points.reshape(-1, 2).astype(np.float64)
+
+
+def board_pose_from_corners(object_points: np.ndarray, image_points: np.ndarray, intrinsics: CameraIntrinsics):
+    """T_camera_board (4, 4) of corners (object points (M, 3), image points (M, 2)), or None when
+    PnP fails."""
     # IPPE: the planar-target PnP solution (picks the better of the two planar poses); then
     # Levenberg–Marquardt on the reprojection error of all corners.
     ok, rvec, tvec = cv2.solvePnP(object_points, image_points, intrinsics.K, None, flags=cv2.SOLVEPNP_IPPE)
@@ -107,3 +113,12 @@ def detect_board_pose(
         return None
     rvec, tvec = cv2.solvePnPRefineLM(object_points, image_points, intrinsics.K, None, rvec, tvec)
     return make_transform(cv2.Rodrigues(rvec)[0], tvec)
+
+
+def detect_board_pose(
+    image: np.ndarray, board: CharucoBoard, intrinsics: CameraIntrinsics, min_corners: int = MIN_CORNERS
+) -> np.ndarray | None:
+    """T_camera_board (4, 4) of ``board`` seen in ``image`` (as :func:`detect_board_corners`
+    takes it, taken with ``intrinsics``), or None where its corners are not found."""
+    found = detect_board_corners(image, board, min_corners)
+    return None if found is None else board_pose_from_corners(*found, intrinsics)

@@ -89,16 +89,24 @@ def solve_hand_eye(
         method=cv2.CALIB_HAND_EYE_PARK,
     )
     camera_pose = make_transform(R, t)
-    # The constant transform implied by each pose: T_gripper_board = T_gripper_world T_world_camera
-    # T_camera_board (eye-to-hand), T_world_board = T_world_gripper T_gripper_camera T_camera_board.
-    implied = robot @ camera_pose @ board
+    implied = implied_board_poses(mode, camera_pose, gripper, board)
     board_pose = make_transform(_mean_rotation(implied[:, :3, :3]), implied[:, :3, 3].mean(axis=0))
-    return HandEyeResult(
-        mode=mode,
-        camera_pose=camera_pose,
-        board_pose=board_pose,
-        translation_residuals_mm=1000.0 * np.linalg.norm(implied[:, :3, 3] - board_pose[:3, 3], axis=1),
-        rotation_residuals_deg=np.degrees(_rotation_angles(board_pose[:3, :3].T @ implied[:, :3, :3])),
+    return HandEyeResult(mode, camera_pose, board_pose, *board_residuals(implied, board_pose))
+
+
+def implied_board_poses(mode: str, camera_pose: np.ndarray, T_world_gripper: np.ndarray, T_camera_board: np.ndarray):
+    """(N, 4, 4) the constant transform each pose implies for a camera pose: T_gripper_board =
+    T_gripper_world T_world_camera T_camera_board (eye-to-hand), T_world_board = T_world_gripper
+    T_gripper_camera T_camera_board (eye-in-hand). T_world_gripper, T_camera_board (N, 4, 4)."""
+    robot = T_world_gripper if mode == "eye_in_hand" else invert_transform(T_world_gripper)
+    return robot @ camera_pose @ T_camera_board
+
+
+def board_residuals(implied: np.ndarray, board_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) mm and (N,) degrees between each implied constant transform (N, 4, 4) and board_pose."""
+    return (
+        1000.0 * np.linalg.norm(implied[:, :3, 3] - board_pose[:3, 3], axis=1),
+        np.degrees(_rotation_angles(board_pose[:3, :3].T @ implied[:, :3, :3])),
     )
 
 
@@ -113,22 +121,33 @@ def _mean_rotation(R: np.ndarray) -> np.ndarray:
     return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
 
-def _check_rotations(R: np.ndarray) -> None:
-    """Refuse (N, 3, 3) robot-side rotations whose relative motions R_i^T R_j do not rotate about at
-    least two non-parallel axes by more than MIN_ROTATION_DEG."""
+def rotation_spread(R: np.ndarray) -> tuple[float, float]:
+    """(largest relative rotation, axis spread) in degrees of (N, 3, 3) robot-side rotations: the
+    largest angle of R_i^T R_j over pairs, and the largest angle between the axis of a relative
+    rotation of more than MIN_ROTATION_DEG and their dominant axis (0 when there is none)."""
     i, j = np.triu_indices(len(R), k=1)
     relative = np.einsum("nba,nbc->nac", R[i], R[j])
-    large = relative[_rotation_angles(relative) > np.radians(MIN_ROTATION_DEG)]
-    hint = "the poses must rotate about at least two non-parallel axes"
+    angles = _rotation_angles(relative)
+    large = relative[angles > np.radians(MIN_ROTATION_DEG)]
     if len(large) == 0:
-        raise ClaspError(
-            f"hand-eye calibration is degenerate: the {len(R)} poses never rotate by more than "
-            f"{MIN_ROTATION_DEG:g}° relative to each other; {hint}"
-        )
+        return float(np.degrees(angles.max(initial=0.0))), 0.0
     # Rotation axis = null vector of R - I (up to sign); spread = largest angle from the dominant axis.
     axes = np.linalg.svd(large - np.eye(3))[2][:, -1]
     dominant = np.linalg.eigh(axes.T @ axes)[1][:, -1]
     spread = np.degrees(np.arcsin(np.clip(np.linalg.norm(np.cross(axes, dominant), axis=1).max(), 0.0, 1.0)))
+    return float(np.degrees(angles.max())), float(spread)
+
+
+def _check_rotations(R: np.ndarray) -> None:
+    """Refuse (N, 3, 3) robot-side rotations whose relative motions R_i^T R_j do not rotate about at
+    least two non-parallel axes by more than MIN_ROTATION_DEG."""
+    largest, spread = rotation_spread(R)
+    hint = "the poses must rotate about at least two non-parallel axes"
+    if largest <= MIN_ROTATION_DEG:
+        raise ClaspError(
+            f"hand-eye calibration is degenerate: the {len(R)} poses never rotate by more than "
+            f"{MIN_ROTATION_DEG:g}° relative to each other; {hint}"
+        )
     if spread < MIN_AXIS_SPREAD_DEG:
         raise ClaspError(
             f"hand-eye calibration is degenerate: the {len(R)} poses all rotate about one axis "

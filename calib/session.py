@@ -3,7 +3,12 @@
 Inputs are files as a user gives them: a folder of board images, a CSV of gripper poses
 (``image,tx,ty,tz,qx,qy,qz,qw``: per image file name, T_world_gripper in TUM order) and camera
 intrinsics (a camera JSON or a clasp log's meta.json). The record is what ``clasp calibrate``
-writes (:mod:`clasp_perception.io.calibration`), which the log reader applies for eye-to-hand.
+writes (:mod:`clasp_perception.io.calibration`), which the log reader applies for eye-to-hand:
+the solved poses (refined on the pixels, :mod:`clasp_perception.calib.refine`, unless asked not
+to), per-view residuals against the solution (implied constant transform in mm and degrees,
+reprojection RMS in px, outlier flag), "pose_spread" (views, largest relative rotation and axis
+spread in degrees), "warnings" (what makes the pose set weak) and "refinement" (loss, overall
+RMS, 1σ uncertainty of the camera pose in mm and degrees, dropped views, the closed-form pose).
 """
 
 from __future__ import annotations
@@ -13,8 +18,16 @@ import sys
 from pathlib import Path
 
 import cv2
-from clasp_perception.calib.charuco import MIN_CORNERS, CharucoBoard, detect_board_pose
-from clasp_perception.calib.handeye import MIN_POSES, solve_hand_eye
+import numpy as np
+from clasp_perception.calib.charuco import MIN_CORNERS, CharucoBoard, board_pose_from_corners, detect_board_corners
+from clasp_perception.calib.handeye import (
+    MIN_POSES,
+    board_residuals,
+    implied_board_poses,
+    rotation_spread,
+    solve_hand_eye,
+)
+from clasp_perception.calib.refine import LOSSES, Corners, refine_hand_eye
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.calibration import CAMERA_KEYS, calibration_record
@@ -27,6 +40,12 @@ PINHOLE_KEYS = tuple(k for k in CAMERA_KEYS if k != "depth_scale")
 """The camera keys an intrinsics file must hold (depth_scale is optional)."""
 
 
+WEAK_VIEWS = 10
+WEAK_ROTATION_DEG = 20.0
+"""A pose set with fewer views, a largest relative rotation or a spread of rotation axes below
+these is reported as weak (it still solves, with a larger uncertainty)."""
+
+
 def calibrate(
     images: Path,
     robot_poses: Path,
@@ -34,11 +53,18 @@ def calibrate(
     board: CharucoBoard,
     mode: str = "eye_to_hand",
     progress=lambda items: items,
+    refine: bool = True,
+    drop_outliers: bool = False,
+    loss: str = "soft_l1",
 ) -> dict:
     """The calibration record of the board ``images`` (folder) seen at the gripper poses of
     ``robot_poses`` (CSV) through the camera of ``intrinsics`` (JSON). ``mode``: "eye_to_hand" or
     "eye_in_hand". Images where the board is not found are skipped with a warning on stderr.
-    ``progress`` wraps the loop over images."""
+    ``progress`` wraps the loop over images. ``refine``: refine the closed-form solution on every
+    corner of every view (calib.refine, robust ``loss``); ``drop_outliers``: solve again without
+    the views it flags."""
+    if loss not in LOSSES:
+        raise ClaspError(f"unknown robust loss '{loss}' (valid: {', '.join(LOSSES)})")
     camera = read_intrinsics(intrinsics)
     gripper_poses = read_robot_poses(robot_poses)
     image_paths = list_images(images)
@@ -50,7 +76,7 @@ def calibrate(
     if unposed:
         raise ClaspError(f"no row for {', '.join(unposed)} (images in {images})", robot_poses)
 
-    used, skipped, T_world_gripper, T_camera_board = [], [], [], []
+    used, skipped, T_world_gripper, T_camera_board, corners = [], [], [], [], []
     for path in progress(image_paths):
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if image is None:
@@ -61,13 +87,15 @@ def calibrate(
                 f"{camera.width}x{camera.height}",
                 path,
             )
-        pose = detect_board_pose(image, board, camera)
+        found = detect_board_corners(image, board)
+        pose = None if found is None else board_pose_from_corners(*found, camera)
         if pose is None:
             skipped.append(path.name)
             continue
         used.append(path.name)
         T_world_gripper.append(gripper_poses[path.name][0])
         T_camera_board.append(pose)
+        corners.append(Corners(*found))
     for name in skipped:
         warning = f"warning: {images / name}: board not found (fewer than {MIN_CORNERS} corners), skipped"
         print(warning, file=sys.stderr)
@@ -78,23 +106,77 @@ def calibrate(
             images,
         )
 
-    result = solve_hand_eye(T_world_gripper, T_camera_board, mode)
-    residuals = [
-        {"image": name, "translation_mm": float(t), "rotation_deg": float(r)}
-        for name, t, r in zip(used, result.translation_residuals_mm, result.rotation_residuals_deg)
-    ]
-    return calibration_record(
-        {
-            "mode": result.mode,
-            result.camera_pose_name: result.camera_pose.tolist(),
-            result.board_pose_name: result.board_pose.tolist(),
-            "intrinsics": camera.to_dict(),
-            "board": board.to_dict(),
-            "residuals": residuals,
-            "mean_translation_mm": float(result.translation_residuals_mm.mean()),
-            "mean_rotation_deg": float(result.rotation_residuals_deg.mean()),
-        }
+    gripper, boards = np.stack(T_world_gripper), np.stack(T_camera_board)
+    keep = np.arange(len(used))
+    closed = solve_hand_eye(gripper, boards, mode)
+    refined = (
+        refine_hand_eye(mode, closed.camera_pose, closed.board_pose, gripper, corners, camera, loss) if refine else None
     )
+    dropped = []
+    if refined is not None and drop_outliers and refined.outlier_views:
+        keep = np.setdiff1d(keep, refined.outlier_views)
+        dropped = [used[i] for i in refined.outlier_views]
+        closed = solve_hand_eye(gripper[keep], boards[keep], mode)
+        kept_corners = [corners[i] for i in keep]
+        refined = refine_hand_eye(
+            mode, closed.camera_pose, closed.board_pose, gripper[keep], kept_corners, camera, loss
+        )
+    camera_pose = refined.camera_pose if refined is not None else closed.camera_pose
+    board_pose = refined.board_pose if refined is not None else closed.board_pose
+    implied = implied_board_poses(mode, camera_pose, gripper[keep], boards[keep])
+    translation_mm, rotation_deg = board_residuals(implied, board_pose)
+    robot = gripper[keep] if mode == "eye_in_hand" else np.linalg.inv(gripper[keep])
+    largest, spread = rotation_spread(robot[:, :3, :3])
+    warnings = _weak_pose_warnings(len(keep), largest, spread)
+    for warning in warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    residuals = []
+    for k, (i, t, r) in enumerate(zip(keep, translation_mm, rotation_deg)):
+        row = {"image": used[i], "translation_mm": float(t), "rotation_deg": float(r)}
+        if refined is not None:
+            row["reprojection_rms_px"] = float(refined.view_rms_px[k])
+            row["outlier"] = k in refined.outlier_views
+        residuals.append(row)
+    record = {
+        "mode": closed.mode,
+        closed.camera_pose_name: camera_pose.tolist(),
+        closed.board_pose_name: board_pose.tolist(),
+        "intrinsics": camera.to_dict(),
+        "board": board.to_dict(),
+        "residuals": residuals,
+        "mean_translation_mm": float(translation_mm.mean()),
+        "mean_rotation_deg": float(rotation_deg.mean()),
+        "pose_spread": {"views": len(keep), "largest_rotation_deg": largest, "axis_spread_deg": spread},
+        "warnings": warnings,
+    }
+    if refined is not None:
+        record["refinement"] = {
+            "loss": loss,
+            "reprojection_rms_px": refined.rms_px,
+            "uncertainty_mm": refined.uncertainty_mm,
+            "uncertainty_deg": refined.uncertainty_deg,
+            "dropped": dropped,
+            "closed_form": {closed.camera_pose_name: closed.camera_pose.tolist()},
+        }
+    return calibration_record(record)
+
+
+def _weak_pose_warnings(views: int, largest_deg: float, spread_deg: float) -> list[str]:
+    """What makes a pose set weak, each naming its figure (WEAK_VIEWS, WEAK_ROTATION_DEG)."""
+    out = []
+    if views < WEAK_VIEWS:
+        out.append(f"weak pose set: {views} views (use at least {WEAK_VIEWS})")
+    if largest_deg < WEAK_ROTATION_DEG:
+        out.append(
+            f"weak pose set: the largest relative rotation is {largest_deg:.1f}° (tilt the board or the "
+            f"camera by at least {WEAK_ROTATION_DEG:g}° between views)"
+        )
+    if spread_deg < WEAK_ROTATION_DEG:
+        out.append(
+            f"weak pose set: relative rotation axes within {spread_deg:.1f}° of each other (rotate about "
+            f"axes at least {WEAK_ROTATION_DEG:g}° apart)"
+        )
+    return out
 
 
 def read_intrinsics(path: Path) -> CameraIntrinsics:

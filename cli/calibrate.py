@@ -43,6 +43,15 @@ def command(
     square_length: float = typer.Option(..., "--square-length", help="Chessboard square side, metres."),
     marker_length: float = typer.Option(..., "--marker-length", help="ArUco marker side, metres."),
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="OpenCV ArUco dictionary."),
+    refine: bool = typer.Option(
+        True, "--refine/--no-refine", help="Refine the closed-form solution on every corner of every view."
+    ),
+    drop_outliers: bool = typer.Option(
+        False, "--drop-outliers", help="Solve again without the views whose reprojection error is flagged."
+    ),
+    loss: str = typer.Option(
+        "soft_l1", "--loss", help="Robust loss of the refinement: linear, soft_l1, huber, cauchy."
+    ),
     quiet: bool = QuietOption,
 ) -> None:
     """Calibrate the camera against the robot from images of a ChArUco board.
@@ -67,6 +76,9 @@ def command(
         board,
         mode.value.replace("-", "_"),
         progress=lambda paths: progress(paths, "detecting board", total=len(paths), quiet=quiet),
+        refine=refine,
+        drop_outliers=drop_outliers,
+        loss=loss,
     )
     try:
         write_json(out, calibration)
@@ -80,18 +92,35 @@ def _print_residuals(calibration: dict, out: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    refinement = calibration.get("refinement")
     table = Table()
     table.add_column("image")
     table.add_column("translation (mm)", justify="right")
     table.add_column("rotation (°)", justify="right")
+    if refinement:
+        table.add_column("reprojection RMS (px)", justify="right")
     for r in calibration["residuals"]:
-        table.add_row(r["image"], f"{r['translation_mm']:.2f}", f"{r['rotation_deg']:.3f}")
+        cells = [r["image"], f"{r['translation_mm']:.2f}", f"{r['rotation_deg']:.3f}"]
+        if refinement:
+            cells.append(f"{r['reprojection_rms_px']:.2f}" + (" outlier" if r["outlier"] else ""))
+        table.add_row(*cells)
     table.add_section()
     mean_mm, mean_deg = calibration["mean_translation_mm"], calibration["mean_rotation_deg"]
-    table.add_row("mean", f"{mean_mm:.2f}", f"{mean_deg:.3f}")
+    table.add_row(
+        "mean",
+        f"{mean_mm:.2f}",
+        f"{mean_deg:.3f}",
+        *([f"{refinement['reprojection_rms_px']:.2f}"] if refinement else []),
+    )
     console = Console()
     board_pose = "T_gripper_board" if calibration["mode"] == "eye_to_hand" else "T_world_board"
-    console.print(f"Residuals: each image's implied {board_pose} against their mean.")
+    console.print(f"Residuals: each image's implied {board_pose} against the solution's.")
     console.print(table)
     used = len(calibration["residuals"])
     console.print(f"{calibration['mode']} calibration from {used} images written to {out}")
+    if refinement:
+        console.print(
+            f"refined on every corner: 1σ uncertainty {refinement['uncertainty_mm']:.2f} mm, "
+            f"{refinement['uncertainty_deg']:.3f}°"
+            + (f"; dropped {', '.join(refinement['dropped'])}" if refinement["dropped"] else "")
+        )
