@@ -16,7 +16,10 @@ Entity paths (world frame = robot base):
 - ``world/objects/obj_<id>/mean_surface``: the p = 0.5 surface of the mean occupancy (world frame);
 - ``world/groundtruth/<name>_<id>``: a simulated object's true mesh (static, world frame);
 - ``world/robot/<link>``: each link's pose ``T_world_link`` over time; under it ``collision``, the
-  link's collision geometry (static mesh, link frame).
+  link's collision geometry (static mesh, link frame);
+- ``world/probes/candidates``: the probe paths an active-touch decision weighed (line strips of
+  the probe point, world frame), coloured by score from blue (lowest) to red (highest), and
+  ``world/probes/chosen``: the one executed (green, wider).
 
 The CLI and the library log through :class:`Recorder`; nothing else imports rerun.
 """
@@ -40,6 +43,7 @@ CAMERA = "world/camera"
 OBJECTS = "world/objects"
 GROUNDTRUTH = "world/groundtruth"
 ROBOT = "world/robot"
+PROBES = "world/probes"
 
 # Distinct colours for object ids (id 0 = nothing: transparent).
 _PALETTE = np.array(
@@ -194,6 +198,20 @@ class Recorder:
             self.stream.send_columns(
                 path, indexes=times, columns=rr.Transform3D.columns(translation=T[:, :3, 3], mat3x3=T[:, :3, :3])
             )
+
+    def log_probes(self, paths: list[np.ndarray], scores: list[float], chosen: int) -> None:
+        """Candidate probe paths (each (K, 3) world points of the probe) with their scores, and
+        which one was chosen (index into paths), at the current time."""
+        scores = np.asarray(scores, dtype=np.float64)
+        span = float(scores.max() - scores.min()) if len(scores) else 0.0
+        level = (scores - scores.min()) / span if span > 0 else np.ones(len(scores))
+        colors = np.stack([255 * level, 60 + 0 * level, 255 * (1 - level)], axis=-1).astype(np.uint8)
+        strips = [np.asarray(p, dtype=np.float32) for p in paths]
+        self.stream.log(
+            f"{PROBES}/candidates",
+            rr.LineStrips3D(strips, colors=colors, radii=0.002, labels=[f"{s:.3f}" for s in scores]),
+        )
+        self.stream.log(f"{PROBES}/chosen", rr.LineStrips3D([strips[chosen]], colors=(40, 220, 60), radii=0.005))
 
     def log_swept_free(self, object_id: int, grid, voxel_size: float, T_world_grid: np.ndarray) -> None:
         """Swept free space (X, Y, Z) bool (torch or numpy) on an object grid, as points at voxel

@@ -150,6 +150,16 @@ class ShapeEstimator:
         self.reports.append(report)
         return report
 
+    def propose_probes(self, robot, q, camera_position, k: int = 1, policy: str = "ig", config=None, rng=None) -> list:
+        """Up to k ranked probes (best first) from configuration q (n,) rad, chosen from this belief
+        alone: robot an active.robot.ProbingRobot, camera_position (3,) world m, policy "ig",
+        "goal" or "random", config an active.types.ProposalConfig, rng a numpy Generator (all
+        randomness). A list of active.types.ProbeProposal: joint paths (K, n) with their scores
+        (clasp_perception.active.policies)."""
+        from clasp_perception.active.policies import propose_probes
+
+        return propose_probes(self, robot, q, camera_position, k, policy, config, rng)
+
     def shapes(self) -> torch.Tensor:
         """(P, J, R, R, R) float32 occupancy of every particle's objects (rejected ones too)."""
         R = self.method.prior.resolution

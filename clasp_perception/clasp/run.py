@@ -91,7 +91,7 @@ def _robot(reader, notes: list[str]):
     return model, measurements
 
 
-class _Observations:
+class ObservationCollector:
     """Collects, per observation, the metrics rows, per object the occupancy mean and variance
     over accepted particles and the known free space, and the summary."""
 
@@ -130,7 +130,7 @@ class _Observations:
         return out.getvalue()
 
 
-def _prior(settings: RunSettings, objects: int):
+def run_prior(settings: RunSettings, objects: int):
     """The settings' shape prior, frozen, once the particles' memory for ``objects`` is checked."""
     prior = load_prior(settings.prior, settings.checkpoint, settings.device).eval().requires_grad_(False)
     # a particle holds one float32 grid per object, about six times over in the update
@@ -139,14 +139,15 @@ def _prior(settings: RunSettings, objects: int):
     return prior
 
 
-def _unexplained(measurement: int, t: float, report) -> str:
+def unexplained_note(measurement: int, t: float, report) -> str:
+    """run.json's note for a contact that no object could explain."""
     return (
         f"contact of measurement {measurement} (t={t:.3f} s): no object can explain it "
         f"(candidates {report.candidates}); the belief kept only its free-space update"
     )
 
 
-def _summary(source: dict, settings: RunSettings, prior, projection, estimator, collected, times, notes) -> dict:
+def run_summary(source: dict, settings: RunSettings, prior, projection, estimator, collected, times, notes) -> dict:
     """run.json's content: ``source`` (what was read), the settings, prior, projection, objects,
     per-observation summaries, timings from ``times`` = (started, perceived, initialised)
     perf_counter stamps, and the notes with the scene's."""
@@ -184,7 +185,7 @@ def run_log(
     on_frame = None if recorder is None else recorder.log_frame_result
     observations, segmenter = perceive_log(reader, settings.segmenter, on_frame)
     perceived = time.perf_counter()
-    prior = _prior(settings, len(observations))
+    prior = run_prior(settings, len(observations))
     model, measurements = _robot(reader, notes)
     groundtruth = GroundTruth.from_log(reader)
     if groundtruth is None:
@@ -198,33 +199,37 @@ def run_log(
     if estimator.method.privileged:
         notes.append(f"{settings.method} uses the true contact voxels from the log's ground truth (privileged)")
     initialised = time.perf_counter()
-    collected = _Observations(estimator, settings.method)
+    collected = ObservationCollector(estimator, settings.method)
     collected.add(None, 0.0)
     if recorder is not None:
-        _log_scene(recorder, estimator, settings, 0.0, collected.means[-1])
+        log_scene(recorder, estimator, settings, 0.0, collected.means[-1])
     for m in measurements if progress is None else progress(measurements):
         t = float(m.contact.t if m.contact is not None else (m.free_t[-1] if len(m.free_t) else 0.0))
         if recorder is not None:
             recorder.set_time(t)
             if len(m.free_q):
                 recorder.log_robot(model, m.free_q, m.free_t)
-            _log_scene(recorder, estimator, settings, t)
+            log_scene(recorder, estimator, settings, t)
         report = estimator.add_measurement(m)
         if report.unexplained:
-            notes.append(_unexplained(m.index, t, report))
+            notes.append(unexplained_note(m.index, t, report))
         collected.add(m.index, t, report)
         if recorder is not None:
-            _log_scene(recorder, estimator, settings, t, collected.means[-1])
+            log_scene(recorder, estimator, settings, t, collected.means[-1])
     source = {"log": str(log), "segmenter": segmenter}
-    summary = _summary(
+    summary = run_summary(
         source, settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
     )
-    _write(out, collected, summary, inputs, force)
+    write_run(out, collected, summary, inputs, force)
     return summary
 
 
-def _write(out, collected: _Observations, summary: dict, inputs, force: bool) -> None:
+def write_run(out, collected: ObservationCollector, summary: dict, inputs, force: bool, extra=None) -> None:
+    """Write the run's outputs (module doc) into ``out`` atomically; ``extra(folder)``, if given,
+    adds files of its own to the folder before it lands."""
     with atomic_directory(out, inputs, force) as tmp:
+        if extra is not None:  # extra(folder) adds files of its own (clasp explore's log)
+            extra(tmp)
         if collected.rows:
             (tmp / "metrics.csv").write_text(collected.metrics_csv())
         for k, means in enumerate(collected.means):
@@ -248,7 +253,7 @@ def _write(out, collected: _Observations, summary: dict, inputs, force: bool) ->
         write_json(tmp / "run.json", summary)
 
 
-def _log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: float, means: dict | None = None) -> None:
+def log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: float, means: dict | None = None) -> None:
     """Particles before an update (means None) or after it (means: the observation's mean
     occupancy per object id), and after it the robot evidence and the mean occupancy."""
     stage = "before" if means is None else "after"
@@ -291,7 +296,7 @@ def run_evidence(
     evidence = read_evidence(folder)
     observations = evidence.observations()
     perceived = time.perf_counter()
-    prior = _prior(settings, len(observations))
+    prior = run_prior(settings, len(observations))
     notes: list[str] = [] if evidence.measurements else ["vision only: the evidence holds no robot measurement"]
     groundtruth = GroundTruth(evidence.groundtruth) if evidence.groundtruth else None
     if groundtruth is None:
@@ -303,23 +308,23 @@ def run_evidence(
         observations, prior, settings.method, settings.particles, settings.seed, None, groundtruth, projection
     )
     initialised = time.perf_counter()
-    collected = _Observations(estimator, settings.method)
+    collected = ObservationCollector(estimator, settings.method)
     collected.add(None, 0.0)
     if recorder is not None:
-        _log_scene(recorder, estimator, settings, 0.0, collected.means[-1])
+        log_scene(recorder, estimator, settings, 0.0, collected.means[-1])
     measurements = evidence.measurements
     for m in measurements if progress is None else progress(measurements):
         if recorder is not None:
-            _log_scene(recorder, estimator, settings, m.t)
+            log_scene(recorder, estimator, settings, m.t)
         report = estimator.add_point_evidence(m.swept_points, m.chs_points, m.t)
         if report.unexplained:
-            notes.append(_unexplained(m.index, m.t, report))
+            notes.append(unexplained_note(m.index, m.t, report))
         collected.add(m.index, m.t, report)
         if recorder is not None:
-            _log_scene(recorder, estimator, settings, m.t, collected.means[-1])
+            log_scene(recorder, estimator, settings, m.t, collected.means[-1])
     source = {"log": str(folder), "input": "evidence", "segmenter": None, "grid": evidence.grid.to_dict()}
-    summary = _summary(
+    summary = run_summary(
         source, settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
     )
-    _write(out, collected, summary, inputs, force)
+    write_run(out, collected, summary, inputs, force)
     return summary

@@ -174,13 +174,13 @@ def plan_probing_motions(
     camera = np.asarray(camera_position, dtype=np.float64)
     if camera.shape != (3,) or not np.all(np.isfinite(camera)):
         raise ClaspError(f"camera_position must be 3 finite numbers, got {np.asarray(camera_position).tolist()}")
-    with _one_torch_thread():
+    with one_torch_thread():
         planner = _Planner(model, objects, table, camera, config, names)
         return planner.plan()
 
 
 @contextlib.contextmanager
-def _one_torch_thread():
+def one_torch_thread():
     """Run torch on one thread, restoring the count after: the IK's small batched FK is fastest so
     (measured: intra-op threads on a busy 2-core CPU made planning 30 times slower)."""
     threads = torch.get_num_threads()
@@ -211,7 +211,10 @@ def motions_to_joint_samples(motions: Sequence[ProbeMotion]) -> list[JointSample
 # --------------------------------------------------------------------------------------------
 
 
-class _Scene:
+class MeshScene:
+    """The simulated world as the simulator knows it: the robot against world-frame object meshes
+    and the table (fcl), seen from ``camera`` (3,) world (open3d ray casts)."""
+
     def __init__(self, model: RobotModel, objects, table, camera: np.ndarray):
         self.collider = RobotCollider(model)
         self.objects = [mesh_collision_object(m) for m in objects]
@@ -227,6 +230,11 @@ class _Scene:
 
     def free(self, q: np.ndarray) -> bool:
         return not self.collider.in_collision(q, self.everything)
+
+    def first_collision(self, samples: np.ndarray) -> int | None:
+        """Index of the first of the samples (K, n) in collision with an object or the table, None
+        when all are free."""
+        return next((k for k, q in enumerate(samples) if not self.free(q)), None)
 
     def clear(self, q: np.ndarray) -> bool:
         """Whether q keeps CLEARANCE from objects and table."""
@@ -305,7 +313,7 @@ class _Scene:
 
 
 @dataclass
-class _Probe:
+class PlannedContact:
     """A planned contact: samples after the motion's start up to the pre-contact configuration (path),
     the free approach samples (k, n), the stopping configuration, what it touches and the (n,)
     torque J_c^T f it causes there (module docstring)."""
@@ -326,18 +334,14 @@ class _Planner:
         self.names = names
         if config.probe_link not in model.link_names:
             raise ClaspError(f"probing probe_link '{config.probe_link}' is not a link of {model.name}")
-        self.scene = _Scene(model, objects, table, camera)
+        self.scene = MeshScene(model, objects, table, camera)
         self.rng = np.random.default_rng(config.seed)
         self.step = min(config.planning_step, config.max_joint_speed / config.rate_hz)
         self.probe_point = np.asarray(config.probe_point, dtype=np.float64)
         self.probe_axis = np.asarray(config.probe_axis, dtype=np.float64)
         self.down_axis = np.asarray(config.down_axis, dtype=np.float64)
         self.tip_point = np.asarray(config.tip_point, dtype=np.float64)
-        home = HOMES.get(model.name) if config.home is None else config.home
-        home = np.zeros(model.n_joints) if home is None else np.asarray(home, dtype=np.float64)
-        if home.shape != (model.n_joints,):
-            raise ClaspError(f"probing home must have {model.n_joints} joint values, got {home.shape}")
-        self.home = np.clip(home, model.lower, model.upper)
+        self.home = home_configuration(model, config)
         self.hidden_by_other = [self._hidden_by_other(i) for i in range(len(objects))]
 
     # ---- the motions ------------------------------------------------------------------------
@@ -358,40 +362,10 @@ class _Planner:
 
     def _sample(self, segments) -> list[ProbeMotion]:
         """Timed motions with rests, contact holds and torques from the planned segments."""
-        c = self.config
-        rest = max(1, round(c.rest_time * c.rate_hz))
-        hold = round(c.contact_hold * c.rate_hz)
-        n = self.model.n_joints
         motions, t0 = [], 0.0
         for kind, path, probe in segments:
-            if probe is None:
-                q = np.concatenate([path, np.repeat(path[-1:], rest, axis=0)])
-                contact = np.zeros(len(q), dtype=bool)
-            else:
-                retract = np.concatenate([probe.approach[::-1], path[-1:]])
-                stops = np.repeat(probe.stop[None], 1 + hold, axis=0)
-                parts = [path, probe.approach, stops, retract, np.repeat(path[-1:], rest, axis=0)]
-                q = np.concatenate(parts)
-                contact = np.zeros(len(q), dtype=bool)
-                first = len(path) + len(probe.approach)
-                contact[first : first + len(stops)] = True
-            tau = self.rng.normal(0.0, c.torque_noise, size=(len(q), n))
-            if probe is not None:
-                tau[contact] += probe.torque
-            t = t0 + np.arange(len(q)) / c.rate_hz
-            t0 = t[-1] + 1.0 / c.rate_hz
-            motions.append(
-                ProbeMotion(
-                    q=q,
-                    t=t,
-                    tau_ext=tau,
-                    contact=contact,
-                    contact_point=None if probe is None else probe.point,
-                    contact_link=None if probe is None else probe.link,
-                    contact_object=None if probe is None else probe.index,
-                    kind=kind,
-                )
-            )
+            motions.append(timed_motion(kind, path, probe, self.config, self.rng, t0, self.model.n_joints))
+            t0 = motions[-1].t[-1] + 1.0 / self.config.rate_hz
         return motions
 
     # ---- motion 0: to the goal behind the objects ---------------------------------------------
@@ -400,18 +374,14 @@ class _Planner:
         """Samples (K, n) from start (exclusive) to a collision-free configuration with the gripper
         tip ``behind`` beyond the objects' mean, raised as little as needed."""
         centres = np.array([v.mean(axis=0) for v, _ in self.scene.meshes])
-        goal = centres.mean(axis=0)
-        away = goal - self.scene.camera
-        away[2] = 0.0
-        if np.linalg.norm(away) > 1e-9:
-            goal = goal + self.config.behind * away / np.linalg.norm(away)
+        goal = behind_point(centres.mean(axis=0), self.scene.camera, self.config.behind)
         heights = np.repeat(np.asarray(GOAL_RAISES), IK_SEEDS)
         targets = goal + np.outer(heights, [0.0, 0.0, 1.0])
         down = [(self.down_axis, np.tile([0.0, 0.0, -1.0], (len(targets), 1)))]
         for axes in (down, []):  # pointing down, else any orientation
             seeds = self._seeds(start, len(GOAL_RAISES))
             q, ok = solve_ik(self.model, seeds, self.config.probe_link, self.tip_point, targets, axes)
-            for row in sorted(self._by_distance(q, ok, start), key=lambda r: heights[r]):
+            for row in sorted(by_distance(q, ok, start), key=lambda r: heights[r]):
                 if self.scene.clear(q[row]):
                     path = self._connect(start, q[row])
                     if path is not None:
@@ -424,7 +394,7 @@ class _Planner:
 
     # ---- contact motions ---------------------------------------------------------------------
 
-    def _probe(self, start: np.ndarray, motion: int, touched: list[np.ndarray]) -> _Probe:
+    def _probe(self, start: np.ndarray, motion: int, touched: list[np.ndarray]) -> PlannedContact:
         """A contact on an occluded point, trying the objects in turn from object (motion - 1),
         those with surface that another object hides first."""
         count = len(self.names)
@@ -458,7 +428,7 @@ class _Planner:
         order = np.argsort(~((seen != index) & (seen >= 0)), kind="stable")
         return points[order], normals[order]
 
-    def _probe_object(self, start: np.ndarray, index: int, touched) -> tuple[_Probe | None, str]:
+    def _probe_object(self, start: np.ndarray, index: int, touched) -> tuple[PlannedContact | None, str]:
         points, normals = self._targets(index, touched)
         if not len(points):
             return None, "no surface point hidden from the camera away from the table"
@@ -476,7 +446,7 @@ class _Planner:
                 q, ok = solve_ik(self.model, seeds, c.probe_link, self.probe_point, targets, axes)
                 for i in range(len(p)):
                     rows = slice(i * per_target, (i + 1) * per_target)
-                    for row in self._by_distance(q[rows], ok[rows], start)[:3]:
+                    for row in by_distance(q[rows], ok[rows], start)[:3]:
                         q_pre = q[rows][row]
                         reachable = True
                         if not self.scene.clear(q_pre):
@@ -502,15 +472,15 @@ class _Planner:
         yield [(self.probe_axis, np.repeat(-n, per_target, axis=0)), (self.down_axis, fingers)], len(ROLLS)
         yield [(self.probe_axis, np.repeat(-n, IK_SEEDS, axis=0))], 1
 
-    def _approach(self, start, q_pre, through, axes, touched) -> _Probe | None:
+    def _approach(self, start, q_pre, through, axes, touched) -> PlannedContact | None:
         """Approach from q_pre towards the probe at ``through`` (keeping the IK axes, (1, 3) each);
-        a _Probe if it first touches an object at a point hidden from the camera, away from the
+        a PlannedContact if it first touches an object at a point hidden from the camera, away from the
         points ``touched`` before, and a free path from start to q_pre exists."""
         q_end, ok = solve_ik(self.model, q_pre[None], self.config.probe_link, self.probe_point, through[None], axes)
         if not ok[0]:
             return None
-        line = _line(q_pre, q_end[0], self.step)
-        hit = next((k for k, q in enumerate(line) if not self.scene.free(q)), None)
+        line = joint_line(q_pre, q_end[0], self.step)
+        hit = self.scene.first_collision(line)
         if hit is None:
             return None
         found = self.scene.contact(line[hit])
@@ -521,26 +491,23 @@ class _Planner:
             return None
         if any(np.linalg.norm(point - p) <= MIN_TARGET_SPACING for p in touched):
             return None
-        T_world_link = self.model.forward_kinematics(line[hit])[link][0].numpy()
-        point_link = transform_points(invert_transform(T_world_link), point)
-        tau = self.model.jacobian(line[hit], link, point_link)[0, :3].numpy().T @ normal  # push f = normal
-        if np.abs(tau).max() < 1e-6:
+        torque = contact_torque(self.model, line[hit], link, point, normal, self.config.contact_torque)
+        if torque is None:
             return None
         path = self._connect(start, q_pre)
         if path is None:
             return None
-        torque = tau * (self.config.contact_torque / np.abs(tau).max())
-        return _Probe(path, line[:hit], line[hit], link, point, index, torque)
+        return PlannedContact(path, line[:hit], line[hit], link, point, index, torque)
 
     # ---- paths -------------------------------------------------------------------------------
 
     def _connect(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray | None:
         """Collision-free samples (K, n) from q_a (exclusive) to q_b: a joint-space line, else via
         the gripper lifted above both ends, else random via-points; None if all are blocked."""
-        direct = _line(q_a, q_b, self.step)
+        direct = joint_line(q_a, q_b, self.step)
         if self._all_free(direct):
             return direct
-        for vias in self._lift_vias(q_a, q_b):
+        for vias in lift_vias(self.model, self.config, q_a, q_b, max(self.scene.tops)):
             path = self._through(q_a, vias, q_b)
             if path is not None:
                 return path
@@ -555,56 +522,151 @@ class _Planner:
 
     def _through(self, q_a, vias, q_b) -> np.ndarray | None:
         points = [q_a, *vias, q_b]
-        path = np.concatenate([_line(a, b, self.step) for a, b in zip(points[:-1], points[1:])])
+        path = np.concatenate([joint_line(a, b, self.step) for a, b in zip(points[:-1], points[1:])])
         return path if self._all_free(path) else None
 
-    def _lift_vias(self, q_a: np.ndarray, q_b: np.ndarray) -> list[list[np.ndarray]]:
-        """Via-point lists: the gripper LIFT above the middle of both ends, and LIFT above each end
-        in turn, pointing down (IK, seeded at the ends)."""
-        T = self.model.forward_kinematics(np.stack([q_a, q_b]))[self.config.probe_link].numpy()
-        tips = T[:, :3, :3] @ self.tip_point + T[:, :3, 3]
-        top = max(tips[:, 2].max(), max(self.scene.tops)) + LIFT
-        targets = np.array([[*tips.mean(axis=0)[:2], top], [*tips[0, :2], top], [*tips[1, :2], top]])
-        seeds = np.stack([0.5 * (q_a + q_b), q_a, q_b])
-        down = np.tile([0.0, 0.0, -1.0], (3, 1))
-        q, ok = solve_ik(self.model, seeds, self.config.probe_link, self.tip_point, targets, [(self.down_axis, down)])
-        options = []
-        if ok[0]:
-            options.append([q[0]])
-        if ok[1] and ok[2]:
-            options.append([q[1], q[2]])
-        return options
-
     def _all_free(self, samples: np.ndarray) -> bool:
-        """Whether every sample (K, n) is collision-free; checks coarse to fine to fail early."""
-        checked = np.zeros(len(samples), dtype=bool)
-        for stride in (32, 8, 1):
-            for k in range(len(samples) - 1, -1, -stride):
-                if not checked[k]:
-                    checked[k] = True
-                    if not self.scene.free(samples[k]):
-                        return False
-        return True
+        return all_free(samples, self.scene.free)
 
     # ---- helpers -----------------------------------------------------------------------------
 
     def _seeds(self, start: np.ndarray, groups: int) -> np.ndarray:
-        """(groups * IK_SEEDS, n) IK seeds: per group, start and IK_SEEDS - 1 random configurations."""
-        lower, upper = self.model.lower, self.model.upper
-        margin = 0.05 * (upper - lower)
-        random = self.rng.uniform(lower + margin, upper - margin, size=(groups, IK_SEEDS - 1, len(start)))
-        return np.concatenate([np.broadcast_to(start, (groups, 1, len(start))), random], axis=1).reshape(-1, len(start))
-
-    @staticmethod
-    def _by_distance(q: np.ndarray, ok: np.ndarray, start: np.ndarray) -> np.ndarray:
-        """Indices of the converged rows of q (B, n), nearest to start (largest joint change) first."""
-        rows = np.flatnonzero(ok)
-        return rows[np.argsort(np.abs(q[rows] - start).max(axis=1), kind="stable")]
+        return ik_seeds(self.model, start, groups, self.rng)
 
 
-def _line(q_a: np.ndarray, q_b: np.ndarray, step: float) -> np.ndarray:
+def joint_line(q_a: np.ndarray, q_b: np.ndarray, step: float) -> np.ndarray:
     """Joint-space line from q_a (exclusive) to q_b (inclusive), (m, n) samples, each joint moving
     at most ``step`` rad between samples; (1, n) = q_b when q_a == q_b."""
     count = max(1, math.ceil(np.abs(q_b - q_a).max() / step - 1e-9))
     fractions = np.arange(1, count + 1) / count
     return q_a + fractions[:, None] * (q_b - q_a)
+
+
+# --------------------------------------------------------------------------------------------
+# Shared with the closed loop (clasp_perception.active): paths, IK seeds, timing and torques
+# --------------------------------------------------------------------------------------------
+
+
+def home_configuration(model: RobotModel, config: ProbingConfig) -> np.ndarray:
+    """(n,) rad: config.home, else HOMES[model.name], else q = 0, clipped to the limits; ClaspError
+    for a home of the wrong length."""
+    home = HOMES.get(model.name) if config.home is None else config.home
+    home = np.zeros(model.n_joints) if home is None else np.asarray(home, dtype=np.float64)
+    if home.shape != (model.n_joints,):
+        raise ClaspError(f"probing home must have {model.n_joints} joint values, got {home.shape}")
+    return np.clip(home, model.lower, model.upper)
+
+
+def all_free(samples: np.ndarray, free) -> bool:
+    """Whether ``free(q)`` holds for every sample q of samples (K, n); checks coarse to fine (from
+    the end) to fail early."""
+    checked = np.zeros(len(samples), dtype=bool)
+    for stride in (32, 8, 1):
+        for k in range(len(samples) - 1, -1, -stride):
+            if not checked[k]:
+                checked[k] = True
+                if not free(samples[k]):
+                    return False
+    return True
+
+
+def behind_point(centre: np.ndarray, camera: np.ndarray, behind: float) -> np.ndarray:
+    """(3,) world: ``behind`` m beyond ``centre`` (3,) horizontally away from ``camera`` (3,) (the
+    paper's goal, A.2); ``centre`` itself when the camera is straight above it."""
+    away = np.asarray(centre, dtype=np.float64) - camera
+    away[2] = 0.0
+    if np.linalg.norm(away) <= 1e-9:
+        return np.asarray(centre, dtype=np.float64).copy()
+    return centre + behind * away / np.linalg.norm(away)
+
+
+def ik_seeds(model: RobotModel, start: np.ndarray, groups: int, rng: np.random.Generator) -> np.ndarray:
+    """(groups * IK_SEEDS, n) IK seeds: per group, start and IK_SEEDS - 1 random configurations."""
+    lower, upper = model.lower, model.upper
+    margin = 0.05 * (upper - lower)
+    random = rng.uniform(lower + margin, upper - margin, size=(groups, IK_SEEDS - 1, len(start)))
+    return np.concatenate([np.broadcast_to(start, (groups, 1, len(start))), random], axis=1).reshape(-1, len(start))
+
+
+def by_distance(q: np.ndarray, ok: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Indices of the converged rows of q (B, n), nearest to start (largest joint change) first."""
+    rows = np.flatnonzero(ok)
+    return rows[np.argsort(np.abs(q[rows] - start).max(axis=1), kind="stable")]
+
+
+def lift_vias(
+    model: RobotModel, config: ProbingConfig, q_a: np.ndarray, q_b: np.ndarray, top: float
+) -> list[list[np.ndarray]]:
+    """Via-point lists from q_a to q_b: the gripper tip LIFT above the middle of both ends, and
+    LIFT above each end in turn, pointing down (IK, seeded at the ends), at least LIFT above
+    ``top`` (m, world z: the highest obstacle)."""
+    tip_point, down_axis = np.asarray(config.tip_point), np.asarray(config.down_axis)
+    T = model.forward_kinematics(np.stack([q_a, q_b]))[config.probe_link].numpy()
+    tips = T[:, :3, :3] @ tip_point + T[:, :3, 3]
+    height = max(tips[:, 2].max(), top) + LIFT
+    targets = np.array([[*tips.mean(axis=0)[:2], height], [*tips[0, :2], height], [*tips[1, :2], height]])
+    seeds = np.stack([0.5 * (q_a + q_b), q_a, q_b])
+    down = np.tile([0.0, 0.0, -1.0], (3, 1))
+    q, ok = solve_ik(model, seeds, config.probe_link, tip_point, targets, [(down_axis, down)])
+    options = []
+    if ok[0]:
+        options.append([q[0]])
+    if ok[1] and ok[2]:
+        options.append([q[1], q[2]])
+    return options
+
+
+def contact_torque(
+    model: RobotModel, q: np.ndarray, link: str, point: np.ndarray, normal: np.ndarray, magnitude: float
+) -> np.ndarray | None:
+    """(n,) N·m external torque of a contact at configuration q (n,): J_c(q)^T f with J_c the
+    positional Jacobian of the world point (3,) fixed on ``link`` and f along the object's outward
+    ``normal`` (3,), scaled so that its largest |tau| is ``magnitude``; None when the push moves no
+    joint (module docstring)."""
+    T_world_link = model.forward_kinematics(q)[link][0].numpy()
+    point_link = transform_points(invert_transform(T_world_link), point)
+    tau = model.jacobian(q, link, point_link)[0, :3].numpy().T @ normal  # push f = normal
+    if np.abs(tau).max() < 1e-6:
+        return None
+    return tau * (magnitude / np.abs(tau).max())
+
+
+def timed_motion(
+    kind: str,
+    path: np.ndarray,
+    probe: PlannedContact | None,
+    config: ProbingConfig,
+    rng: np.random.Generator,
+    t0: float,
+    n_joints: int,
+) -> ProbeMotion:
+    """One motion sampled at ``config.rate_hz`` from t0 (s): a free one (probe None) follows path
+    (K, n) and rests at its end; a contact follows path, the probe's approach to its stop, holds
+    there ``contact_hold`` s, retraces the approach and rests at path[-1]. Torques: N(0,
+    torque_noise) from ``rng`` on every sample, plus the probe's torque in contact."""
+    rest = max(1, round(config.rest_time * config.rate_hz))
+    hold = round(config.contact_hold * config.rate_hz)
+    if probe is None:
+        q = np.concatenate([path, np.repeat(path[-1:], rest, axis=0)])
+        contact = np.zeros(len(q), dtype=bool)
+    else:
+        retract = np.concatenate([probe.approach[::-1], path[-1:]])
+        stops = np.repeat(probe.stop[None], 1 + hold, axis=0)
+        q = np.concatenate([path, probe.approach, stops, retract, np.repeat(path[-1:], rest, axis=0)])
+        contact = np.zeros(len(q), dtype=bool)
+        first = len(path) + len(probe.approach)
+        contact[first : first + len(stops)] = True
+    tau = rng.normal(0.0, config.torque_noise, size=(len(q), n_joints))
+    if probe is not None:
+        tau[contact] += probe.torque
+    t = t0 + np.arange(len(q)) / config.rate_hz
+    return ProbeMotion(
+        q=q,
+        t=t,
+        tau_ext=tau,
+        contact=contact,
+        contact_point=None if probe is None else probe.point,
+        contact_link=None if probe is None else probe.link,
+        contact_object=None if probe is None else probe.index,
+        kind=kind,
+    )

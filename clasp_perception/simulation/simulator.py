@@ -22,8 +22,8 @@ from clasp_perception.io.log_v1 import LogWriter, RobotMeta
 from clasp_perception.simulation.motions import ProbingConfig, motions_to_joint_samples, plan_probing_motions
 from clasp_perception.simulation.noise import add_depth_noise
 from clasp_perception.simulation.scenes import build_scene
-from clasp_perception.simulation.tabletop import DEFAULT_CAMERA
-from clasp_perception.types import invert_transform
+from clasp_perception.simulation.tabletop import DEFAULT_CAMERA, TabletopScene
+from clasp_perception.types import JointSample, RGBDFrame, invert_transform
 
 ROBOT = "iiwa14"
 MIN_VISIBLE_PIXELS = 100
@@ -51,6 +51,62 @@ class SimulationConfig:
         return asdict(self)
 
 
+def head_camera_view(
+    scene_name: str, seed: int, noise_sigma: float | None, mesh: str | None = None, scale=(1.0, 1.0, 1.0)
+) -> tuple[TabletopScene, np.ndarray, RGBDFrame, dict[str, int]]:
+    """The named scene (:func:`build_scene`), its camera pose T_world_camera (4, 4), the head
+    camera's frame at t = 0 (depth noise of noise_sigma m along the rays, None: none) and the
+    pixels each object shows. ClaspError when an object shows fewer than MIN_VISIBLE_PIXELS."""
+    scene, T_world_camera = build_scene(scene_name, seed, mesh, scale)
+    frame = scene.render(DEFAULT_CAMERA, T_world_camera, t=0.0)
+    visible = {obj.name: int(np.sum(frame.mask == obj.label)) for obj in scene.objects}
+    hidden = [name for name, pixels in visible.items() if pixels < MIN_VISIBLE_PIXELS]
+    if hidden:
+        raise ClaspError(f"scene '{scene_name}': the camera sees no (or almost no) pixel of {', '.join(hidden)}")
+    if noise_sigma:
+        frame.depth = add_depth_noise(frame.depth, DEFAULT_CAMERA, np.random.default_rng([seed, 1]), noise_sigma)
+    return scene, T_world_camera, frame, visible
+
+
+def write_simulated_log(
+    out: str | Path,
+    scene: TabletopScene,
+    T_world_camera: np.ndarray,
+    frame: RGBDFrame,
+    samples: list[JointSample],
+    joints: list[str],
+    inputs=(),
+    force: bool = False,
+) -> None:
+    """Write a v1 log to ``out`` (atomically, io.atomic's rules with ``inputs`` and ``force``):
+    the frame, the joint samples of ROBOT (positions in ``joints`` order; 2 N·m contact
+    threshold) and the ground truth (each object's mesh in its object frame, PLY)."""
+    robot = RobotMeta(urdf=ROBOT, joints=list(joints), contact_torque_threshold=2.0)
+    with (
+        LogWriter(out, DEFAULT_CAMERA, T_world_camera, robot=robot, inputs=inputs, force=force) as writer,
+        tempfile.TemporaryDirectory() as tmp,
+    ):
+        writer.add_frame(frame)
+        for sample in samples:
+            writer.add_joint_sample(sample)
+        objects, files = [], {}
+        for obj in scene.objects:
+            name = f"{obj.name}_{obj.label}.ply"
+            local = o3d.geometry.TriangleMesh(obj.mesh).transform(invert_transform(obj.T_world_object))
+            o3d.io.write_triangle_mesh(str(Path(tmp) / name), local, write_ascii=False, compressed=False)
+            files[name] = Path(tmp) / name
+            objects.append(
+                {
+                    "id": obj.label,
+                    "name": obj.name,
+                    "class": obj.object_class,
+                    "mesh": name,
+                    "T_world_object": obj.T_world_object.tolist(),
+                }
+            )
+        writer.add_groundtruth(objects, files)
+
+
 def simulate(
     scene_name: str,
     out: str | Path,
@@ -75,46 +131,14 @@ def simulate(
         check_output(rrd, folder=False, inputs=[mesh, out], option="--rrd", suffix=".rrd")
 
     config = config or SimulationConfig()
-    scene, T_world_camera = build_scene(scene_name, config.seed, mesh, scale)
-    frame = scene.render(DEFAULT_CAMERA, T_world_camera, t=0.0)
-    visible = {obj.name: int(np.sum(frame.mask == obj.label)) for obj in scene.objects}
-    hidden = [name for name, pixels in visible.items() if pixels < MIN_VISIBLE_PIXELS]
-    if hidden:
-        raise ClaspError(f"scene '{scene_name}': the camera sees no (or almost no) pixel of {', '.join(hidden)}")
-    if config.noise_sigma:
-        frame.depth = add_depth_noise(
-            frame.depth, DEFAULT_CAMERA, np.random.default_rng([config.seed, 1]), config.noise_sigma
-        )
+    scene, T_world_camera, frame, visible = head_camera_view(scene_name, config.seed, config.noise_sigma, mesh, scale)
 
     model = RobotModel.load(ROBOT)
     probing = ProbingConfig(**{**asdict(config.probing), "n_motions": config.motions, "seed": config.seed})
     motions = plan_probing_motions(model, [o.mesh for o in scene.objects], scene.table, T_world_camera[:3, 3], probing)
     samples = motions_to_joint_samples(motions)
 
-    robot = RobotMeta(urdf=ROBOT, joints=list(model.joint_names), contact_torque_threshold=2.0)
-    with (
-        LogWriter(out, DEFAULT_CAMERA, T_world_camera, robot=robot, inputs=[mesh], force=force) as writer,
-        tempfile.TemporaryDirectory() as tmp,
-    ):
-        writer.add_frame(frame)
-        for sample in samples:
-            writer.add_joint_sample(sample)
-        objects, files = [], {}
-        for obj in scene.objects:
-            name = f"{obj.name}_{obj.label}.ply"
-            local = o3d.geometry.TriangleMesh(obj.mesh).transform(invert_transform(obj.T_world_object))
-            o3d.io.write_triangle_mesh(str(Path(tmp) / name), local, write_ascii=False, compressed=False)
-            files[name] = Path(tmp) / name
-            objects.append(
-                {
-                    "id": obj.label,
-                    "name": obj.name,
-                    "class": obj.object_class,
-                    "mesh": name,
-                    "T_world_object": obj.T_world_object.tolist(),
-                }
-            )
-        writer.add_groundtruth(objects, files)
+    write_simulated_log(out, scene, T_world_camera, frame, samples, model.joint_names, inputs=[mesh], force=force)
 
     if rrd is not None:
         from clasp_perception.recording import Recorder

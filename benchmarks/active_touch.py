@@ -1,0 +1,78 @@
+"""Active touch speed: one decision of clasp_perception.active.policies.propose_probes (paper A.2's
+goal generator and an information-gain ranking) on the belief of a simulated scene.
+
+The scene ``shallow_box`` (seed 0) is simulated into a temporary folder and perceived; a CLASP
+belief of P particles (--particles, default 30) is drawn with the shipped PSSNet; from the robot's
+home configuration each policy proposes up to --candidates (default 20) candidate probes (goals
+behind the objects and approaches to unseen surface points of the particles' shapes, every sample
+checked against the known-occupied voxels and the table) and ranks them: ``ig`` scores every
+candidate by the entropy over the particles of where each predicts first contact, ``random`` only
+shuffles them (the baseline: candidate generation and safety checks without scoring). The figure
+is the median wall time of one decision (k = 1) over --repeats runs, each with its own seed.
+
+    python benchmarks/active_touch.py [--particles 30] [--candidates 20] [--repeats 3]
+
+Goal (issue 16): ig ≤ 5 s per decision on CPU (2 cores), 20 candidates, 30 particles.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from clasp_perception.active.policies import propose_probes
+from clasp_perception.active.robot import ProbingRobot
+from clasp_perception.active.types import ProposalConfig
+from clasp_perception.clasp.estimator import ShapeEstimator
+from clasp_perception.io import open_log
+from clasp_perception.perception.pipeline import perceive_log
+from clasp_perception.priors.interface import load_prior
+from clasp_perception.robot.model import RobotModel
+from clasp_perception.simulation.scenes import table_mesh
+from clasp_perception.simulation.simulator import ROBOT, SimulationConfig, simulate
+
+GOAL_S = 5.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--particles", type=int, default=30)
+    parser.add_argument("--candidates", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "log"
+        simulate("shallow_box", log, SimulationConfig(seed=0, motions=1))
+        reader = open_log(log)
+        observations, _ = perceive_log(reader)
+        camera = reader.T_world_camera[:3, 3]
+    prior = load_prior("pssnet").eval().requires_grad_(False)
+    model = RobotModel.load(ROBOT)
+    estimator = ShapeEstimator(observations, prior, "clasp", args.particles, 0, model)
+    robot = ProbingRobot(model, [table_mesh()])
+    config = ProposalConfig(candidates=args.candidates)
+    print(f"shallow_box, {args.particles} particles, up to {args.candidates} candidates, {args.repeats} repeats")
+    medians = {}
+    for policy in ("random", "ig"):
+        times, found = [], []
+        for seed in range(args.repeats):
+            started = time.perf_counter()
+            best = propose_probes(estimator, robot, robot.home, camera, 1, policy, config, np.random.default_rng(seed))
+            times.append(time.perf_counter() - started)
+            found.append(f"{best[0].kind} {best[0].score:.2f}")
+        medians[policy] = statistics.median(times)
+        runs = [round(t, 2) for t in times]
+        print(f"  {policy:6s}: {medians[policy]:.2f} s per decision (median; runs {runs}), best: {found}")
+    met = "met" if medians["ig"] <= GOAL_S else "NOT met"
+    ig, baseline = medians["ig"], medians["random"]
+    print(f"goal: ig <= {GOAL_S:g} s per decision: {met} ({ig:.2f} s; random baseline {baseline:.2f} s)")
+
+
+if __name__ == "__main__":
+    main()

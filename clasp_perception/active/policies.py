@@ -1,0 +1,381 @@
+"""Probe proposals from the belief alone: where to touch next (no ground truth anywhere).
+
+Candidates, each a joint path from the current configuration q (world = robot base):
+
+- goals (paper A.2): per placing particle (ProposalConfig.particles, accepted first) the mean of
+  its completed objects' occupied voxel centres, moved ``behind`` (10 cm) horizontally away from
+  the camera; the gripper tip there, pointing down, raised as little as needed (GOAL_RAISES);
+- surface targets: voxels of the placing particles' shapes on their surface (an occupied voxel
+  with a free neighbour) in the region the camera did not see (neither known occupied nor known
+  free nor swept), on side faces (outward normal from the blurred occupancy's gradient within 60°
+  of horizontal) above the obstacles; the probe (ProbingConfig's probe point and axis, fingers
+  down, else the probe axis alone) ``standoff`` outside the point, then a joint-space line
+  through it to ``overshoot`` inside.
+
+A path is a joint-space line, else through via-points with the gripper lifted above the belief
+(simulation.motions.lift_vias), between IK solutions; each sample moves each joint at most the
+robot's step. A candidate is kept only if its voxelized robot at every sample (robot.voxelize, the swept-space
+settings) meets no known-occupied voxel of any object, and fcl finds no sample touching a known
+obstacle (the table).
+
+Policies rank the candidates: ``ig`` by information gain: the scored particles are the accepted
+ones (all, when none is); for each, the first path sample whose voxelized robot meets a voxel its
+shape occupies (p > 0.5) — the contact it predicts — binned by ``bin_samples`` samples, with "no
+contact" a bin of its own; the score is the entropy (bits) of that outcome over the particles
+(uniform weights), the expected information of observing it, since the outcome is certain given a
+particle. Ties go to the shorter path. ``goal``: goals only, nearest first (largest joint change);
+``random``: a random order (the floor). All randomness comes from the numpy Generator passed in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from clasp_perception.active.robot import ProbingRobot
+from clasp_perception.active.types import POLICIES, ProbeProposal, ProposalConfig
+from clasp_perception.errors import ClaspError
+from clasp_perception.robot.ik import solve_ik
+from clasp_perception.simulation.motions import (
+    GOAL_RAISES,
+    IK_SEEDS,
+    TABLE_MARGIN,
+    behind_point,
+    by_distance,
+    ik_seeds,
+    joint_line,
+    lift_vias,
+    one_torch_thread,
+)
+from clasp_perception.types import make_transform
+
+MAX_NORMAL_Z = 0.5  # |n_z| of a surface target's outward normal: side faces only
+
+
+@dataclass
+class BeliefGrid:
+    """One object of the belief as the proposer reads it, on its prior grid (frame T_world_grid,
+    voxel_size m): known_occupied (R, R, R) bool, unseen (R, R, R) bool (neither known occupied,
+    vision free nor swept free), occupied (P, R, R, R) bool, the scored particles' shapes (p > 0.5)."""
+
+    object_id: int
+    T_world_grid: np.ndarray
+    voxel_size: float
+    known_occupied: torch.Tensor
+    unseen: torch.Tensor
+    occupied: torch.Tensor
+
+    def centres(self, idx: np.ndarray) -> np.ndarray:
+        """(M, 3) world centres of voxel indices (M, 3)."""
+        local = (idx + 0.5) * self.voxel_size
+        return local @ self.T_world_grid[:3, :3].T + self.T_world_grid[:3, 3]
+
+
+def belief_grids(estimator) -> tuple[list[BeliefGrid], np.ndarray]:
+    """The estimator's objects as BeliefGrids and the indices (P,) of the scored particles (the
+    accepted ones; all when none is)."""
+    accepted = estimator.accepted
+    scored = torch.nonzero(accepted).flatten() if accepted.any() else torch.arange(len(accepted))
+    shapes = estimator.shapes()  # a view of the belief: indexed below, so copied
+    grids = []
+    for j, o in enumerate(estimator.scene.objects):
+        unseen = ~(o.known_occupied | o.vision_free | o.swept_free)
+        occupied = shapes[scored, j] > 0.5
+        grids.append(BeliefGrid(o.object_id, o.T_world_grid, o.voxel_size, o.known_occupied.clone(), unseen, occupied))
+    return grids, scored.numpy()
+
+
+def propose_probes(
+    estimator,
+    robot: ProbingRobot,
+    q: np.ndarray,
+    camera_position,
+    k: int = 1,
+    policy: str = "ig",
+    config: ProposalConfig | None = None,
+    rng: np.random.Generator | None = None,
+) -> list[ProbeProposal]:
+    """Up to ``k`` ranked probes (best first) from configuration q (n,) (rad) for the belief of
+    ``estimator`` (a clasp.estimator.ShapeEstimator), with the camera at camera_position (3,)
+    world m (module docstring). rng: all randomness (default np.random.default_rng(0)).
+    ClaspError for an unknown policy, k < 1, a start configuration outside the limits or when no
+    candidate is safe."""
+    if policy not in POLICIES:
+        raise ClaspError(f"unknown probing policy {policy!r} (valid: {', '.join(POLICIES)})")
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ClaspError(f"k (probes to propose) must be an integer >= 1, got {k!r}")
+    camera = np.asarray(camera_position, dtype=np.float64)
+    if camera.shape != (3,) or not np.all(np.isfinite(camera)):
+        raise ClaspError(f"camera_position must be 3 finite numbers, got {np.asarray(camera_position).tolist()}")
+    q = np.asarray(q, dtype=np.float64)
+    robot.model.check_configurations(q, "start configuration")
+    grids, scored = belief_grids(estimator)
+    with one_torch_thread():
+        proposer = Proposer(robot, grids, config or ProposalConfig(), rng or np.random.default_rng(0))
+        candidates = proposer.goals(q, camera)
+        if policy != "goal":
+            candidates += proposer.surface_probes(q)
+        chosen = proposer.clear(proposer.rank(candidates, policy, q), k)
+    if not chosen:
+        raise ClaspError(
+            f"no safe probe from the configuration {np.round(q, 3).tolist()} (policy {policy}): every candidate "
+            "is unreachable or meets known-occupied voxels or an obstacle"
+        )
+    for c in chosen:
+        c.particle = int(scored[c.particle])
+    return chosen
+
+
+def outcome_entropy(outcomes: np.ndarray) -> float:
+    """Entropy (bits) of the outcomes (P,) int over equally weighted particles."""
+    _, counts = np.unique(outcomes, return_counts=True)
+    f = counts / counts.sum()
+    return float(-(f * np.log2(f)).sum())
+
+
+class Proposer:
+    """Candidate probes and their scores for one decision (module docstring). grids: the belief
+    (:func:`belief_grids`); the scored particles' shapes are the grids' ``occupied``."""
+
+    def __init__(self, robot: ProbingRobot, grids: list[BeliefGrid], config: ProposalConfig, rng: np.random.Generator):
+        self.robot, self.model, self.probing = robot, robot.model, robot.probing
+        self.grids, self.config, self.rng = grids, config, rng
+        self.placing = min(config.particles, len(grids[0].occupied))
+        self.voxelizers = [robot.voxelizer(g.voxel_size) for g in grids]
+        self.top = max([robot.top, *(self._top(g) for g in grids)])  # m: highest obstacle or belief voxel
+        self._crops = [self._crop(g) for g in grids]
+
+    # ---- safety ------------------------------------------------------------------------------
+
+    def safe(self, path: np.ndarray) -> bool:
+        """Whether no sample of path (K, n) meets a known-occupied voxel (voxelized robot)."""
+        for g, voxelizer in zip(self.grids, self.voxelizers):
+            if not g.known_occupied.any():
+                continue
+            swept = voxelizer.occupancy(path, tuple(g.known_occupied.shape), g.T_world_grid, union=True)
+            if (swept & g.known_occupied).any():
+                return False
+        return True
+
+    def _free_config(self, q: np.ndarray) -> bool:
+        return self.safe(q[None]) and self.robot.clear_of_obstacles(q[None])
+
+    def clear(self, ranked: list[ProbeProposal], k: int) -> list[ProbeProposal]:
+        """The first k of ``ranked`` whose every sample is clear of the obstacles (fcl: checked
+        last, on the ranked candidates only, being the costliest check)."""
+        out = []
+        for candidate in ranked:
+            if len(out) == k:
+                break
+            if self.robot.clear_of_obstacles(candidate.q):
+                out.append(candidate)
+        return out
+
+    def connect(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray | None:
+        """Safe samples (K, n) from q_a (inclusive) to q_b: a joint-space line, else via the gripper
+        lifted above the belief; None if both are blocked."""
+        step = self.robot.step
+        direct = np.concatenate([q_a[None], joint_line(q_a, q_b, step)])
+        if self.safe(direct):
+            return direct
+        for vias in lift_vias(self.model, self.probing, q_a, q_b, self.top):
+            points = [q_a, *vias, q_b]
+            path = np.concatenate([q_a[None], *(joint_line(a, b, step) for a, b in zip(points[:-1], points[1:]))])
+            if self.safe(path):
+                return path
+        return None
+
+    # ---- candidates --------------------------------------------------------------------------
+
+    def goals(self, q: np.ndarray, camera: np.ndarray) -> list[ProbeProposal]:
+        """Paths to the placing particles' goals (module docstring), one per distinct goal (1 cm)."""
+        points, particles = [], []
+        for p in range(self.placing):
+            centres = [g.centres(torch.nonzero(g.occupied[p]).numpy()) for g in self.grids]
+            centres = np.concatenate(centres)
+            if not len(centres):
+                continue
+            goal = behind_point(centres.mean(axis=0), camera, self.config.behind)
+            if all(np.linalg.norm(goal - other) > 0.01 for other in points):
+                points.append(goal)
+                particles.append(p)
+        if not points:
+            return []
+        heights = np.repeat(np.asarray(GOAL_RAISES), IK_SEEDS)
+        targets = (np.asarray(points)[:, None, :] + np.outer(heights, [0.0, 0.0, 1.0])[None]).reshape(-1, 3)
+        down = [(np.asarray(self.probing.down_axis), np.tile([0.0, 0.0, -1.0], (len(targets), 1)))]
+        seeds = ik_seeds(self.model, q, len(points) * len(GOAL_RAISES), self.rng)
+        tip = np.asarray(self.probing.tip_point)
+        q_goal, ok = solve_ik(self.model, seeds, self.probing.probe_link, tip, targets, down)
+        per_goal = len(heights)
+        out = []
+        for i, (goal, p) in enumerate(zip(points, particles)):
+            rows = slice(i * per_goal, (i + 1) * per_goal)
+            for row in sorted(by_distance(q_goal[rows], ok[rows], q), key=lambda r: heights[r]):
+                end = q_goal[rows][row]
+                if np.abs(end - q).max() < self.config.min_motion or not self._free_config(end):
+                    continue
+                path = self.connect(q, end)
+                if path is not None:
+                    out.append(ProbeProposal(path, 0.0, "", "goal", goal, None, p))
+                    break
+        return out
+
+    def surface_targets(self) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
+        """Up to ``targets`` random surface targets of the placing particles (module docstring):
+        world points (M, 3), outward unit normals (M, 3) and (object index, particle) of each."""
+        points, normals, owners = [], [], []
+        for j, g in enumerate(self.grids):
+            occupied = g.occupied[: self.placing]
+            if not occupied.any():
+                continue
+            solid = occupied.float()[:, None]
+            near_free = F.max_pool3d(1.0 - solid, 3, stride=1, padding=1)[:, 0] > 0
+            blurred = F.avg_pool3d(solid, 3, stride=1, padding=1)[:, 0]
+            surface = occupied & near_free & g.unseen[None]
+            idx = torch.nonzero(surface)  # (M, 4): particle, i, j, k
+            if not len(idx):
+                continue
+            R = occupied.shape[1]
+            gradient = []
+            for axis in range(3):
+                up, down = idx.clone(), idx.clone()
+                up[:, 1 + axis] = (up[:, 1 + axis] + 1).clamp(max=R - 1)
+                down[:, 1 + axis] = (down[:, 1 + axis] - 1).clamp(min=0)
+                gradient.append(blurred[tuple(up.T)] - blurred[tuple(down.T)])
+            n = -torch.stack(gradient, dim=1).double().numpy() @ g.T_world_grid[:3, :3].T
+            length = np.linalg.norm(n, axis=1)
+            centres = g.centres(idx[:, 1:].numpy())
+            keep = (length > 1e-6) & (np.abs(n[:, 2]) < MAX_NORMAL_Z * np.maximum(length, 1e-12))
+            keep &= centres[:, 2] > self.robot.top + TABLE_MARGIN
+            points.append(centres[keep])
+            normals.append(n[keep] / length[keep, None])
+            owners += [(j, int(p)) for p in idx[keep, 0].tolist()]
+        if not owners:
+            return np.zeros((0, 3)), np.zeros((0, 3)), []
+        points, normals = np.concatenate(points), np.concatenate(normals)
+        chosen = self.rng.choice(len(owners), size=min(self.config.targets, len(owners)), replace=False)
+        return points[chosen], normals[chosen], [owners[i] for i in chosen]
+
+    def surface_probes(self, q: np.ndarray) -> list[ProbeProposal]:
+        """Approaches to the surface targets (module docstring), up to ``candidates``."""
+        points, normals, owners = self.surface_targets()
+        if not owners:
+            return []
+        c, probing = self.config, self.probing
+        point = np.asarray(probing.probe_point)
+        down = np.array([0.0, 0.0, -1.0]) - normals[:, 2:3] * normals
+        down /= np.linalg.norm(down, axis=1, keepdims=True)
+        pre = points + c.standoff * normals
+        starts, fingers = {}, {}
+        # the probe axis into the surface with the fingers down, else the probe axis alone
+        for down_too in (True, False):
+            todo = np.asarray([i for i in range(len(points)) if i not in starts], dtype=np.int64)
+            if not len(todo):
+                break
+            axes = self._probe_axes(normals[todo], down[todo] if down_too else None, IK_SEEDS)
+            seeds = ik_seeds(self.model, q, len(todo), self.rng)
+            q_pre, ok = solve_ik(self.model, seeds, probing.probe_link, point, np.repeat(pre[todo], IK_SEEDS, 0), axes)
+            for n, i in enumerate(todo):
+                rows = slice(n * IK_SEEDS, (n + 1) * IK_SEEDS)
+                for row in by_distance(q_pre[rows], ok[rows], q)[:3]:
+                    if self._free_config(q_pre[rows][row]):
+                        starts[int(i)], fingers[int(i)] = q_pre[rows][row], down_too
+                        break
+        if not starts:
+            return []
+        chosen = np.asarray(sorted(starts))
+        q_end = np.empty((len(chosen), self.model.n_joints))
+        ok = np.zeros(len(chosen), dtype=bool)
+        through = points - c.overshoot * normals
+        for down_too in (True, False):
+            rows = np.flatnonzero([fingers[int(i)] == down_too for i in chosen])
+            if not len(rows):
+                continue
+            picked = chosen[rows]
+            axes = self._probe_axes(normals[picked], down[picked] if down_too else None, 1)
+            seeds = np.asarray([starts[int(i)] for i in picked])
+            q_end[rows], ok[rows] = solve_ik(self.model, seeds, probing.probe_link, point, through[picked], axes)
+        out = []
+        for i, end, converged in zip(chosen, q_end, ok):
+            start = starts[int(i)]
+            if len(out) == c.candidates:
+                break
+            if not converged:
+                continue
+            transit = self.connect(q, start)
+            if transit is None:
+                continue
+            path = np.concatenate([transit, joint_line(start, end, self.robot.step)])
+            if np.abs(path - q).max() < c.min_motion or not self.safe(path):
+                continue
+            j, p = owners[i]
+            out.append(ProbeProposal(path, 0.0, "", "surface", points[i], self.grids[j].object_id, p))
+        return out
+
+    def _probe_axes(self, normals: np.ndarray, down: np.ndarray | None, repeat: int) -> list:
+        """IK axis constraints for targets with outward normals (M, 3), each row repeated: the
+        probe axis into the surface and, unless ``down`` is None, the fingers along down (M, 3)."""
+        axes = [(np.asarray(self.probing.probe_axis), np.repeat(-normals, repeat, axis=0))]
+        if down is not None:
+            axes.append((np.asarray(self.probing.down_axis), np.repeat(down, repeat, axis=0)))
+        return axes
+
+    # ---- scores ------------------------------------------------------------------------------
+
+    def outcomes(self, path: np.ndarray) -> np.ndarray:
+        """(P,) int: per scored particle the bin (bin_samples samples) of the first sample of path
+        (K, n) whose voxelized robot meets a voxel of its shape (-1: none) (module docstring)."""
+        P = len(self.grids[0].occupied)
+        first = np.full(P, len(path), dtype=np.int64)
+        for crop, voxelizer in zip(self._crops, self.voxelizers):
+            if crop is None:
+                continue
+            shape, T_world_crop, occupied = crop  # occupied: (P, M) float32 over the crop's voxels
+            robot = voxelizer.occupancy(path, shape, T_world_crop).reshape(len(path), -1).float()
+            hits = (robot @ occupied.T) > 0  # (K, P)
+            touched = hits.any(dim=0).numpy()
+            index = hits.int().argmax(dim=0).numpy()
+            first = np.where(touched, np.minimum(first, index), first)
+        return np.where(first < len(path), first // self.config.bin_samples, -1)
+
+    def rank(self, candidates: list[ProbeProposal], policy: str, q: np.ndarray) -> list[ProbeProposal]:
+        """The candidates scored and ordered by ``policy`` (module docstring)."""
+        for c in candidates:
+            c.policy = policy
+        if policy == "goal":
+            for c in candidates:
+                c.score = -float(np.abs(c.q[-1] - q).max())
+            return sorted(candidates, key=lambda c: -c.score)
+        if policy == "random":
+            return [candidates[i] for i in self.rng.permutation(len(candidates))]
+        for c in candidates:
+            c.outcomes = self.outcomes(c.q)
+            c.score = outcome_entropy(c.outcomes)
+        return sorted(candidates, key=lambda c: (-c.score, len(c.q)))
+
+    # ---- helpers -----------------------------------------------------------------------------
+
+    @staticmethod
+    def _top(g: BeliefGrid) -> float:
+        """m, world z of the highest voxel centre known occupied or occupied by a scored particle."""
+        idx = torch.nonzero(g.known_occupied | g.occupied.any(dim=0)).numpy()
+        return float(g.centres(idx)[:, 2].max()) if len(idx) else -np.inf
+
+    @staticmethod
+    def _crop(g: BeliefGrid):
+        """(shape, T_world_crop, occupied (P, M) float32) on the smallest box of whole voxels of the
+        grid holding every scored particle's shape (None when they are all empty): what
+        :meth:`outcomes` voxelizes the robot on."""
+        union = g.occupied.any(dim=0)
+        idx = torch.nonzero(union)
+        if not len(idx):
+            return None
+        lo, hi = idx.min(dim=0).values, idx.max(dim=0).values + 1
+        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
+        occupied = g.occupied[(slice(None), *box)].reshape(len(g.occupied), -1).float()
+        T_world_crop = g.T_world_grid @ make_transform(np.eye(3), lo.numpy() * g.voxel_size)
+        return tuple(int(b - a) for a, b in zip(lo, hi)), T_world_crop, occupied

@@ -1,0 +1,89 @@
+"""The data of the active-touch stage: how probes are proposed, and what a proposal is."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from clasp_perception import checks
+from clasp_perception.errors import ClaspError
+
+POLICIES = ("ig", "goal", "random")
+"""ig: the candidate with the largest information gain; goal: towards the nearest goal behind the
+objects (paper A.2); random: a random safe candidate (the floor)."""
+
+
+@dataclass
+class ProposalConfig:
+    """How probes are proposed from the belief (clasp_perception.active.policies).
+
+    particles: particles (accepted first) whose completed shapes place goals and surface targets
+    (the paper's goal generator used 10 sampled worlds). targets: surface targets tried per
+    decision. candidates: most candidate probes kept (and, for ig, scored). bin_samples: path
+    samples per outcome bin of the information gain. behind: m from the objects' mean to a goal,
+    horizontally away from the camera (A.2: 10 cm). standoff, overshoot: m from a surface target
+    to the pre-contact probe position outside it and to the end of the approach inside it.
+    min_motion: rad, the smallest largest-joint change a probe must make (so that it measures).
+    """
+
+    particles: int = 10
+    targets: int = 24
+    candidates: int = 20
+    bin_samples: int = 5
+    behind: float = 0.10
+    standoff: float = 0.04
+    overshoot: float = 0.05
+    min_motion: float = 0.05
+
+    def __post_init__(self):
+        checks.count(self.particles, "ProposalConfig.particles")
+        checks.count(self.targets, "ProposalConfig.targets", minimum=0)
+        checks.count(self.candidates, "ProposalConfig.candidates")
+        checks.count(self.bin_samples, "ProposalConfig.bin_samples")
+        for name in ("behind", "standoff", "overshoot", "min_motion"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ClaspError(f"ProposalConfig.{name} must be a finite number >= 0, got {value!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class ProbeProposal:
+    """One probe for a robot stack to execute: move along q, stop at contact or at its end.
+
+    q: (K, n) joint path (rad, model.joint_names order), q[0] the configuration it starts from;
+    every sample is IK-reachable, clear of the known obstacles (fcl) and of every known-occupied
+    voxel of the belief's objects. score: ig, the entropy (bits) over the scored particles of
+    where each first touches its shape (bins of ProposalConfig.bin_samples samples, plus "no
+    contact"); goal, minus the largest joint change (rad) to the goal; random, 0. policy: the one
+    that ranked it. kind: "goal" (towards a goal behind the objects) or "surface" (an approach to
+    a point of a particle's surface the camera does not see). target: (3,) world m, the goal or
+    the surface point. object_id, particle: the object and particle it aimed at (object_id None
+    for goals). outcomes: (P,) int, per scored particle the bin of its first contact (-1: none);
+    None where the policy does not score.
+    """
+
+    q: np.ndarray
+    score: float
+    policy: str
+    kind: str
+    target: np.ndarray
+    object_id: int | None
+    particle: int
+    outcomes: np.ndarray | None = None
+
+    def summary(self) -> dict:
+        """JSON-ready description (without the path's samples)."""
+        return {
+            "policy": self.policy,
+            "kind": self.kind,
+            "score": float(self.score),
+            "samples": int(len(self.q)),
+            "target": np.round(self.target, 4).tolist(),
+            "object_id": self.object_id,
+            "particle": int(self.particle),
+        }

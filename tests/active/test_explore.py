@@ -1,0 +1,114 @@
+"""The closed loop on a real simulated scene (shallow_box, few particles): safety of every
+executed sample against the belief's known-occupied voxels when the probe was chosen, a probe that
+touches nothing counts as a measurement, the executed log replays to the same metrics, the CLI."""
+
+import csv
+import filecmp
+import json
+
+import numpy as np
+import pytest
+from clitools import assert_recording_holds, run_cli
+
+from clasp_perception.active.explore import ExploreSettings, explore
+from clasp_perception.active.types import ProposalConfig
+from clasp_perception.clasp.run import run_log
+from clasp_perception.robot.model import RobotModel
+from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
+
+FAST = dict(particles=4, probes=2)
+
+
+@pytest.fixture(scope="module")
+def ig_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("explore") / "ig"
+    return out, explore("shallow_box", out, ExploreSettings(policy="ig", **FAST))
+
+
+@pytest.fixture(scope="module")
+def free_run(tmp_path_factory):
+    """One goal probe 15 cm behind the box: the arm reaches it without touching anything."""
+    out = tmp_path_factory.mktemp("explore") / "goal"
+    settings = ExploreSettings(policy="goal", particles=4, probes=1, proposal=ProposalConfig(behind=0.15))
+    return out, explore("shallow_box", out, settings)
+
+
+def test_no_executed_sample_meets_a_voxel_known_occupied_when_its_probe_was_chosen(ig_run, free_run):
+    for _, result in (ig_run, free_run):
+        objects = result.estimator.scene.objects
+        model = RobotModel.load("iiwa14")
+        for r in result.rounds:
+            assert len(r.motion.q) > len(r.chosen.q) // 2 or r.motion.contact_time is not None
+            # the executed samples are the chosen path's (up to the stop) and their retrace
+            chosen = {tuple(q) for q in r.chosen.q}
+            assert all(tuple(q) in chosen for q in r.motion.q)
+            for o, known in zip(objects, r.known_occupied):
+                assert known.any()
+                voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=o.voxel_size))
+                robot = voxelizer.occupancy(r.motion.q, tuple(known.shape), o.T_world_grid)  # every sample
+                assert not (robot & known).any()
+
+
+def test_a_probe_that_touches_nothing_carves_free_space_and_is_a_measurement(free_run):
+    out, result = free_run
+    (round_,) = result.rounds
+    assert round_.motion.contact_time is None and not round_.motion.contact.any()
+    assert round_.measurements == [0]
+    summary = json.loads((out / "run.json").read_text())
+    assert summary["explore"]["rounds"][0]["contact"] is False
+    observations = summary["observations"]
+    assert len(observations) == 2 and observations[1]["update"]["contact"] is False
+    assert result.estimator.scene.measurements == 1
+    assert all(o.swept_free.any() for o in result.estimator.scene.objects)
+
+
+def test_the_executed_log_replays_to_the_same_metrics(ig_run, tmp_path):
+    out, result = ig_run
+    assert [r["policy"] for r in result.summary["explore"]["rounds"]] == ["ig", "ig"]
+    settings = ExploreSettings(policy="ig", **FAST).run_settings()
+    replay = run_log(out / "log", settings, tmp_path / "replay")
+    assert filecmp.cmp(out / "metrics.csv", tmp_path / "replay" / "metrics.csv", shallow=False)
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4 * len(replay["observations"]) and len(replay["observations"]) >= 3
+    contacts = [o["update"]["contact"] for o in replay["observations"][1:]]
+    assert contacts == [o["update"]["contact"] for o in result.summary["observations"][1:]]
+    assert sum(r.motion.contact_time is not None for r in result.rounds) == sum(contacts)
+
+
+def test_explore_is_deterministic_for_a_seed(free_run, tmp_path):
+    out, result = free_run
+    again = explore(
+        "shallow_box",
+        tmp_path / "again",
+        ExploreSettings(policy="goal", particles=4, probes=1, proposal=ProposalConfig(behind=0.15)),
+    )
+    assert np.array_equal(again.rounds[0].motion.q, result.rounds[0].motion.q)
+    assert filecmp.cmp(out / "log" / "joints.csv", tmp_path / "again" / "log" / "joints.csv", shallow=False)
+
+
+@pytest.mark.slow
+def test_the_cli_writes_the_log_metrics_and_a_recording_of_the_candidates(tmp_path, capfd):
+    out, rrd = tmp_path / "out", tmp_path / "explore.rrd"
+    args = ["explore", "shallow_box", "--policy", "ig", "--probes", 1, "--particles", 3, "--out", out, "--rrd", rrd]
+    code, stdout, err = run_cli(args, capfd)
+    assert code == 0, err
+    assert "probe 0:" in stdout and (out / "log" / "joints.csv").is_file() and (out / "metrics.csv").is_file()
+    probes = {"/world/probes/candidates": ["LineStrips3D"], "/world/probes/chosen": ["LineStrips3D"]}
+    assert_recording_holds(rrd, probes)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["nope"], "unknown scene 'nope'"),
+        (["shallow_box", "--probes", 0], "--probes must be at least 1"),
+        (["shallow_box", "--policy", "best"], "--policy must be one of ig, goal, random"),
+        (["shallow_box", "--particles", 0], "--particles must be at least 1"),
+        (["mesh"], "scene 'mesh' needs a mesh file"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capfd, args, message):
+    code, _, err = run_cli(["explore", *args, "--out", tmp_path / "out", "-q"], capfd)
+    assert code == 2 and message in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()

@@ -1,0 +1,154 @@
+"""Probe proposals from the belief: the information gain's entropy on a hand-made belief, the goal
+generator's placement, random's reproducibility and bad input."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from clasp_perception.active.policies import BeliefGrid, Proposer, outcome_entropy, propose_probes
+from clasp_perception.active.robot import ProbingRobot
+from clasp_perception.active.types import ProbeProposal, ProposalConfig
+from clasp_perception.errors import ClaspError
+from clasp_perception.robot.model import RobotModel
+from clasp_perception.simulation.motions import joint_line
+
+R, VOXEL = 40, 0.007
+ORIGIN = np.array([0.45, -0.14, 0.25])  # m: a grid in front of the robot, on the table top
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return ProbingRobot(RobotModel.load("iiwa14"))
+
+
+def grid_frame(origin=ORIGIN) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = origin
+    return T
+
+
+def fake_estimator(occupied: torch.Tensor, known_occupied: torch.Tensor):
+    """What the proposer reads of a ShapeEstimator: one object, particles' occupancy (P, R, R, R)."""
+    empty = torch.zeros((R,) * 3, dtype=torch.bool)
+    obj = SimpleNamespace(
+        object_id=1,
+        T_world_grid=grid_frame(),
+        voxel_size=VOXEL,
+        known_occupied=known_occupied,
+        vision_free=empty,
+        swept_free=empty,
+    )
+    return SimpleNamespace(
+        accepted=torch.ones(len(occupied), dtype=torch.bool),
+        shapes=lambda: occupied.float()[:, None],
+        scene=SimpleNamespace(objects=[obj]),
+    )
+
+
+def grid(occupied: torch.Tensor, T_world_grid: np.ndarray) -> BeliefGrid:
+    unseen = torch.ones((R,) * 3, dtype=torch.bool)
+    return BeliefGrid(1, T_world_grid, VOXEL, torch.zeros((R,) * 3, dtype=torch.bool), unseen, occupied)
+
+
+def test_entropy_is_in_bits_over_particles():
+    assert outcome_entropy(np.array([3, 3, 3])) == 0.0
+    assert outcome_entropy(np.array([-1, 2])) == pytest.approx(1.0)
+    assert outcome_entropy(np.array([0, 1, 2, 3])) == pytest.approx(2.0)
+
+
+def test_ig_picks_the_probe_along_which_the_particles_disagree(robot):
+    home = robot.home
+    step = robot.step
+    down = home.copy()
+    down[1] += 0.35  # the hand moves forward and down
+    aside = home.copy()
+    aside[0] += 0.5  # the hand swings sideways
+    paths = [np.concatenate([home[None], joint_line(home, end, step)]) for end in (down, aside)]
+    voxelizer = robot.voxelizer(VOXEL)
+    T_world_grid = grid_frame([0.3, -0.14, 0.45])  # around the gripper at home
+    per_sample = [voxelizer.occupancy(p, (R,) * 3, T_world_grid) for p in paths]  # (K, R, R, R) each
+    swept = [s.any(dim=0) for s in per_sample]
+    assert swept[0].any() and swept[1].any(), "both paths must pass through the grid"
+    only_down, only_aside = swept[0] & ~swept[1], swept[1] & ~swept[0]
+    first = torch.zeros_like(only_down)  # particle 0: a block that only the downward path meets
+    first[tuple(torch.nonzero(only_down)[len(torch.nonzero(only_down)) // 2])] = True
+    both = torch.zeros_like(only_aside)  # both particles: a voxel that only the sideways path meets
+    both[tuple(torch.nonzero(only_aside)[-1])] = True
+    occupied = torch.stack([first | both, both])
+    config = ProposalConfig(bin_samples=1)
+    proposer = Proposer(robot, [grid(occupied, T_world_grid)], config, np.random.default_rng(0))
+    candidates = [ProbeProposal(p, 0.0, "", "surface", np.zeros(3), 1, 0) for p in paths]
+    ranked = proposer.rank(candidates, "ig", home)
+    assert ranked[0].q is paths[0]
+    assert ranked[0].score == pytest.approx(1.0) and ranked[1].score == 0.0
+    # the predicted first contact: the first sample whose voxelized robot meets the particle's voxels
+    expected = int(torch.nonzero((per_sample[0] & first).flatten(1).any(dim=1))[0])
+    assert ranked[0].outcomes.tolist() == [expected, -1]
+    hit = int(torch.nonzero((per_sample[1] & both).flatten(1).any(dim=1))[0])
+    assert ranked[1].outcomes.tolist() == [hit, hit]
+
+
+def box_belief(particles: int = 2):
+    occupied = torch.zeros((particles,) + (R,) * 3, dtype=torch.bool)
+    for p in range(particles):
+        occupied[p, 12 : 20 + 2 * p, 10:30, 0:28] = True  # particles disagree on the depth
+    known = torch.zeros((R,) * 3, dtype=torch.bool)
+    known[12, 10:30, 2:28] = True  # the face the camera saw
+    return occupied, known
+
+
+def test_the_goal_lies_10_cm_behind_the_objects_mean_away_from_the_camera(robot):
+    occupied, known = box_belief(1)
+    camera = np.array([0.0, 0.0, 0.43])
+    proposals = propose_probes(fake_estimator(occupied, known), robot, robot.home, camera, 3, "goal")
+    idx = torch.nonzero(occupied[0]).numpy()
+    mean = ((idx + 0.5) * VOXEL + ORIGIN).mean(axis=0)
+    away = (mean - camera) * [1, 1, 0]
+    goal = proposals[0].target
+    assert proposals[0].kind == "goal" and proposals[0].policy == "goal"
+    np.testing.assert_allclose(goal, mean + 0.10 * away / np.linalg.norm(away), atol=1e-9)
+    # the path ends with the gripper tip above the goal (raised as little as needed), pointing down
+    T = robot.model.forward_kinematics(proposals[0].q[-1])[robot.probing.probe_link][0].numpy()
+    tip = T[:3, :3] @ np.asarray(robot.probing.tip_point) + T[:3, 3]
+    assert np.linalg.norm(tip[:2] - goal[:2]) < 0.005 and tip[2] >= goal[2] - 0.005
+    assert proposals[0].score == pytest.approx(-np.abs(proposals[0].q[-1] - robot.home).max())
+
+
+def test_no_proposal_meets_a_known_occupied_voxel(robot):
+    occupied, known = box_belief()
+    estimator = fake_estimator(occupied, known)
+    voxelizer = robot.voxelizer(VOXEL)
+    for policy in ("ig", "random"):
+        proposals = propose_probes(estimator, robot, robot.home, [0.0, 0.0, 0.43], 4, policy)
+        for p in proposals:
+            assert p.policy == policy and np.abs(np.diff(p.q, axis=0)).max() <= robot.step + 1e-12
+            swept = voxelizer.occupancy(p.q, (R,) * 3, grid_frame())
+            assert not (swept & known).any()
+
+
+def test_random_is_reproducible_for_a_seed(robot):
+    occupied, known = box_belief()
+    estimator = fake_estimator(occupied, known)
+
+    def draw(seed):
+        rng = np.random.default_rng(seed)
+        return propose_probes(estimator, robot, robot.home, [0.0, 0.0, 0.43], 3, "random", rng=rng)
+
+    a, b = draw(5), draw(5)
+    assert len(a) == len(b) and all(np.array_equal(x.q, y.q) for x, y in zip(a, b))
+    assert all(p.score == 0.0 and p.policy == "random" for p in a)
+
+
+def test_bad_input_is_refused(robot):
+    occupied, known = box_belief()
+    estimator = fake_estimator(occupied, known)
+    with pytest.raises(ClaspError, match="unknown probing policy 'best'"):
+        propose_probes(estimator, robot, robot.home, [0, 0, 0.43], 1, "best")
+    with pytest.raises(ClaspError, match="k \\(probes to propose\\)"):
+        propose_probes(estimator, robot, robot.home, [0, 0, 0.43], 0)
+    with pytest.raises(ClaspError, match="camera_position"):
+        propose_probes(estimator, robot, robot.home, [0, 0], 1)
+    with pytest.raises(ClaspError, match="ProposalConfig.candidates"):
+        ProposalConfig(candidates=0)
