@@ -22,10 +22,10 @@ import statistics
 from pathlib import Path
 
 import numpy as np
+
 from clasp_perception.calib.charuco import board_pose_from_corners, detect_board_corners
 from clasp_perception.calib.handeye import solve_hand_eye
 from clasp_perception.calib.refine import Corners, refine_hand_eye
-
 from clasp_perception.types import invert_transform
 
 REPO = Path(__file__).resolve().parents[1]

@@ -60,7 +60,6 @@ from pathlib import Path
 
 import psutil
 import torch
-from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
 
 from clasp_perception import registry
 from clasp_perception.clasp.projection import (
@@ -75,6 +74,7 @@ from clasp_perception.clasp.scene import Scene
 from clasp_perception.io import open_log
 from clasp_perception.perception.pipeline import Perception
 from clasp_perception.perception.segmentation import default_segmenter_name
+from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
 from clasp_perception.priors.interface import LatentDistribution, load_prior
 from clasp_perception.robot.sweep import load_log_robot
 

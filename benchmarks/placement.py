@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from clasp_perception.plugins.voxel_vae import iou
 from timing import check_device, device_argument
 
 from clasp_perception.clasp.groundtruth import GroundTruth, match_objects
 from clasp_perception.io import open_log
 from clasp_perception.perception.pipeline import perceive_log
+from clasp_perception.plugins.voxel_vae import iou
 from clasp_perception.priors.data import box_block, front_end_offset, observe, place
 from clasp_perception.priors.interface import load_prior
 from clasp_perception.priors.placement import Placement, prior_placement, training_placement

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from clasp_perception.calib.charuco import MIN_CORNERS, CharucoBoard, board_pose_from_corners, detect_board_corners
 from clasp_perception.calib.handeye import (
     MIN_POSES,
@@ -28,7 +29,6 @@ from clasp_perception.calib.handeye import (
     solve_hand_eye,
 )
 from clasp_perception.calib.refine import LOSSES, Corners, refine_hand_eye
-
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.calibration import CAMERA_KEYS, calibration_record
 from clasp_perception.io.files import load_json

@@ -6,8 +6,8 @@ from enum import Enum
 from pathlib import Path
 
 import typer
-from clasp_perception.cli.common import QuietOption, progress
 
+from clasp_perception.cli.common import QuietOption, progress
 from clasp_perception.errors import ClaspError
 
 # OpenCV, torch (through clasp_perception.types) and the solvers are imported where used, so that
@@ -64,7 +64,6 @@ def command(
     """
     from clasp_perception.calib.charuco import CharucoBoard
     from clasp_perception.calib.session import calibrate
-
     from clasp_perception.io.atomic import check_output, write_json
 
     check_output(out, folder=False, inputs=[images, robot_poses, intrinsics], suffix=".json")

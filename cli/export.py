@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+
 from clasp_perception.cli.common import QuietOption
 
 

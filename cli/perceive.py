@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+
 from clasp_perception.cli.common import (
     CameraFrameOption,
     CameraInfoTopicOption,
@@ -24,7 +25,6 @@ from clasp_perception.cli.common import (
     check_recording,
     progress,
 )
-
 from clasp_perception.errors import ClaspError
 
 # Defaults shown in --help; kept here so that `clasp --help` need not import torch or open3d.

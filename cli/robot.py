@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from clasp_perception.cli.common import ForceOption, QuietOption, check_recording, progress
 
+from clasp_perception.cli.common import ForceOption, QuietOption, check_recording, progress
 from clasp_perception.errors import ClaspError
 
 app = typer.Typer(

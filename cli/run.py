@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+
 from clasp_perception.cli.common import (
     CameraFrameOption,
     CameraInfoTopicOption,
@@ -132,18 +133,18 @@ def command(
         groundtruth,
     )
     settings = RunSettings(
-        prior,
-        checkpoint,
-        method,
-        particles,
-        seed,
-        device,
-        bf16,
-        prior_term,
-        segmenter,
-        logged_particles,
-        contact_term,
-        bag,
+        prior=prior,
+        checkpoint=checkpoint,
+        method=method,
+        particles=particles,
+        seed=seed,
+        device=device,
+        bf16=bf16,
+        prior_term=prior_term,
+        segmenter=segmenter,
+        logged_particles=logged_particles,
+        contact_term=contact_term,
+        bag=bag,
     )
     _run(log, settings, out, rrd, quiet, force)
 
@@ -165,5 +166,5 @@ def demo(
         raise ClaspError(
             "the bundled example log is not here (run from a source checkout, or `clasp run LOG`)", EXAMPLE_LOG
         )
-    settings = RunSettings("pssnet", "pssnet_aab", "clasp", particles, 0, "cpu", bf16)
+    settings = RunSettings(checkpoint="pssnet_aab", particles=particles, bf16=bf16)
     _run(EXAMPLE_LOG, settings, out, rrd if rrd is not None else Path(f"{out}.rrd"), quiet, force)

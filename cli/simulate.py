@@ -6,8 +6,8 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from clasp_perception.cli.common import ForceOption, QuietOption, parse_scale
 
+from clasp_perception.cli.common import ForceOption, QuietOption, parse_scale
 from clasp_perception.errors import ClaspError
 
 

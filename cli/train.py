@@ -7,8 +7,8 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from clasp_perception.cli.common import ForceOption, QuietOption
 
+from clasp_perception.cli.common import ForceOption, QuietOption
 from clasp_perception.errors import ClaspError
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+
+from clasp_perception.errors import ClaspError
 from clasp_perception.plugins.voxel_vae import (
     RealNVP,
     VoxelDecoder,
@@ -20,8 +22,6 @@ from clasp_perception.plugins.voxel_vae import (
     gaussian_nll,
     kl_to_standard,
 )
-
-from clasp_perception.errors import ClaspError
 
 
 @dataclass

@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from torch import nn
+
 from clasp_perception.plugins.voxel_vae import (
     VoxelDecoder,
     VoxelEncoder,
@@ -19,7 +21,6 @@ from clasp_perception.plugins.voxel_vae import (
     VoxelVAEConfig,
     kl_to_standard,
 )
-from torch import nn
 
 
 @dataclass

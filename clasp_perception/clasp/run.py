@@ -45,7 +45,7 @@ from clasp_perception.robot.sweep import load_log_robot
 from clasp_perception.types import VoxelGrid
 
 
-@dataclass
+@dataclass(kw_only=True)
 class RunSettings:
     """prior/checkpoint: the shape prior; method: a name of METHODS; particles, seed; device:
     cpu or cuda; bf16: decode under bfloat16 autocast; prior_term: "paper" or "hinge" (CLASP's

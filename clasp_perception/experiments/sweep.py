@@ -147,7 +147,7 @@ class EvalSettings:
             raise ClaspError(f"--prior-term must be one of {', '.join(PRIOR_TERMS)}, got {self.prior_term!r}")
         if self.contact_term not in CONTACT_TERMS:
             raise ClaspError(f"--contact-term must be one of {', '.join(CONTACT_TERMS)}, got {self.contact_term!r}")
-        RunSettings(self.prior, None, "clasp", self.particles, 0, self.device).check()
+        RunSettings(prior=self.prior, particles=self.particles, device=self.device).check()
 
     def jobs(self) -> list[Job]:
         return [Job(s, seed, m) for s in self.scenes for seed in self.seeds for m in self.methods]
@@ -263,14 +263,14 @@ def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[di
 
     terms = settings.job_settings(job)
     run = RunSettings(
-        settings.prior,
-        settings.checkpoints[job.scene],
-        split_method(job.method)[0],
-        settings.particles,
-        job.seed,
-        settings.device,
-        settings.bf16,
-        terms["prior_term"],
+        prior=settings.prior,
+        checkpoint=settings.checkpoints[job.scene],
+        method=split_method(job.method)[0],
+        particles=settings.particles,
+        seed=job.seed,
+        device=settings.device,
+        bf16=settings.bf16,
+        prior_term=terms["prior_term"],
         contact_term=terms["contact_term"],
     )
     summary = run_log(log, run, run_dir)

@@ -12,9 +12,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
 from clasp_perception.calib.charuco import CharucoBoard, detect_board_pose
 from clasp_perception.calib.handeye import solve_hand_eye
-
 from clasp_perception.errors import ClaspError
 from clasp_perception.types import CameraIntrinsics, invert_transform, make_transform, tum_from_transform
 

@@ -8,9 +8,6 @@ import json
 
 import numpy as np
 import pytest
-from clasp_perception.calib.charuco import board_pose_from_corners, detect_board_corners
-from clasp_perception.calib.handeye import solve_hand_eye
-from clasp_perception.calib.refine import Corners, refine_hand_eye
 from test_handeye import (
     BOARD,
     CAMERA,
@@ -25,6 +22,9 @@ from test_handeye import (
     write_dataset,
 )
 
+from clasp_perception.calib.charuco import board_pose_from_corners, detect_board_corners
+from clasp_perception.calib.handeye import solve_hand_eye
+from clasp_perception.calib.refine import Corners, refine_hand_eye
 from clasp_perception.types import invert_transform, make_transform
 
 SIGMA_PX = 0.3

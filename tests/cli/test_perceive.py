@@ -67,7 +67,6 @@ def test_recording_verifies_and_holds_the_entity_paths(example_run):
 
 def test_help_defaults_match_the_grid_config():
     from clasp_perception.cli import perceive
-
     from clasp_perception.perception.voxelize import GridConfig
 
     assert (perceive.DEFAULT_RESOLUTION, perceive.DEFAULT_VOXEL_SIZE, perceive.DEFAULT_BEHIND) == (

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
-from clasp_perception.plugins.voxel_vae import save_checkpoint
 from clitools import assert_recording_holds, run_cli
 
 from clasp_perception.io.atomic import OUTPUT_MARKER
+from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
+from clasp_perception.plugins.voxel_vae import save_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "examples" / "shallow_box_log"

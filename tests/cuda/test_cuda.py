@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
 from clitools import run_cli
 
 from clasp_perception.clasp.projection import Constraints, ProjectionConfig, project
+from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
 from clasp_perception.priors.data import DataConfig, make_batch
 from clasp_perception.priors.interface import load_prior
 from clasp_perception.robot.model import RobotModel

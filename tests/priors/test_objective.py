@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import safetensors.torch
 import torch
-from clasp_perception.plugins.voxel_vae import gaussian_nll, kl_to_standard
 from clitools import run_cli
 from test_train import tiny_config
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.plugins.voxel_vae import gaussian_nll, kl_to_standard
 from clasp_perception.priors.data import make_batch
 from clasp_perception.priors.train import build_prior, train
 

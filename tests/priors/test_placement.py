@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from clasp_perception.plugins.voxel_vae import iou
 
+from clasp_perception.plugins.voxel_vae import iou
 from clasp_perception.priors.data import box_block, front_end_offset, observe, place
 from clasp_perception.priors.interface import load_prior
 from clasp_perception.priors.placement import BACK_ROOM, Placement, placed_view, training_placement

@@ -11,13 +11,13 @@ import textwrap
 
 import pytest
 import torch
-from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
-from clasp_perception.plugins.vae_gan import VAEGAN, VAEGANConfig
-from clasp_perception.plugins.voxel_vae import RealNVP, box_corners_from_target, save_checkpoint
 from clitools import run_cli
 
 from clasp_perception import registry
 from clasp_perception.errors import ClaspError
+from clasp_perception.plugins.pssnet import PSSNet, PSSNetConfig
+from clasp_perception.plugins.vae_gan import VAEGAN, VAEGANConfig
+from clasp_perception.plugins.voxel_vae import RealNVP, box_corners_from_target, save_checkpoint
 from clasp_perception.priors.interface import load_prior
 
 R = 16
