@@ -35,10 +35,10 @@ from clasp_perception.clasp.projection import ProjectionConfig
 from clasp_perception.clasp.run import (
     ObservationCollector,
     RunSettings,
+    apply_measurement,
     log_scene,
     run_prior,
     run_summary,
-    unexplained_note,
     write_run,
 )
 from clasp_perception.errors import ClaspError
@@ -196,16 +196,7 @@ def explore(
         log_scene(recorder, estimator, run_settings, 0.0, collected.means[-1])
 
     def update(m: Measurement) -> None:
-        t = float(m.contact.t if m.contact is not None else (m.free_t[-1] if len(m.free_t) else 0.0))
-        if recorder is not None:
-            recorder.set_time(t)
-            log_scene(recorder, estimator, run_settings, t)
-        report = estimator.add_measurement(m)
-        if report.unexplained:
-            notes.append(unexplained_note(m.index, t, report))
-        collected.add(m.index, t, report)
-        if recorder is not None:
-            log_scene(recorder, estimator, run_settings, t, collected.means[-1])
+        apply_measurement(estimator, m, collected, notes, run_settings, recorder)
 
     robot = ProbingRobot(model, [scene.table], settings.probing)
     world = MeshScene(model, [o.mesh for o in scene.objects], scene.table, camera)

@@ -41,6 +41,7 @@ from clasp_perception.io.bag import BagOptions
 from clasp_perception.io.export import occupancy_mesh
 from clasp_perception.perception.pipeline import perceive_log
 from clasp_perception.priors.interface import checkpoint_file, load_prior
+from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.sweep import load_log_robot
 from clasp_perception.types import VoxelGrid
 
@@ -139,6 +140,34 @@ def run_prior(settings: RunSettings, objects: int):
     return prior
 
 
+def apply_measurement(
+    estimator: ShapeEstimator,
+    m: Measurement,
+    collected: ObservationCollector,
+    notes: list[str],
+    settings: RunSettings,
+    recorder=None,
+    model=None,
+):
+    """One robot measurement into the estimator as a run takes it: at its time (the contact's, else
+    the end of its free motion), the particles before and after it in rerun (with the robot's
+    motion when ``model`` is given), a note when no object can explain its contact, and the
+    observation collected. The update report."""
+    t = float(m.contact.t if m.contact is not None else (m.free_t[-1] if len(m.free_t) else 0.0))
+    if recorder is not None:
+        recorder.set_time(t)
+        if model is not None and len(m.free_q):
+            recorder.log_robot(model, m.free_q, m.free_t)
+        log_scene(recorder, estimator, settings, t)
+    report = estimator.add_measurement(m)
+    if report.unexplained:
+        notes.append(unexplained_note(m.index, t, report))
+    collected.add(m.index, t, report)
+    if recorder is not None:
+        log_scene(recorder, estimator, settings, t, collected.means[-1])
+    return report
+
+
 def unexplained_note(measurement: int, t: float, report) -> str:
     """run.json's note for a contact that no object could explain."""
     return (
@@ -204,18 +233,7 @@ def run_log(
     if recorder is not None:
         log_scene(recorder, estimator, settings, 0.0, collected.means[-1])
     for m in measurements if progress is None else progress(measurements):
-        t = float(m.contact.t if m.contact is not None else (m.free_t[-1] if len(m.free_t) else 0.0))
-        if recorder is not None:
-            recorder.set_time(t)
-            if len(m.free_q):
-                recorder.log_robot(model, m.free_q, m.free_t)
-            log_scene(recorder, estimator, settings, t)
-        report = estimator.add_measurement(m)
-        if report.unexplained:
-            notes.append(unexplained_note(m.index, t, report))
-        collected.add(m.index, t, report)
-        if recorder is not None:
-            log_scene(recorder, estimator, settings, t, collected.means[-1])
+        apply_measurement(estimator, m, collected, notes, settings, recorder, model)
     source = {"log": str(log), "segmenter": segmenter}
     summary = run_summary(
         source, settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
