@@ -48,8 +48,8 @@ from clasp_perception.perception.pipeline import perceive_log
 from clasp_perception.priors.interface import checkpoint_file
 from clasp_perception.robot.contact import Measurement, MeasurementSplitter
 from clasp_perception.robot.model import RobotModel
+from clasp_perception.simulation.mesh_scene import MeshScene
 from clasp_perception.simulation.motions import (
-    MeshScene,
     PlannedContact,
     ProbeMotion,
     ProbingConfig,
