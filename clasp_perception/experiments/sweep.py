@@ -53,7 +53,6 @@ RESULT_COLUMNS = (
     "chamfer_m",
     "likelihood",
 )
-DEFAULT_CHECKPOINT = "pssnet_aab"
 
 
 @dataclass(frozen=True)
@@ -181,23 +180,34 @@ def parse_seeds(text: str) -> list[int]:
 
 def parse_checkpoints(text: str | None, scenes: list[str], prior: str) -> dict[str, str]:
     """Scene → checkpoint. ``text``: None (defaults), "NAME" (every scene) or
-    "scene=NAME,scene=NAME" (those scenes; defaults elsewhere). The default is the scene's class
-    prior (its SceneSpec's class_checkpoint) where ``prior`` ships it, else DEFAULT_CHECKPOINT."""
+    "scene=NAME,scene=NAME" (those scenes; defaults elsewhere). The default is the checkpoint of
+    the scene's object class (SceneSpec.object_class: PRIOR_CLASS, e.g. pssnet_mugs, vae_gan_aab)
+    where ``prior`` ships it, else the prior's first shipped checkpoint (user meshes: its box
+    checkpoint, PRIOR_aab, where shipped)."""
     from clasp_perception.registry import load
     from clasp_perception.simulation.scenes import SCENES
 
     shipped = load("shape_priors", prior).checkpoints()
-    own = {name: spec.class_checkpoint for name, spec in SCENES.items()}
-    chosen = {s: own[s] if own.get(s) in shipped else DEFAULT_CHECKPOINT for s in scenes}
+    if not shipped and not text:
+        raise ClaspError(f"shape prior '{prior}' ships no checkpoint: give --checkpoint")
+
+    def default(scene: str) -> str:
+        wanted = f"{prior}_{SCENES[scene].object_class if scene in SCENES else 'aab'}"
+        return wanted if wanted in shipped else shipped[0]
+
+    chosen = {s: default(s) for s in scenes} if shipped else {}
     if not text:
         return chosen
     if "=" not in text:
         return {s: text for s in scenes}
     for item in text.split(","):
         scene, eq, name = item.partition("=")
-        if not eq or scene not in chosen or not name:
+        if not eq or scene not in scenes or not name:
             raise ClaspError(f"--checkpoint item {item!r}: expected SCENE=NAME with SCENE one of {', '.join(scenes)}")
         chosen[scene] = name
+    missing = [s for s in scenes if s not in chosen]
+    if missing:
+        raise ClaspError(f"--checkpoint names no checkpoint for {', '.join(missing)} and '{prior}' ships none")
     return chosen
 
 

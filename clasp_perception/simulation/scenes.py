@@ -110,13 +110,14 @@ MESH_SCENE_PREFIX = "mesh:"
 @dataclass(frozen=True)
 class SceneSpec:
     """A simulated scene: its name, its builder (rng -> objects), whether the report checks that CLASP's
-    Chamfer distance falls after each contact (``contact_checks``), and the checkpoint of its object
-    class's prior (``class_checkpoint``), which a sweep uses by default where the prior ships it."""
+    Chamfer distance falls after each contact (``contact_checks``), and the training set of its
+    objects' class (``object_class``, a priors.data dataset: "aab", "mugs", "pitchers"), whose
+    checkpoint (PRIOR_CLASS, e.g. pssnet_mugs) a sweep uses by default where the prior ships it."""
 
     name: str
     build: Callable[[np.random.Generator], list[SceneObject]]
     contact_checks: bool = False
-    class_checkpoint: str | None = None
+    object_class: str = "aab"
 
     def __post_init__(self):
         if not self.name or self.name == MESH_SCENE or self.name.startswith(MESH_SCENE_PREFIX):
@@ -128,8 +129,8 @@ SCENES: dict[str, SceneSpec] = {
     for spec in (
         SceneSpec("shallow_box", shallow_box, contact_checks=True),
         SceneSpec("deep_box", deep_box, contact_checks=True),
-        SceneSpec("mug", mug, class_checkpoint="pssnet_mugs"),
-        SceneSpec("pitcher", pitcher, class_checkpoint="pssnet_pitchers"),
+        SceneSpec("mug", mug, object_class="mugs"),
+        SceneSpec("pitcher", pitcher, object_class="pitchers"),
         SceneSpec("multi_object", multi_object),
         SceneSpec("occluded_pair", occluded_pair),
     )

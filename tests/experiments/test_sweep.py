@@ -55,6 +55,13 @@ def test_seeds_and_checkpoints_parse_and_bad_values_name_themselves():
     assert sw.parse_checkpoints(None, scenes, "pssnet")["shallow_box"] == "pssnet_aab"
     with pytest.raises(ClaspError, match="SCENE=NAME with SCENE one of shallow_box, mug"):
         sw.parse_checkpoints("cup=x", scenes, "pssnet")
+    # each prior's own checkpoint of the scene's object class (the VAE-GAN was given PSSNet's before)
+    assert sw.parse_checkpoints(None, scenes, "pssnet") == {"shallow_box": "pssnet_aab", "mug": "pssnet_mugs"}
+    assert sw.parse_checkpoints(None, [*scenes, "pitcher"], "vae_gan") == {
+        "shallow_box": "vae_gan_aab",
+        "mug": "vae_gan_mugs",
+        "pitcher": "vae_gan_aab",  # no VAE-GAN pitcher checkpoint ships: its first one
+    }
 
 
 def test_unknown_scene_or_method_lists_the_valid_names(tmp_path, capfd):
