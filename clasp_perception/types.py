@@ -11,7 +11,7 @@ grid's x, y, z; its centre is at ``(index + 0.5) * voxel_size`` in the grid fram
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import torch
@@ -321,3 +321,24 @@ class ObjectObservation:
     @property
     def T_world_grid(self) -> np.ndarray:
         return self.known_occupied.T_world_grid
+
+
+@dataclass(frozen=True)
+class MetricRow:
+    """One row of a run's metrics.csv: a particle's Chamfer distance to the ground truth (m, inf
+    for an empty shape) at an observation (0 = vision only), and whether it was accepted then."""
+
+    method: str
+    observation: int
+    particle: int
+    accepted: bool
+    chamfer_m: float
+
+    def csv_cells(self) -> list:
+        """The row as metrics.csv writes it (accepted 0/1, chamfer 6 decimals or "inf")."""
+        chamfer = "inf" if math.isinf(self.chamfer_m) else f"{self.chamfer_m:.6f}"
+        return [self.method, self.observation, self.particle, int(self.accepted), chamfer]
+
+
+METRIC_COLUMNS = tuple(f.name for f in fields(MetricRow))
+"""metrics.csv's header: MetricRow's fields."""

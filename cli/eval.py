@@ -126,17 +126,12 @@ def _split(text: str) -> list[str]:
 
 
 def _describe(result: dict) -> str:
-    from clasp_perception.experiments.sweep import RESULT_COLUMNS
-
-    record, rows = result["record"], result["rows"]
+    record, rows = result["record"], result["rows"]  # rows: experiments.types.ResultRow
     name = f"{record['scene']} seed {record['seed']} {record['method']}"
     if record["status"] != "done":
         return f"{name}: FAILED: {record['error']}"
-    column = {name: i for i, name in enumerate(RESULT_COLUMNS)}
-    observation, accepted_, chamfer = column["observation"], column["accepted"], column["chamfer_m"]
-    last = max(int(r[observation]) for r in rows)
-    at_last = [r for r in rows if int(r[observation]) == last]
-    accepted = [float(r[chamfer]) for r in at_last if r[accepted_] == "1"]
-    total = len(at_last)
+    last = max(r.observation for r in rows)
+    at_last = [r for r in rows if r.observation == last]
+    accepted = [r.chamfer_m for r in at_last if r.accepted]
     mean = f"{100 * sum(accepted) / len(accepted):.2f} cm" if accepted else "no valid particle"
-    return f"{name}: {record['seconds']:.0f} s; last observation {mean} ({len(accepted)}/{total} accepted)"
+    return f"{name}: {record['seconds']:.0f} s; last observation {mean} ({len(accepted)}/{len(at_last)} accepted)"

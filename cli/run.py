@@ -50,7 +50,7 @@ def _run(log: Path, settings, out: Path, rrd: Optional[Path], quiet: bool, force
             recorder,
             progress=lambda items: progress(items, f"{settings.method} updates", total=len(items), quiet=quiet),
             force=force,
-        )
+        ).summary
     if not quiet:
         _print_summary(summary, out, rrd)
     return summary

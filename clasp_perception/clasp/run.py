@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -43,7 +42,16 @@ from clasp_perception.perception.pipeline import perceive_log
 from clasp_perception.priors.interface import checkpoint_file, load_prior
 from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.sweep import load_log_robot
-from clasp_perception.types import VoxelGrid
+from clasp_perception.types import METRIC_COLUMNS, MetricRow, VoxelGrid
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run wrote: ``summary``, run.json's content, and ``rows``, metrics.csv's rows (empty
+    for a log without ground truth)."""
+
+    summary: dict
+    rows: list[MetricRow]
 
 
 @dataclass(kw_only=True)
@@ -98,7 +106,7 @@ class ObservationCollector:
 
     def __init__(self, estimator: ShapeEstimator, method: str):
         self.estimator, self.method = estimator, method
-        self.rows: list[tuple] = []
+        self.rows: list[MetricRow] = []
         self.means: list[dict[int, VoxelGrid | None]] = []
         self.variances: list[dict[int, VoxelGrid | None]] = []
         self.known_free: list[dict[int, torch.Tensor]] = []
@@ -113,7 +121,9 @@ class ObservationCollector:
             summary["update"] = asdict(report)
         if est.scene.has_groundtruth:
             chamfer = est.chamfer()
-            self.rows += [(self.method, k, p, int(a), c) for p, (a, c) in enumerate(zip(accepted, chamfer))]
+            self.rows += [
+                MetricRow(self.method, k, p, bool(a), float(c)) for p, (a, c) in enumerate(zip(accepted, chamfer))
+            ]
             summary["mean_chamfer_m"] = float(chamfer[accepted].mean()) if accepted.any() else None
             summary["likelihood"] = likelihood(chamfer[accepted]) if accepted.any() else 0.0
         self.means.append(est.mean_occupancy())
@@ -125,9 +135,8 @@ class ObservationCollector:
     def metrics_csv(self) -> str:
         out = io.StringIO()
         writer = csv.writer(out, lineterminator="\n")
-        writer.writerow(["method", "observation", "particle", "accepted", "chamfer_m"])
-        for method, k, p, a, c in self.rows:
-            writer.writerow([method, k, p, a, "inf" if math.isinf(c) else f"{c:.6f}"])
+        writer.writerow(METRIC_COLUMNS)
+        writer.writerows(row.csv_cells() for row in self.rows)
         return out.getvalue()
 
 
@@ -200,8 +209,9 @@ def run_summary(source: dict, settings: RunSettings, prior, projection, estimato
 
 def run_log(
     log: str | Path, settings: RunSettings, out: str | Path, recorder=None, progress=None, force: bool = False
-) -> dict:
-    """Run ``settings.method`` on ``log`` and write ``out``; returns run.json's content.
+) -> RunResult:
+    """Run ``settings.method`` on ``log`` and write ``out``; returns run.json's content and the
+    metrics rows.
     recorder: a recording.Recorder or None; progress: wraps the measurement iteration. ``out``
     follows io.atomic's rules (never an input; an existing folder that is no previous output is
     replaced only with ``force``), checked before any work."""
@@ -239,7 +249,7 @@ def run_log(
         source, settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
     )
     write_run(out, collected, summary, inputs, force)
-    return summary
+    return RunResult(summary, collected.rows)
 
 
 def write_run(out, collected: ObservationCollector, summary: dict, inputs, force: bool, extra=None) -> None:
@@ -298,10 +308,10 @@ def log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: flo
 
 def run_evidence(
     folder: str | Path, settings: RunSettings, out: str | Path, recorder=None, progress=None, force: bool = False
-) -> dict:
+) -> RunResult:
     """:func:`run_log` on an evidence folder (docs/evidence_format.md): its point clouds carved into
-    object grids, one update per point-set measurement; writes the same ``out`` and returns run.json's
-    content ("log" names the folder, "input" is "evidence", "segmenter" is None). ClaspError for
+    object grids, one update per point-set measurement; writes the same ``out`` and returns the same
+    result ("log" names the folder, "input" is "evidence", "segmenter" is None). ClaspError for
     settings that only a log takes (segmenter, ROS bag options)."""
     from clasp_perception.io.evidence import read_evidence
 
@@ -345,4 +355,4 @@ def run_evidence(
         source, settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
     )
     write_run(out, collected, summary, inputs, force)
-    return summary
+    return RunResult(summary, collected.rows)

@@ -16,8 +16,15 @@ from pathlib import Path
 
 from clasp_perception.clasp.methods import METHODS
 from clasp_perception.errors import ClaspError
-from clasp_perception.experiments.sweep import RESULT_COLUMNS
-from clasp_perception.experiments.types import MethodSummary, Observation, SceneSummary, Spread, Track, Verdicts
+from clasp_perception.experiments.types import (
+    RESULT_COLUMNS,
+    MethodSummary,
+    Observation,
+    SceneSummary,
+    Spread,
+    Track,
+    Verdicts,
+)
 from clasp_perception.simulation.scenes import SCENES
 
 HEADER = ",".join(RESULT_COLUMNS)

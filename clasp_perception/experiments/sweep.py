@@ -22,7 +22,6 @@ import csv
 import fcntl
 import io
 import json
-import math
 import multiprocessing
 import multiprocessing.connection
 import os
@@ -39,20 +38,8 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.experiments.types import RESULT_COLUMNS, ResultRow
 from clasp_perception.io.atomic import atomic_file, mark_output, write_json
-
-RESULT_COLUMNS = (
-    "scene",
-    "seed",
-    "method",
-    "prior",
-    "observation",
-    "event",
-    "particle",
-    "accepted",
-    "chamfer_m",
-    "likelihood",
-)
 
 
 @dataclass(frozen=True)
@@ -233,8 +220,8 @@ def check_names(scenes: list[str], methods: list[str], meshes: dict[str, str]) -
 
 
 def execute(job: Job, settings: EvalSettings, out: str) -> dict:
-    """Run ``job``; never raises. Returns {"record": the job's record, "rows": results.csv rows
-    (lists of strings)}; a failed job has status "failed", its error and no rows."""
+    """Run ``job``; never raises. Returns {"record": the job's record, "rows": its results.csv rows
+    (ResultRow)}; a failed job has status "failed", its error and no rows."""
     started = time.perf_counter()
     record = _record(job, settings, None)
     try:
@@ -268,7 +255,7 @@ def ensure_log(scene: str, seed: int, settings: EvalSettings, out: Path) -> Path
     return log
 
 
-def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[dict, list[list[str]]]:
+def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[dict, list[ResultRow]]:
     from clasp_perception.clasp.run import RunSettings, run_log
 
     terms = settings.job_settings(job)
@@ -283,37 +270,23 @@ def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[di
         prior_term=terms["prior_term"],
         contact_term=terms["contact_term"],
     )
-    summary = run_log(log, run, run_dir)
-    metrics = run_dir / "metrics.csv"
-    if not metrics.is_file():
+    result = run_log(log, run, run_dir)
+    if not result.rows:
         raise ClaspError("the log has no ground truth, so the run has no metrics", log)
-    observations = summary["observations"]
+    observations = result.summary["observations"]
     prior = f"{settings.prior}:{settings.checkpoints[job.scene]}"
     rows = []
-    with open(metrics) as f:
-        for row in csv.DictReader(f):
-            obs = observations[int(row["observation"])]
-            update = obs.get("update")
-            event = "vision" if update is None else ("contact" if update["contact"] else "free")
-            rows.append(
-                [
-                    job.scene,
-                    str(job.seed),
-                    job.method,
-                    prior,
-                    row["observation"],
-                    event,
-                    row["particle"],
-                    row["accepted"],
-                    row["chamfer_m"],
-                    _number(obs["likelihood"]),
-                ]
+    for row in result.rows:
+        obs = observations[row.observation]
+        update = obs.get("update")
+        event = "vision" if update is None else ("contact" if update["contact"] else "free")
+        rows.append(
+            ResultRow(
+                job.scene, job.seed, job.method, prior, row.observation, event, row.particle, row.accepted,
+                row.chamfer_m, obs["likelihood"],
             )
-    return summary, rows
-
-
-def _number(value: float) -> str:
-    return "inf" if math.isinf(value) else f"{value:.6g}"
+        )  # fmt: skip
+    return result.summary, rows
 
 
 # --- executors --------------------------------------------------------------------------------------
@@ -484,7 +457,7 @@ class Sweep:
         name = Job(record["scene"], record["seed"], record["method"]).name
         if record["status"] == "done":
             text = io.StringIO()
-            csv.writer(text, lineterminator="\n").writerows(result["rows"])
+            csv.writer(text, lineterminator="\n").writerows(row.csv_cells() for row in result["rows"])
             with atomic_file(self.out / "jobs" / f"{name}.csv") as f:
                 f.write(text.getvalue())
             self._rows[name] = text.getvalue()

@@ -4,9 +4,40 @@ verdicts of the checks. Chamfer distances in cm."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class ResultRow:
+    """One row of a sweep's results.csv: a particle of one job at one observation. prior:
+    "PLUGIN:CHECKPOINT"; event: "vision", "free" or "contact"; chamfer_m: m (inf for an empty
+    shape); likelihood: the observation's kernel likelihood of the ground truth (1/m, inf when a
+    particle is exact)."""
+
+    scene: str
+    seed: int
+    method: str
+    prior: str
+    observation: int
+    event: str
+    particle: int
+    accepted: bool
+    chamfer_m: float
+    likelihood: float
+
+    def csv_cells(self) -> list:
+        """The row as results.csv writes it (accepted 0/1; chamfer 6 decimals, likelihood 6 significant
+        digits, "inf" for either)."""
+        chamfer = "inf" if math.isinf(self.chamfer_m) else f"{self.chamfer_m:.6f}"
+        likelihood = "inf" if math.isinf(self.likelihood) else f"{self.likelihood:.6g}"
+        return [self.scene, self.seed, self.method, self.prior, self.observation, self.event, self.particle,
+                int(self.accepted), chamfer, likelihood]  # fmt: skip
+
+
+RESULT_COLUMNS = tuple(f.name for f in fields(ResultRow))
+"""results.csv's header: ResultRow's fields."""
 
 
 @dataclass

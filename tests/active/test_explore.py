@@ -66,7 +66,7 @@ def test_the_executed_log_replays_to_the_same_metrics(ig_run, tmp_path):
     out, result = ig_run
     assert [r["policy"] for r in result.summary["explore"]["rounds"]] == ["ig", "ig"]
     settings = ExploreSettings(policy="ig", **FAST).run_settings()
-    replay = run_log(out / "log", settings, tmp_path / "replay")
+    replay = run_log(out / "log", settings, tmp_path / "replay").summary
     assert filecmp.cmp(out / "metrics.csv", tmp_path / "replay" / "metrics.csv", shallow=False)
     with open(out / "metrics.csv") as f:
         rows = list(csv.DictReader(f))

@@ -14,6 +14,7 @@ from clitools import run_cli
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.experiments import sweep as sw
+from clasp_perception.experiments.types import ResultRow
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "examples" / "shallow_box_log"
@@ -39,7 +40,7 @@ def settings(tmp_path, methods=("rejection",), seeds=(0,), particles=2, **kwargs
 
 def fake_result(s: sw.EvalSettings, job: sw.Job, status="done") -> dict:
     record = {**vars(job), **s.job_settings(job), "status": status, "error": None if status == "done" else "boom"}
-    rows = [[job.scene, str(job.seed), job.method, "p", "0", "vision", str(p), "1", "0.01", "100"] for p in range(2)]
+    rows = [ResultRow(job.scene, job.seed, job.method, "p", 0, "vision", p, True, 0.01, 100.0) for p in range(2)]
     return {"record": record, "rows": rows if status == "done" else []}
 
 
@@ -130,15 +131,15 @@ def test_a_job_collects_metrics_events_and_likelihood_of_its_run(tmp_path):
     assert result["record"]["status"] == "done", result["record"]["error"]
     rows = result["rows"]
     assert len(rows) == 2 * 6  # 2 particles × (vision + 5 measurements)
-    events = [r[5] for r in rows[::2]]
+    events = [r.event for r in rows[::2]]
     assert events == ["vision", "free", "contact", "free", "contact", "free"]
     with open(tmp_path / "runs" / "shallow_box_0_rejection" / "metrics.csv") as f:
         metrics = list(csv.DictReader(f))
-    assert [r[8] for r in rows] == [m["chamfer_m"] for m in metrics]
+    assert [f"{r.chamfer_m:.6f}" for r in rows] == [m["chamfer_m"] for m in metrics]
     for k in range(6):  # A.4: mean over accepted particles of 1 / CD
         accepted = [float(m["chamfer_m"]) for m in metrics if m["observation"] == str(k) and m["accepted"] == "1"]
         expected = sum(1 / c for c in accepted) / len(accepted) if accepted else 0.0
-        assert float(rows[2 * k][9]) == pytest.approx(expected, rel=1e-4)  # metrics.csv rounds CD to 1 µm
+        assert rows[2 * k].likelihood == pytest.approx(expected, rel=1e-4)  # metrics.csv rounds CD to 1 µm
 
 
 @pytest.mark.slow

@@ -296,7 +296,7 @@ def test_exported_point_sets_give_the_grids_of_our_own_path(exported):
 @pytest.mark.slow  # about 10 s
 def test_clasp_run_on_exported_evidence_gives_the_metrics_of_clasp_run_on_the_log(exported, tmp_path, capfd):
     folder = exported[0]
-    ours = run_log(EXAMPLE, RunSettings(**SETTINGS), tmp_path / "log_run")
+    ours = run_log(EXAMPLE, RunSettings(**SETTINGS), tmp_path / "log_run").summary
     options = [f"--{k.replace('_', '-')}" if v is True else (f"--{k}", v) for k, v in SETTINGS.items()]
     args = [a for o in options for a in (o if isinstance(o, tuple) else (o,))]
     code, _, err = run_cli(["run", folder, "--out", tmp_path / "evidence_run", *args, "-q"], capfd)
