@@ -38,7 +38,7 @@ sequential reference costs about 8 ms per particle-step. At paper size the refer
 
     python benchmarks/clasp_update.py [--prior original|pssnet_aab] [--particles 100] [--max-steps 100]
         [--reference-particles K (default 16 on cpu, all on cuda)] [--bf16] [--device cpu|cuda]
-        [--log DIR] [--repeats 1]
+        [--log DIR] [--repeats 1] [--profile N]
 
 Goals (issue 15): with pssnet_aab on CPU the default ≥ 10× the sequential reference in
 particle-steps/s, and a 100-particle contact update ≤ 5 s; on a GPU one update of 100 particles
@@ -281,6 +281,13 @@ def benchmark(name, observations, model, measurements, args, device) -> None:
             f"  default bf16 / fp32: {bf16[0].rate / default.rate:.2f}x in particle-steps/s; the same verdict on "
             f"{agree} of {B} rows"
         )
+    if args.profile:
+        from torch.profiler import ProfilerActivity, profile
+
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            project(prior, rows.latents, rows.mean, rows.log_var, rows.constraints, config)
+        print(f"  where the default's time goes (torch profiler, all {B} rows, self time):")
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.profile))
     as_issue = "" if (args.particles, args.max_steps) == (100, 100) else " (set for 100 particles, 100 steps)"
     if device.type == "cuda":
         label, fastest = min(list(runs.items())[2:], key=lambda item: item[1].seconds)
@@ -305,6 +312,9 @@ def main() -> None:
     parser.add_argument("--log", type=Path, help="a recorded log (default: simulate shallow_box, seed 0)")
     parser.add_argument("--seed", type=int, default=0, help="particles and the untrained weights")
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument(
+        "--profile", type=int, default=0, metavar="N", help="also print the N costliest ops of the default"
+    )
     args = parser.parse_args()
     if args.device == "cuda" and not torch.cuda.is_available():
         parser.error("--device cuda: no CUDA device is available here")

@@ -75,7 +75,7 @@ def solve_hand_eye(
     board = np.stack([as_transform(T, f"T_camera_board[{i}]") for i, T in enumerate(T_camera_board)])
     # OpenCV's "gripper2base" input: T_world_gripper for eye-in-hand; for eye-to-hand the inverse,
     # T_gripper_world, which turns its "cam2gripper" output into T_world_camera.
-    robot = gripper if mode == "eye_in_hand" else invert_transform(gripper)
+    robot = robot_side(mode, gripper)
     _check_rotations(robot[:, :3, :3])
     # Park & Martin: rotation by closed-form least squares on SO(3) over all pose pairs, then
     # translation by linear least squares; deterministic, no initial guess. Simulated with 15 poses
@@ -98,8 +98,13 @@ def implied_board_poses(mode: str, camera_pose: np.ndarray, T_world_gripper: np.
     """(N, 4, 4) the constant transform each pose implies for a camera pose: T_gripper_board =
     T_gripper_world T_world_camera T_camera_board (eye-to-hand), T_world_board = T_world_gripper
     T_gripper_camera T_camera_board (eye-in-hand). T_world_gripper, T_camera_board (N, 4, 4)."""
-    robot = T_world_gripper if mode == "eye_in_hand" else invert_transform(T_world_gripper)
-    return robot @ camera_pose @ T_camera_board
+    return robot_side(mode, T_world_gripper) @ camera_pose @ T_camera_board
+
+
+def robot_side(mode: str, T_world_gripper: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) the robot-side transforms of the set-up: T_world_gripper (eye-in-hand), its
+    inverse T_gripper_world (eye-to-hand; OpenCV's "gripper2base" input either way)."""
+    return T_world_gripper if mode == "eye_in_hand" else invert_transform(T_world_gripper)
 
 
 def board_residuals(implied: np.ndarray, board_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

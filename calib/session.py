@@ -25,6 +25,7 @@ from clasp_perception.calib.handeye import (
     MIN_POSES,
     board_residuals,
     implied_board_poses,
+    robot_side,
     rotation_spread,
     solve_hand_eye,
 )
@@ -125,8 +126,7 @@ def calibrate(
     board_pose = refined.board_pose if refined is not None else closed.board_pose
     implied = implied_board_poses(mode, camera_pose, gripper[keep], boards[keep])
     translation_mm, rotation_deg = board_residuals(implied, board_pose)
-    robot = gripper[keep] if mode == "eye_in_hand" else np.linalg.inv(gripper[keep])
-    largest, spread = rotation_spread(robot[:, :3, :3])
+    largest, spread = rotation_spread(robot_side(mode, gripper[keep])[:, :3, :3])
     warnings = _weak_pose_warnings(len(keep), largest, spread)
     for warning in warnings:
         print(f"warning: {warning}", file=sys.stderr)

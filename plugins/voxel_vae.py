@@ -157,13 +157,16 @@ class VoxelQuery(VoxelDecoding):
         convs = list(decoder.deconvs)
         levels = len(convs) // 2
         resolution = decoder.side * 2**levels
-        wanted = voxels.reshape(-1).long().unique()
+        voxels = voxels.reshape(-1).long()
+        # the whole grid in order (as for a full decode): every level keeps all children, no search
+        whole = len(voxels) == resolution**3 and bool((voxels[1:] > voxels[:-1]).all()) and int(voxels[0]) == 0
+        wanted = voxels if whole else voxels.unique()
         if len(wanted) and (int(wanted[0]) < 0 or int(wanted[-1]) >= resolution**3):
             raise ValueError(f"voxel indices must lie in [0, {resolution**3}) for a {resolution}³ grid")
         device = wanted.device
         # the asked-for voxels' ancestors at every level, as flat indices on that level's grid
         ancestors = [wanted]
-        for level in range(levels, 0, -1):
+        for level in range(levels, 0, -1) if not whole else ():
             side = decoder.side * 2**level
             i, j, k = ancestors[0] // side**2, ancestors[0] // side % side, ancestors[0] % side
             half = side // 2
@@ -176,8 +179,8 @@ class VoxelQuery(VoxelDecoding):
             p = torch.stack([nodes // parent_side**2, nodes // parent_side % parent_side, nodes % parent_side], -1)
             child = (2 * p[:, None] + bits).reshape(-1, 3)  # (M·8, 3), node-major, offset 4·o_i + 2·o_j + o_k
             children = (child[:, 0] * side + child[:, 1]) * side + child[:, 2]
-            needed = torch.isin(children, ancestors[level])
-            keep = None if needed.float().mean() >= keep_all else needed.nonzero()[:, 0]
+            needed = None if whole else torch.isin(children, ancestors[level])
+            keep = None if whole or needed.float().mean() >= keep_all else needed.nonzero()[:, 0]
             self.select.append(keep)
             nodes = children if keep is None else children[keep]
         self.voxels = nodes

@@ -298,7 +298,7 @@ def project(
 
 def _gradient(objective, prior, constraints, voxels, latents, rows) -> torch.Tensor:
     """(K, D) gradient of the loss of latents (K, D) for ``rows`` (K,), decoding only ``voxels``
-    (every voxel whose loss term has a gradient, or fewer where the decoding adds siblings)."""
+    (every voxel whose loss term has a gradient) and the siblings the decoding brings with them."""
     decoding = prior.decoder_at(voxels if len(voxels) else constraints.voxels()[:1])
     local = constraints.restricted(decoding.voxels)
     grads = []

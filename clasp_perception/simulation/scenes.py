@@ -30,8 +30,8 @@ HEAD_CAMERA = np.array([0.0, 0.0, 0.43])
 """At the height of the objects (paper 5.1): 3 cm below the tops of the Cheez-It boxes (table top
 0.25 m + 0.21 m), so that the camera does not see their top faces and a deep box looks like a
 shallow one. From 0.5 m it saw the 18 cm top face of deep_box and the prior completed its depth
-from vision alone (mean vision-only Chamfer over seeds 0–2, 32 particles: 0.87 cm from 0.5 m,
-1.17 cm from 0.45 m)."""
+from vision alone: vision-only Chamfer 0.93 cm there (docs/results_session5, commit 9664089; 3
+seeds, 16 particles) against 1.22 cm from here (docs/results; 5 seeds, 50 particles)."""
 CHEEZIT = shapes.CHEEZIT_SIZE  # depth along the view, width, height (m)
 
 
