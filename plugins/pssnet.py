@@ -20,6 +20,7 @@ from clasp_perception.plugins.voxel_vae import (
     VoxelVAE,
     VoxelVAEConfig,
     gaussian_nll,
+    kl_between,
     kl_to_standard,
 )
 
@@ -27,17 +28,28 @@ from clasp_perception.plugins.voxel_vae import (
 @dataclass
 class PSSNetConfig(VoxelVAEConfig):
     """PSSNet shape; the defaults are the original (64³ at 7 mm, 64–512 channels, 200-D latent
-    with a 24-D box, 8 couplings of [512, 512])."""
+    with a 24-D box, 8 couplings of [512, 512]).
+
+    ``posterior_encoder``: train as a conditional VAE. A second encoder sees the complete shape
+    during training; its Gaussian q(ψ | shape) feeds the decoder and the view encoder's Gaussian
+    p(ψ | view) is trained towards it by KL(q ‖ p), so p spreads over every complete shape that
+    fits the view (a hidden handle anywhere behind the body) instead of being pulled to N(0, I)
+    around one blurred mean. In use only the view encoder runs."""
 
     box_dims: int = 24
     flow_couplings: int = 8
     flow_hidden: tuple[int, ...] = (512, 512)
+    posterior_encoder: bool = False
+
+    added_keys = ("posterior_encoder",)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         self.flow_hidden = tuple(int(h) for h in self.flow_hidden)
         if self.box_dims != 24:
             raise ClaspError(f"config box_dims {self.box_dims} must be 24 (8 corners × 3)")
+        if not isinstance(self.posterior_encoder, bool):
+            raise ClaspError(f"config posterior_encoder {self.posterior_encoder!r} must be true or false")
         if self.latent_dim <= self.box_dims:
             raise ClaspError(f"config latent_dim {self.latent_dim} must exceed box_dims {self.box_dims}")
 
@@ -64,6 +76,8 @@ class PSSNet(VoxelVAE):
         super().__init__(config)
         self.encoder = VoxelEncoder(config)
         self.decoder = VoxelDecoder(config)
+        if config.posterior_encoder:
+            self.posterior = VoxelEncoder(config)
         # grid units → about [-2, 2] before the couplings
         self.flow = RealNVP(
             config.box_dims,
@@ -87,9 +101,10 @@ class PSSNet(VoxelVAE):
         hidden_weight: float = 1.0,
     ) -> dict[str, torch.Tensor]:
         """Batch-mean loss terms: "bce" (summed over voxels, decoder fed the true box's flow code),
-        "kl" (non-box dims vs N(0, I)), "box_nll" (true box's code under the encoder's box
-        Gaussian), "flow_nll" (the flow's own −log p of the true box, grid units), and their
-        sum "loss". Views and target (B, R, R, R), box_corners (B, 8, 3) grid units.
+        "kl" (non-box dims vs N(0, I), or with a posterior encoder its Gaussian vs the view's),
+        "box_nll" (true box's code under the encoder's box Gaussian), "flow_nll" (the flow's own
+        −log p of the true box, grid units), and their sum "loss". Views and target (B, R, R, R),
+        box_corners (B, 8, 3) grid units.
 
         Best of many: with ``samples_per_view`` K > 1, K posterior samples are decoded per view and
         "bce" takes the least of their K BCEs per item, so samples may differ where the view is
@@ -101,6 +116,11 @@ class PSSNet(VoxelVAE):
         flow_nll = gaussian_nll(code, torch.zeros_like(code), torch.zeros_like(code)) - log_det
         code = code.detach()  # the encoder and decoder learn the flow's code, not the other way round
         mean, log_var = dist.mean[:, :-k], dist.log_var[:, :-k]
+        if self.config.posterior_encoder:  # sample the posterior; the view's Gaussian is its prior
+            prior_mean, prior_log_var = mean, log_var
+            complete = torch.stack([target, 1 - target], dim=1).to(self.decoder.dense.weight.dtype)
+            mean, log_var = self.posterior(complete).chunk(2, dim=-1)
+            mean, log_var = mean[:, :-k], log_var[:, :-k]
         noise = torch.randn((samples_per_view, *mean.shape), dtype=mean.dtype, device=mean.device)
         shape = (mean + torch.exp(0.5 * log_var) * noise).flatten(0, 1)  # (K · B, D − box_dims), K-major
         latent = torch.cat([shape, code.repeat(samples_per_view, 1)], dim=-1)
@@ -111,11 +131,28 @@ class PSSNet(VoxelVAE):
             weight = (1 + (hidden_weight - 1) * hidden).repeat(samples_per_view, 1, 1, 1)
         bce = self.bce(latent, target.repeat(samples_per_view, 1, 1, 1), weight)
         bce = bce.view(samples_per_view, -1).amin(0)
-        kl = kl_to_standard(mean, log_var)
+        if self.config.posterior_encoder:
+            kl = kl_between(mean, log_var, prior_mean, prior_log_var)
+        else:
+            kl = kl_to_standard(mean, log_var)
         box_nll = gaussian_nll(code, dist.mean[:, -k:], dist.log_var[:, -k:])
         terms = {"bce": bce.mean(), "kl": kl.mean(), "box_nll": box_nll.mean(), "flow_nll": flow_nll.mean()}
         terms["loss"] = sum(terms.values())
         return terms
+
+    def start_from(self, start: PSSNet) -> None:
+        """Take ``start``'s weights (``clasp train --init``). A posterior encoder that ``start``
+        lacks begins as a copy of its view encoder, which reads a complete shape as a view with
+        nothing unknown; ClaspError if the configs differ otherwise."""
+        mine, theirs = self.config.to_dict(), start.config.to_dict()
+        if differing := [k for k in mine if k != "posterior_encoder" and mine[k] != theirs[k]]:
+            raise ClaspError(f"another model config ({', '.join(differing)})")
+        if start.config.posterior_encoder and not self.config.posterior_encoder:
+            raise ClaspError("it has a posterior encoder and this config has none")
+        state = start.state_dict()
+        if self.config.posterior_encoder and not start.config.posterior_encoder:
+            state |= {f"posterior.{k}": v for k, v in start.encoder.state_dict().items()}
+        self.load_state_dict(state)
 
     def configure_optimizers(self, lr: float = 1e-3) -> list[torch.optim.Optimizer]:
         """One Adam over encoder, decoder and flow (the original: lr 1e-3)."""

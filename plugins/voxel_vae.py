@@ -61,6 +61,9 @@ class VoxelVAEConfig:
     latent_dim: int = 200
     dense: int = 400
 
+    # keys added after checkpoints were shipped: a config file without one takes the default
+    added_keys: ClassVar[tuple[str, ...]] = ()
+
     def __post_init__(self) -> None:
         self.channels = tuple(int(c) for c in self.channels)
         depth = 2 ** len(self.channels)
@@ -85,7 +88,7 @@ class VoxelVAEConfig:
         names = {f.name for f in fields(cls)}
         if unknown := sorted(set(data) - names):
             raise ClaspError(f"unknown config keys {unknown} for {cls.__name__}")
-        if missing := sorted(names - set(data)):
+        if missing := sorted(names - set(data) - set(cls.added_keys)):
             raise ClaspError(f"missing config keys {missing} for {cls.__name__}")
         try:
             return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
@@ -306,6 +309,12 @@ def gaussian_nll(x: torch.Tensor, mean: torch.Tensor, log_var: torch.Tensor) -> 
 def kl_to_standard(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
     """(B,) KL(N(mean, exp(log_var)) ‖ N(0, I)) summed over the last dim."""
     return 0.5 * (mean**2 + torch.exp(log_var) - 1 - log_var).sum(-1)
+
+
+def kl_between(mean: torch.Tensor, log_var: torch.Tensor, to_mean: torch.Tensor, to_log_var: torch.Tensor) -> torch.Tensor:
+    """(B,) KL(N(mean, exp(log_var)) ‖ N(to_mean, exp(to_log_var))) summed over the last dim."""
+    ratio = torch.exp(log_var - to_log_var)
+    return 0.5 * (ratio + (mean - to_mean) ** 2 * torch.exp(-to_log_var) - 1 - (log_var - to_log_var)).sum(-1)
 
 
 class VoxelVAE(TrainablePrior):

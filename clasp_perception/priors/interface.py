@@ -143,6 +143,14 @@ class TrainablePrior(ShapePrior):
         """Validation figures on ``batch``, at least "iou" (mean-latent decode) and "best_iou"
         (best of ``n_samples`` sampled latents), both mean IoU at 0.5 against batch["target"]."""
 
+    def start_from(self, start: TrainablePrior) -> None:
+        """Take the weights of ``start``, a trained prior of this class (``clasp train --init``);
+        ClaspError if its config differs."""
+        mine, theirs = self.config.to_dict(), start.config.to_dict()
+        if differing := [k for k in mine if mine[k] != theirs.get(k)]:
+            raise ClaspError(f"another model config ({', '.join(differing)})")
+        self.load_state_dict(start.state_dict())
+
     @abc.abstractmethod
     def save(self, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
         """Write a checkpoint that ``load`` reads, with ``extra`` JSON-ready metadata; the path

@@ -119,13 +119,12 @@ def build_prior(config: TrainConfig):
 
 
 def _start_from(prior, init: str) -> None:
-    """Load the weights of checkpoint ``init`` (path or shipped name) into ``prior``; ClaspError if
-    its model config differs."""
-    start = type(prior).load(init)
-    mine, theirs = prior.config.to_dict(), start.config.to_dict()
-    if differing := [k for k in mine if mine[k] != theirs.get(k)]:
-        raise ClaspError(f"init checkpoint {init!r} has another model config ({', '.join(differing)})")
-    prior.load_state_dict(start.state_dict())
+    """Load the weights of checkpoint ``init`` (path or shipped name) into ``prior``
+    (TrainablePrior.start_from); ClaspError naming it if they do not fit."""
+    try:
+        prior.start_from(type(prior).load(init))
+    except ClaspError as exc:
+        raise ClaspError(f"init checkpoint {init!r} does not fit: {exc}") from None
 
 
 def _optimizer_tensors(optimizers) -> tuple[dict[str, torch.Tensor], list]:
