@@ -146,7 +146,7 @@ def test_init_refuses_another_config(tmp_path, capfd):
         capfd,
     )
     assert code != 0
-    assert "has another model config (resolution, voxel_size, channels)" in err
+    assert "another model config (resolution, voxel_size, channels)" in err
     assert not (tmp_path / "run" / "last.json").exists()
 
 
