@@ -87,7 +87,7 @@ def command(
             typer.echo(f"[{count['n']}/{len(todo)}] " + _describe(result))
 
     records = sw.run_sweep(sweep, show)
-    failures = [r for r in records if r["status"] != "done"]
+    failures = [r for r in records if r.status != "done"]
     if report:
         from clasp_perception.experiments.report import write_report
 
@@ -97,8 +97,8 @@ def command(
     if failures:
         first = failures[0]
         typer.echo(
-            f"{len(failures)} job(s) failed, the first ({first['scene']} seed {first['seed']} {first['method']}) "
-            f"with: {first['error']}; rerun the same command to retry them",
+            f"{len(failures)} job(s) failed, the first ({first.scene} seed {first.seed} {first.method}) "
+            f"with: {first.error}; rerun the same command to retry them",
             err=True,
         )
         raise typer.Exit(1)
@@ -126,12 +126,12 @@ def _split(text: str) -> list[str]:
 
 
 def _describe(result: dict) -> str:
-    record, rows = result["record"], result["rows"]  # rows: experiments.types.ResultRow
-    name = f"{record['scene']} seed {record['seed']} {record['method']}"
-    if record["status"] != "done":
-        return f"{name}: FAILED: {record['error']}"
+    record, rows = result["record"], result["rows"]  # experiments.types.JobRecord and ResultRow
+    name = f"{record.scene} seed {record.seed} {record.method}"
+    if record.status != "done":
+        return f"{name}: FAILED: {record.error}"
     last = max(r.observation for r in rows)
     at_last = [r for r in rows if r.observation == last]
     accepted = [r.chamfer_m for r in at_last if r.accepted]
     mean = f"{100 * sum(accepted) / len(accepted):.2f} cm" if accepted else "no valid particle"
-    return f"{name}: {record['seconds']:.0f} s; last observation {mean} ({len(accepted)}/{len(at_last)} accepted)"
+    return f"{name}: {record.seconds:.0f} s; last observation {mean} ({len(accepted)}/{len(at_last)} accepted)"

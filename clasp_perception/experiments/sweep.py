@@ -5,9 +5,9 @@ Layout of the output folder OUT:
 
 - ``logs/<scene>_<seed>/``: the simulated logs (reused when present; ``logs`` can point elsewhere);
 - ``runs/<job>/``: each job's ``clasp run`` output (metrics.csv, run.json, observation_<k>/);
-- ``jobs/<job>.json`` (its record) and ``jobs/<job>.csv`` (its rows of results.csv), written when
-  the job ends, so an interrupted sweep resumes where it stopped: a job whose record says "done"
-  with the same settings is not run again, a failed one is;
+- ``jobs/<job>.json`` (its record: :class:`~.types.JobRecord`) and ``jobs/<job>.csv`` (its rows
+  of results.csv), written when the job ends, so an interrupted sweep resumes where it stopped: a
+  job whose record says "done" with the same settings is not run again, a failed one is;
 - ``results.csv``: scene,seed,method,prior,observation,event,particle,accepted,chamfer_m,likelihood
   (one row per particle and observation; event: vision, free or contact; chamfer_m metric, inf for
   an empty shape; likelihood: the paper's A.4 kernel likelihood of the ground truth over the
@@ -32,13 +32,13 @@ import threading
 import time
 import traceback
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable, Iterable
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.experiments.types import RESULT_COLUMNS, ResultRow
+from clasp_perception.experiments.types import RESULT_COLUMNS, JobRecord, ResultRow
 from clasp_perception.io.atomic import atomic_file, mark_output, write_json
 
 
@@ -91,9 +91,6 @@ SWEEP_ENTRIES = frozenset(
 )
 """The names a sweep writes directly in OUT (the layout above, the report's files): a folder that
 holds nothing else is a sweep's, or one a user filled with ``logs/`` to be read."""
-
-LEGACY_JOB_SETTINGS = {"contact_term": "paper"}
-"""Job settings that records written before they existed ran with."""
 
 
 def log_name(scene: str, seed: int) -> str:
@@ -220,22 +217,19 @@ def check_names(scenes: list[str], methods: list[str], meshes: dict[str, str]) -
 
 
 def execute(job: Job, settings: EvalSettings, out: str) -> dict:
-    """Run ``job``; never raises. Returns {"record": the job's record, "rows": its results.csv rows
+    """Run ``job``; never raises. Returns {"record": the job's JobRecord, "rows": its results.csv rows
     (ResultRow)}; a failed job has status "failed", its error and no rows."""
     started = time.perf_counter()
-    record = _record(job, settings, None)
     try:
         log = ensure_log(job.scene, job.seed, settings, Path(out))
         summary, rows = _run(job, settings, log, Path(out) / "runs" / job.name)
         update = summary["timings_s"]["updates"]
-        record.update(status="done", update_seconds=update, notes=summary["notes"])
+        record = replace(_record(job, settings, None, "done"), update_seconds=update, notes=summary["notes"])
     except Exception as exc:  # a job's failure is reported, and the sweep goes on
         rows = []
-        record["error"] = f"{type(exc).__name__}: {exc}"
-        if not isinstance(exc, ClaspError):
-            record["traceback"] = traceback.format_exc()
-    record["seconds"] = time.perf_counter() - started
-    return {"record": record, "rows": rows}
+        trace = None if isinstance(exc, ClaspError) else traceback.format_exc()
+        record = replace(_record(job, settings, f"{type(exc).__name__}: {exc}"), traceback=trace)
+    return {"record": replace(record, seconds=time.perf_counter() - started), "rows": rows}
 
 
 def ensure_log(scene: str, seed: int, settings: EvalSettings, out: Path) -> Path:
@@ -388,9 +382,9 @@ def run_on_ray(
         on_result(result)
 
 
-def _record(job: Job, settings: EvalSettings, error: str | None) -> dict:
-    """A job's record, as failed with ``error`` until the job says otherwise."""
-    return {**asdict(job), **settings.job_settings(job), "status": "failed", "error": error, "seconds": None}
+def _record(job: Job, settings: EvalSettings, error: str | None, status: str = "failed") -> JobRecord:
+    """A job's record with ``status`` and ``error``, its time not yet known."""
+    return JobRecord(**asdict(job), **settings.job_settings(job), status=status, error=error, seconds=None)
 
 
 def failed(job: Job, settings: EvalSettings, error: str) -> dict:
@@ -411,19 +405,19 @@ class Sweep:
             raise ClaspError(f"--workers must be at least 1, got {workers}")
         self.settings, self.out, self.command = settings, Path(out), command
         self.workers, self.ray = workers, ray
-        self._records: dict[str, dict | None] = {}  # job name → its record, read once
+        self._records: dict[str, JobRecord | None] = {}  # job name → its record, read once
         self._rows: dict[str, str] = {}  # job name → its rows of results.csv (CSV text), read once
         self.jobs = settings.jobs()
         (self.out / "jobs").mkdir(parents=True, exist_ok=True)
         mark_output(self.out)  # a sweep's folder is written in place, and marked from the start
 
-    def record(self, job: Job) -> dict | None:
+    def record(self, job: Job) -> JobRecord | None:
         """The job's record (None: never run), read from OUT/jobs once."""
         if job.name not in self._records:
             path = self.out / "jobs" / f"{job.name}.json"
             try:
-                self._records[job.name] = json.loads(path.read_text()) if path.is_file() else None
-            except json.JSONDecodeError as exc:
+                self._records[job.name] = JobRecord.from_dict(json.loads(path.read_text())) if path.is_file() else None
+            except (json.JSONDecodeError, ClaspError) as exc:
                 raise ClaspError(f"unreadable job record ({exc}); delete it to rerun the job", path) from None
         return self._records[job.name]
 
@@ -436,11 +430,10 @@ class Sweep:
     def finished(self, job: Job) -> bool:
         """Done with the sweep's settings; ClaspError if done with other settings."""
         record = self.record(job)
-        if record is None or record["status"] != "done":
+        if record is None or record.status != "done":
             return False
         expected = self.settings.job_settings(job)
-        recorded = {**LEGACY_JOB_SETTINGS, **record}
-        differing = [f"{k} {recorded.get(k)!r} (now {v!r})" for k, v in expected.items() if recorded.get(k) != v]
+        differing = [f"{k} {getattr(record, k)!r} (now {v!r})" for k, v in expected.items() if getattr(record, k) != v]
         if differing:
             raise ClaspError(
                 f"job {job.name} finished with other settings: {', '.join(differing)}; use another --out",
@@ -453,15 +446,15 @@ class Sweep:
 
     def save(self, result: dict) -> None:
         """Store one job's result (rows first, then its record) and rewrite the tables."""
-        record = result["record"]
-        name = Job(record["scene"], record["seed"], record["method"]).name
-        if record["status"] == "done":
+        record: JobRecord = result["record"]
+        name = Job(record.scene, record.seed, record.method).name
+        if record.status == "done":
             text = io.StringIO()
             csv.writer(text, lineterminator="\n").writerows(row.csv_cells() for row in result["rows"])
             with atomic_file(self.out / "jobs" / f"{name}.csv") as f:
                 f.write(text.getvalue())
             self._rows[name] = text.getvalue()
-        write_json(self.out / "jobs" / f"{name}.json", record)
+        write_json(self.out / "jobs" / f"{name}.json", record.to_dict())
         self._records[name] = record
         self.write_tables()
 
@@ -475,8 +468,8 @@ class Sweep:
             record = self.record(job)
             if record is None:
                 continue
-            records.append(record)
-            if record["status"] == "done":
+            records.append(record.to_dict())
+            if record.status == "done":
                 buffer.write(self.rows(job))
         with atomic_file(self.out / "results.csv") as f:
             f.write(buffer.getvalue())
@@ -511,7 +504,7 @@ class Sweep:
         }
 
 
-def run_sweep(sweep: Sweep, on_result: Callable[[dict], None] | None = None) -> list[dict]:
+def run_sweep(sweep: Sweep, on_result: Callable[[dict], None] | None = None) -> list[JobRecord]:
     """Run the sweep's unfinished jobs in its worker processes or on Ray; returns the records of
     the jobs run now."""
     todo = sweep.todo()

@@ -1,12 +1,15 @@
-"""The report's data: per-observation statistics of the sweep's results, their summaries over seeds and the
-verdicts of the checks. Chamfer distances in cm."""
+"""The sweep's records (its jobs, its results.csv rows) and the report's data: per-observation statistics of the
+sweep's results, their summaries over seeds and the verdicts of the checks. Chamfer distances in cm."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 
 import numpy as np
+
+from clasp_perception import checks
+from clasp_perception.errors import ClaspError
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,81 @@ class ResultRow:
 
 RESULT_COLUMNS = tuple(f.name for f in fields(ResultRow))
 """results.csv's header: ResultRow's fields."""
+
+JOB_STATUSES = ("done", "failed")
+
+LEGACY_JOB_SETTINGS = {"contact_term": "paper"}
+"""Job settings that records written before they existed ran with."""
+
+
+@dataclass(frozen=True)
+class JobRecord:
+    """One job of a sweep, as jobs/<job>.json (and jobs.json) hold it: the job (scene, seed, method label), the
+    settings it ran with (EvalSettings.job_settings), status: "done" or "failed"; error: text (None when done);
+    seconds: the job's wall time (s; None when its worker died). A done job's update_seconds (s, one per update)
+    and notes (text); a failed job's traceback (an error not a ClaspError). The file leaves out those three where
+    None."""
+
+    scene: str
+    seed: int
+    method: str
+    prior: str
+    checkpoint: str
+    particles: int
+    bf16: bool
+    prior_term: str
+    contact_term: str
+    device: str
+    status: str
+    error: str | None
+    seconds: float | None
+    update_seconds: list[float] | None = None
+    notes: list[str] | None = None
+    traceback: str | None = None
+
+    def __post_init__(self):
+        def expect(name: str, ok: bool, kind: str) -> None:
+            if not ok:
+                raise ClaspError(f"job {name} must be {kind}, got {getattr(self, name)!r}")
+
+        expect("status", self.status in JOB_STATUSES, " or ".join(map(repr, JOB_STATUSES)))
+        for name in ("scene", "method", "prior", "checkpoint", "prior_term", "contact_term", "device"):
+            expect(name, isinstance(getattr(self, name), str), "text")
+        checks.seed(self.seed, "job seed")
+        checks.count(self.particles, "job particles")
+        expect("bf16", isinstance(self.bf16, bool), "true or false")
+        kind = "text" if self.status == "failed" else "null"
+        expect("error", isinstance(self.error, str) == (self.status == "failed"), f"{kind} for a {self.status} job")
+        if self.seconds is not None:
+            checks.non_negative(self.seconds, "job seconds")
+        expect("update_seconds", self.update_seconds is None or isinstance(self.update_seconds, list), "a list")
+        for seconds in self.update_seconds or []:
+            checks.non_negative(seconds, "job update_seconds")
+        texts = self.notes is None or isinstance(self.notes, list) and all(isinstance(n, str) for n in self.notes)
+        expect("notes", texts, "a list of text")
+        expect("traceback", self.traceback is None or isinstance(self.traceback, str), "text")
+
+    @classmethod
+    def from_dict(cls, data) -> JobRecord:
+        """The record of a job file's JSON; LEGACY_JOB_SETTINGS fill the settings older records lack."""
+        if not isinstance(data, dict):
+            raise ClaspError(f"a job record must be a JSON object, got {data!r}")
+        data = {**LEGACY_JOB_SETTINGS, **data}
+        missing = [f.name for f in fields(cls) if f.default is MISSING and f.name not in data]
+        if missing:
+            raise ClaspError(f"job record lacks {', '.join(missing)}")
+        unknown = sorted(data.keys() - {f.name for f in fields(cls)})
+        if unknown:
+            raise ClaspError(f"job record has unknown keys {', '.join(unknown)}")
+        return cls(**data)
+
+    def to_dict(self) -> dict:
+        """The record as its job file's JSON: every field, less the optional ones that are None."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if f.default is MISSING or getattr(self, f.name) is not None
+        }
 
 
 @dataclass

@@ -14,7 +14,8 @@ from clitools import run_cli
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.experiments import sweep as sw
-from clasp_perception.experiments.types import ResultRow
+from clasp_perception.experiments.types import JobRecord, ResultRow
+from clasp_perception.io.atomic import write_json
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "examples" / "shallow_box_log"
@@ -39,9 +40,21 @@ def settings(tmp_path, methods=("rejection",), seeds=(0,), particles=2, **kwargs
 
 
 def fake_result(s: sw.EvalSettings, job: sw.Job, status="done") -> dict:
-    record = {**vars(job), **s.job_settings(job), "status": status, "error": None if status == "done" else "boom"}
+    error = None if status == "done" else "boom"
+    record = JobRecord(**vars(job), **s.job_settings(job), status=status, error=error, seconds=1.0)
     rows = [ResultRow(job.scene, job.seed, job.method, "p", 0, "vision", p, True, 0.01, 100.0) for p in range(2)]
     return {"record": record, "rows": rows if status == "done" else []}
+
+
+def old_record(s: sw.EvalSettings, job: sw.Job, kind="done") -> dict:
+    """A job's record as the sweep wrote it before JobRecord, in its key order: a job that was done, one that
+    raised (not a ClaspError) or one whose worker died."""
+    ending = {
+        "done": {"status": "done", "error": None, "seconds": 41.5, "update_seconds": [1.25, 2.0], "notes": ["bf16"]},
+        "raised": {"status": "failed", "error": "RuntimeError: boom", "seconds": 0.5, "traceback": "Traceback ..."},
+        "died": {"status": "failed", "error": "worker process died (exit code 3)", "seconds": None},
+    }[kind]
+    return {"scene": job.scene, "seed": job.seed, "method": job.method, **s.job_settings(job), **ending}
 
 
 def test_seeds_and_checkpoints_parse_and_bad_values_name_themselves():
@@ -111,24 +124,25 @@ def test_a_worker_that_dies_fails_its_job_and_the_sweep_goes_on(tmp_path):
     s = settings(tmp_path, seeds=(0, 1, 2))
     results = []
     sw.run_in_processes(s.jobs(), s, tmp_path, 2, results.append, target=crash_on_seed_1)
-    by_seed = {r["record"]["seed"]: r["record"] for r in results}
+    by_seed = {r["record"].seed: r["record"] for r in results}
     assert sorted(by_seed) == [0, 1, 2]
-    assert by_seed[1]["status"] == "failed" and by_seed[1]["error"] == "worker process died (exit code 3)"
-    assert by_seed[0]["status"] == by_seed[2]["status"] == "done"
+    assert by_seed[1].status == "failed" and by_seed[1].error == "worker process died (exit code 3)"
+    assert by_seed[0].status == by_seed[2].status == "done"
 
 
 def test_a_job_that_raises_is_failed_with_its_error(tmp_path):
     s = settings(tmp_path)
     (Path(s.logs) / "shallow_box_0" / "meta.json").write_text("{ not json")
     result = sw.execute(sw.Job("shallow_box", 0, "rejection"), s, str(tmp_path))
-    assert result["rows"] == [] and result["record"]["status"] == "failed"
-    assert "meta.json" in result["record"]["error"]
+    assert result["rows"] == [] and result["record"].status == "failed"
+    assert "meta.json" in result["record"].error and result["record"].traceback is None  # a ClaspError
 
 
 def test_a_job_collects_metrics_events_and_likelihood_of_its_run(tmp_path):
     s = settings(tmp_path)
     result = sw.execute(sw.Job("shallow_box", 0, "rejection"), s, str(tmp_path))
-    assert result["record"]["status"] == "done", result["record"]["error"]
+    assert result["record"].status == "done", result["record"].error
+    assert len(result["record"].update_seconds) == 5 and result["record"].seconds > 0
     rows = result["rows"]
     assert len(rows) == 2 * 6  # 2 particles × (vision + 5 measurements)
     events = [r.event for r in rows[::2]]
@@ -180,9 +194,9 @@ def test_ray_tasks_give_the_same_rows_as_worker_processes(tmp_path):
     by_ray, by_process = [], []
     sw.run_on_ray(s.jobs(), s, tmp_path / "ray", "local", by_ray.append)
     sw.run_in_processes(s.jobs(), s, tmp_path / "processes", 1, by_process.append)
-    key = lambda r: r["record"]["method"]  # noqa: E731
+    key = lambda r: r["record"].method  # noqa: E731
     assert [r["rows"] for r in sorted(by_ray, key=key)] == [r["rows"] for r in sorted(by_process, key=key)]
-    assert all(r["record"]["status"] == "done" for r in by_ray)
+    assert all(r["record"].status == "done" for r in by_ray)
 
 
 def test_eval_on_a_folder_of_meshes_simulates_one_scene_per_mesh(tmp_path, capfd):
@@ -225,7 +239,50 @@ def test_a_method_label_can_carry_its_contact_term_and_old_records_read_as_the_p
     # a record written before contact terms existed ran with the paper's
     sweep = sw.Sweep(settings(tmp_path, methods=("clasp:occ=paper",)), tmp_path / "old")
     (job,) = sweep.jobs
-    record = {"status": "done", **sweep.settings.job_settings(job)}
+    record = old_record(sweep.settings, job)
     del record["contact_term"]
     (tmp_path / "old" / "jobs" / f"{job.name}.json").write_text(json.dumps(record))
-    assert sweep.finished(job)
+    assert sweep.finished(job) and sweep.record(job).contact_term == "paper"
+
+
+def test_job_records_written_before_the_dataclass_load_and_round_trip_unchanged(tmp_path):
+    s = settings(tmp_path, seeds=(0, 1, 2))
+    sweep, jobs = sw.Sweep(s, tmp_path / "out"), tmp_path / "out" / "jobs"
+    old = [old_record(s, job, kind) for job, kind in zip(sweep.jobs, ("done", "raised", "died"))]
+    for job, record in zip(sweep.jobs, old):
+        write_json(jobs / f"{job.name}.json", record)  # as the sweep always wrote them
+    (jobs / f"{sweep.jobs[0].name}.csv").write_text("")
+    texts = {p.name: p.read_text() for p in jobs.glob("*.json")}
+    records = [sweep.record(job) for job in sweep.jobs]
+    assert [list(r.to_dict().items()) for r in records] == [list(r.items()) for r in old]  # keys in order
+    assert sweep.todo() == sweep.jobs[1:]
+    for record in records:  # written back: the same files, byte for byte
+        sweep.save({"record": record, "rows": []})
+    assert {p.name: p.read_text() for p in jobs.glob("*.json")} == texts
+    assert json.loads((tmp_path / "out" / "jobs.json").read_text()) == old
+    assert [sw.Sweep(s, tmp_path / "out").record(job) for job in sweep.jobs] == records
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda r: {**r, "status": "finished"}, "job status must be 'done' or 'failed', got 'finished'"),
+        (lambda r: {k: v for k, v in r.items() if k not in ("seed", "error")}, "job record lacks seed, error"),
+        (lambda r: {**r, "retries": 2}, "job record has unknown keys retries"),
+        (lambda r: [r], "a job record must be a JSON object, got \\["),
+        (lambda r: {**r, "bf16": "yes"}, "job bf16 must be true or false, got 'yes'"),
+        (lambda r: {**r, "error": "boom"}, "job error must be null for a done job, got 'boom'"),
+        (lambda r: {**r, "seed": "0"}, "job seed must be an integer from 0 to 2\\*\\*63 - 1, got '0'"),
+        (lambda r: {**r, "update_seconds": [1.0, "x"]}, "job update_seconds must be a number from 0 to inf, got 'x'"),
+    ],
+    ids=["status", "missing", "unknown", "list", "bf16", "error", "seed", "update_seconds"],
+)
+def test_a_malformed_job_record_names_its_file_and_the_bad_value(tmp_path, edit, message):
+    s = settings(tmp_path)
+    sweep = sw.Sweep(s, tmp_path / "out")
+    (job,) = sweep.jobs
+    path = tmp_path / "out" / "jobs" / f"{job.name}.json"
+    write_json(path, edit(old_record(s, job)))
+    with pytest.raises(ClaspError, match=message) as error:
+        sweep.todo()
+    assert error.value.path == path and "delete it to rerun the job" in str(error.value)
