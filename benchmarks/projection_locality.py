@@ -7,6 +7,7 @@ few; issue 13's deep_box finding is that it loses thousands (the latent step mov
 shape). Simulates the scene into a temporary folder, perceives it and runs ShapeEstimator.
 
     python benchmarks/projection_locality.py [--scene deep_box] [--seed 2] [--particles 32] [--best 5]
+        [--settle N]
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 from clasp_perception import registry
 from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
+from clasp_perception.clasp.projection import ProjectionConfig
 from clasp_perception.io import open_log
 from clasp_perception.perception.pipeline import Perception
 from clasp_perception.perception.segmentation import default_segmenter_name
@@ -35,6 +37,7 @@ def main() -> None:
     parser.add_argument("--particles", type=int, default=32)
     parser.add_argument("--checkpoint", default="pssnet_aab")
     parser.add_argument("--best", type=int, default=5, help="particles shown per measurement (lowest CD first)")
+    parser.add_argument("--settle", type=int, default=0, help="bisections of the satisfying step (ProjectionConfig)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         simulate(args.scene, Path(tmp) / "log", SimulationConfig(seed=args.seed))
@@ -46,9 +49,18 @@ def main() -> None:
         groundtruth = GroundTruth.from_log(reader)
     prior = load_prior("pssnet", args.checkpoint).eval().requires_grad_(False)
     estimator = ShapeEstimator(
-        perception.observations(), prior, particles=args.particles, seed=args.seed, robot=robot, groundtruth=groundtruth
+        perception.observations(),
+        prior,
+        particles=args.particles,
+        seed=args.seed,
+        robot=robot,
+        groundtruth=groundtruth,
+        projection=ProjectionConfig(settle=args.settle),
     )
-    print(f"{args.scene} seed {args.seed}, {args.particles} particles, CLASP with {args.checkpoint}; first object")
+    print(
+        f"{args.scene} seed {args.seed}, {args.particles} particles, CLASP with {args.checkpoint}, "
+        f"settle {args.settle}; first object"
+    )
     obj = estimator.scene.objects[0]
     truth = obj.groundtruth.bool()
     for k, m in enumerate(measurements):

@@ -311,7 +311,9 @@ def kl_to_standard(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
     return 0.5 * (mean**2 + torch.exp(log_var) - 1 - log_var).sum(-1)
 
 
-def kl_between(mean: torch.Tensor, log_var: torch.Tensor, to_mean: torch.Tensor, to_log_var: torch.Tensor) -> torch.Tensor:
+def kl_between(
+    mean: torch.Tensor, log_var: torch.Tensor, to_mean: torch.Tensor, to_log_var: torch.Tensor
+) -> torch.Tensor:
     """(B,) KL(N(mean, exp(log_var)) ‖ N(to_mean, exp(to_log_var))) summed over the last dim."""
     ratio = torch.exp(log_var - to_log_var)
     return 0.5 * (ratio + (mean - to_mean) ** 2 * torch.exp(-to_log_var) - 1 - (log_var - to_log_var)).sum(-1)
