@@ -7,7 +7,7 @@ few; issue 13's deep_box finding is that it loses thousands (the latent step mov
 shape). Simulates the scene into a temporary folder, perceives it and runs ShapeEstimator.
 
     python benchmarks/projection_locality.py [--scene deep_box] [--seed 2] [--particles 32] [--best 5]
-        [--settle N]
+        [--settle N] [--keep-weight W]
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", default="pssnet_aab")
     parser.add_argument("--best", type=int, default=5, help="particles shown per measurement (lowest CD first)")
     parser.add_argument("--settle", type=int, default=0, help="bisections of the satisfying step (ProjectionConfig)")
+    parser.add_argument("--keep-weight", type=float, default=0.0, help="weight of L_keep (ProjectionConfig)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         simulate(args.scene, Path(tmp) / "log", SimulationConfig(seed=args.seed))
@@ -55,11 +56,11 @@ def main() -> None:
         seed=args.seed,
         robot=robot,
         groundtruth=groundtruth,
-        projection=ProjectionConfig(settle=args.settle),
+        projection=ProjectionConfig(settle=args.settle, keep_weight=args.keep_weight),
     )
     print(
         f"{args.scene} seed {args.seed}, {args.particles} particles, CLASP with {args.checkpoint}, "
-        f"settle {args.settle}; first object"
+        f"settle {args.settle}, keep weight {args.keep_weight}; first object"
     )
     obj = estimator.scene.objects[0]
     truth = obj.groundtruth.bool()

@@ -55,7 +55,9 @@ class ProjectionConfig:
     "none"; contact_term: L_occ, "log" (−log max W) or "paper" (1 − max W); stall_tolerance:
     relative loss change below which a row has stopped changing; settle: bisections of the step
     that first satisfies a row (0: the paper's full step), which then ends at the shortest
-    fraction of that step found to satisfy it; bf16: decode under bfloat16 autocast."""
+    fraction of that step found to satisfy it; keep_weight: the weight of L_keep (0: the paper's
+    loss, which has none), over keep_voxels voxels drawn from those the rows hold at the start;
+    bf16: decode under bfloat16 autocast."""
 
     delta: float = 0.4
     occupied: float = 0.5
@@ -69,6 +71,8 @@ class ProjectionConfig:
     hinge_weight: float = 0.1
     stall_tolerance: float = 1e-7
     settle: int = 0
+    keep_weight: float = 0.0
+    keep_voxels: int = 2048
     bf16: bool = False
 
     def __post_init__(self) -> None:
@@ -80,6 +84,12 @@ class ProjectionConfig:
             raise ClaspError(f"thresholds must lie in (0, 1): delta {self.delta}, occupied {self.occupied}")
         if isinstance(self.settle, bool) or not isinstance(self.settle, int) or not 0 <= self.settle <= 16:
             raise ClaspError(f"settle must be a whole number of bisections from 0 to 16, got {self.settle!r}")
+        if not (
+            isinstance(self.keep_weight, (int, float)) and math.isfinite(self.keep_weight) and self.keep_weight >= 0
+        ):
+            raise ClaspError(f"keep_weight must be a number ≥ 0, got {self.keep_weight!r}")
+        if isinstance(self.keep_voxels, bool) or not isinstance(self.keep_voxels, int) or self.keep_voxels < 1:
+            raise ClaspError(f"keep_voxels must be a whole number ≥ 1, got {self.keep_voxels!r}")
         if self.max_steps < 0 or self.lr <= 0:
             raise ClaspError(f"max_steps must be ≥ 0 and lr > 0, got {self.max_steps} and {self.lr}")
 
@@ -102,12 +112,15 @@ class Constraints:
 
     free: (F, N) bool distinct known-free masks; row_free: (B,) long, the mask of each row.
     chs: C long tensors of flattened voxel indices, one per CHS; row_chs: (B, C) bool, which CHS
-    each row must explain."""
+    each row must explain. keep: (M,) long voxels of the keep term, or None; row_keep: (B, M)
+    float, each row's log start occupancy there (NaN where the row does not hold the voxel)."""
 
     free: torch.Tensor
     row_free: torch.Tensor
     chs: list[torch.Tensor]
     row_chs: torch.Tensor
+    keep: torch.Tensor | None = None
+    row_keep: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         if self.row_chs.shape != (len(self.row_free), len(self.chs)):
@@ -115,13 +128,15 @@ class Constraints:
 
     def rows(self, index: torch.Tensor) -> Constraints:
         """The constraints of the rows ``index`` (K,) long."""
-        return Constraints(self.free, self.row_free[index], self.chs, self.row_chs[index])
+        row_keep = self.row_keep[index] if self.row_keep is not None else None
+        return Constraints(self.free, self.row_free[index], self.chs, self.row_chs[index], self.keep, row_keep)
 
     def voxels(self) -> torch.Tensor:
-        """(Q,) long, sorted: every voxel some row's loss reads (its known-free mask's voxels and
-        every CHS voxel); at least one voxel, so that the reductions over them are defined."""
+        """(Q,) long, sorted: every voxel some row's loss reads (its known-free mask's voxels, every
+        CHS voxel and the keep voxels); at least one voxel, so that the reductions over them are
+        defined."""
         used = self.free[self.row_free.unique()].any(0).nonzero()[:, 0]
-        voxels = torch.cat([used, *self.chs]).unique()
+        voxels = torch.cat([used, *self.chs, *([self.keep] if self.keep is not None else [])]).unique()
         return voxels if len(voxels) else torch.zeros(1, dtype=torch.long, device=self.free.device)
 
     def restricted(self, voxels: torch.Tensor) -> Constraints:
@@ -130,9 +145,21 @@ class Constraints:
         position = torch.full((self.free.shape[1],), -1, dtype=torch.long, device=voxels.device)
         position[voxels] = torch.arange(len(voxels), device=voxels.device)
         chs = [position[idx] for idx in self.chs]
-        if any(bool((c < 0).any()) for c in chs):
-            raise ValueError("the voxel subset misses CHS voxels")
-        return Constraints(self.free[:, voxels], self.row_free, chs, self.row_chs)
+        keep = position[self.keep] if self.keep is not None else None
+        if any(bool((c < 0).any()) for c in chs) or (keep is not None and bool((keep < 0).any())):
+            raise ValueError("the voxel subset misses CHS or keep voxels")
+        return Constraints(self.free[:, voxels], self.row_free, chs, self.row_chs, keep, self.row_keep)
+
+    def keeping(self, start: torch.Tensor, count: int) -> Constraints:
+        """These constraints with the keep term's voxels: ``count`` voxels drawn (the same draw
+        every time) from those some row holds at the start (start (B, N) occupancy > 0.5) outside
+        its known-free mask, and each row's log start occupancy there."""
+        held = (start > 0.5) & ~self.free[self.row_free]
+        union = held.any(0).nonzero()[:, 0]
+        rank = torch.randperm(start.shape[1], generator=torch.Generator().manual_seed(0)).to(union.device)
+        keep = union[rank[union].argsort()[:count]].sort().values  # a voxel's pick never hangs on the others
+        log_start = torch.where(held[:, keep], start[:, keep].clamp(min=1e-6).log(), math.nan)
+        return Constraints(self.free, self.row_free, self.chs, self.row_chs, keep, log_start)
 
 
 @dataclass
@@ -161,19 +188,39 @@ def hinge_floor(
     return torch.quantile(prior.log_prob(drawn, distribution).float(), quantile, dim=0)
 
 
+KEEP_SLACK = 0.01
+"""L_keep lets a kept voxel's occupancy fall by 1 % before it counts."""
+
+
 def constraint_terms(
-    occupancy: torch.Tensor, constraints: Constraints, delta: float, occupied: float, contact_term: str = "log"
+    occupancy: torch.Tensor,
+    constraints: Constraints,
+    delta: float,
+    occupied: float,
+    contact_term: str = "log",
+    keep_weight: float = 0.0,
 ):
-    """For B rows of occupancy (B, N): L_free + L_occ (B,) (L_occ as ``contact_term``), and (B,)
-    bool whether the free-space and contact constraints hold."""
+    """For B rows of occupancy (B, N): L_free + L_occ + L_keep (B,) (L_occ as ``contact_term``),
+    and (B,) bool whether the free-space and contact constraints hold.
+
+    L_keep = keep_weight · mean over the keep voxels the row holds of max(log W₀ − log W − ε, 0)
+    (ε = KEEP_SLACK): the particle's own start occupancy W₀ kept where it already had the object.
+    It is 0, with no gradient, at and near the start (so float rounding between decoders cannot
+    switch it on), and it is not a constraint: the verdict ignores it."""
     # (B, F) the term under every mask, then each row's: max(W − δ, 0) sums to 0 exactly when no
     # known-free voxel is above δ
     free_loss = (torch.relu(occupancy - delta) @ constraints.free.to(occupancy.dtype).T).gather(
         1, constraints.row_free[:, None]
     )[:, 0]
     free_ok = free_loss == 0
+    loss = free_loss
+    if keep_weight and constraints.keep is not None:
+        held = ~torch.isnan(constraints.row_keep)
+        log_w = occupancy[:, constraints.keep].clamp(min=1e-6).log()
+        drop = torch.relu(constraints.row_keep.nan_to_num(0.0) - log_w - KEEP_SLACK) * held
+        loss = loss + keep_weight * drop.sum(-1) / held.sum(-1).clamp(min=1)
     if not constraints.chs:
-        return free_loss, free_ok
+        return loss, free_ok
     chs_max = torch.stack(
         [occupancy[:, idx].amax(-1) if len(idx) else occupancy.new_zeros(len(occupancy)) for idx in constraints.chs],
         dim=-1,
@@ -182,7 +229,7 @@ def constraint_terms(
     miss = -torch.log(chs_max + 1e-6) if contact_term == "log" else 1.0 - chs_max
     occ_loss = (miss * assigned).sum(-1)
     chs_ok = ((chs_max >= occupied) | ~constraints.row_chs).all(-1)
-    return free_loss + occ_loss, free_ok & chs_ok
+    return loss + occ_loss, free_ok & chs_ok
 
 
 class _Objective:
@@ -204,7 +251,7 @@ class _Objective:
             occupancy = (decoding or self.prior.decode)(latents)
         occupancy = occupancy.float().reshape(len(rows), -1)
         loss, satisfied = constraint_terms(
-            occupancy, constraints.rows(rows), config.delta, config.occupied, config.contact_term
+            occupancy, constraints.rows(rows), config.delta, config.occupied, config.contact_term, config.keep_weight
         )
         if config.prior_term != "none":
             log_p = self.prior.log_prob(latents, LatentDistribution(self.mean[rows], self.log_var[rows])).float()
@@ -243,10 +290,15 @@ def project(
     (max(W − δ, 0) is flat below δ) and the CHS voxels. Outside them the loss is 0 and so is
     its gradient, so each step's gradient is that of the whole-grid loss."""
     objective = _Objective(prior, mean, log_var, config, floor)
+    if config.keep_weight:
+        constraints = constraints.keeping(
+            _decode_grids(prior, latents.detach().float(), config.bf16), config.keep_voxels
+        )
     decoding = prior.decoder_at(constraints.voxels())
     local = constraints.restricted(decoding.voxels)
     free_any = local.free[local.row_free.unique()].any(0)  # (Q,)
-    chs_local = torch.cat(local.chs) if local.chs else free_any.new_zeros(0, dtype=torch.long)
+    always = [*local.chs, *([local.keep] if config.keep_weight else [])]  # voxels with a gradient at every step
+    always_local = torch.cat(always) if always else free_any.new_zeros(0, dtype=torch.long)
     B = len(latents)
     psi = latents.detach().float().clone()
     before = psi.clone()  # each row's ψ before its last step (for settle)
@@ -293,7 +345,7 @@ def project(
         rows = active[keep]
         # a superset of the voxels with a gradient: known-free for some row, above δ in some row
         violated = (peak > config.delta) & free_any
-        graded = torch.cat([violated.nonzero()[:, 0], chs_local]).unique()
+        graded = torch.cat([violated.nonzero()[:, 0], always_local]).unique()
         grad = _gradient(objective, prior, constraints, decoding.voxels[graded], psi[rows], rows)
         t = step + 1  # every active row has taken the same number of steps
         first[rows] = beta1 * first[rows] + (1 - beta1) * grad
@@ -367,6 +419,10 @@ def project_sequential(
     """The unbatched reference (as the original ran): one row at a time with torch.optim.Adam,
     same objective and stopping rules as :func:`project`. For tests and benchmarks."""
     objective = _Objective(prior, mean, log_var, config, floor)
+    if config.keep_weight:
+        constraints = constraints.keeping(
+            _decode_grids(prior, latents.detach().float(), config.bf16), config.keep_voxels
+        )
     results = []
     for b in range(len(latents)):
         row = torch.tensor([b], device=latents.device)

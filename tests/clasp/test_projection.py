@@ -162,8 +162,26 @@ def test_settling_ends_a_satisfying_step_at_the_constraint_boundary():
     assert settled.steps.tolist() == full.steps.tolist() == reference.steps.tolist()
 
 
-@pytest.mark.parametrize("settle", [0, 6])
-def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference(settle):
+def test_the_keep_term_holds_the_faces_the_free_space_does_not_ask_to_move():
+    # clearing x ≥ 8 moves hi_x behind the bound either way; without L_keep, shrinking y and z
+    # lowers the summed L_free too, with it the box keeps its y and z extent
+    bound = 8.5 + logit(0.4) / S
+    plain, _ = run([box(9.0)], problem([1], [], []))
+    kept, _ = run([box(9.0)], problem([1], [], []), keep_weight=50.0, keep_voxels=4096)
+    reference, _ = run([box(9.0)], problem([1], [], []), batched=False, keep_weight=50.0, keep_voxels=4096)
+    assert kept.outcome.tolist() == [Outcome.SATISFIED]
+    assert bound - 0.03 <= float(kept.latents[0, 3]) <= bound + 1e-3
+    def moved(result) -> float:  # how far the y and z faces moved, voxels
+        return float((result.latents[0, [1, 2, 4, 5]] - torch.tensor([2.0, 2.0, 10.0, 10.0])).abs().sum())
+
+    assert moved(kept) < 0.5 * moved(plain)
+    torch.testing.assert_close(kept.latents, reference.latents, rtol=0, atol=1e-5)
+    with pytest.raises(ClaspError, match="keep_weight"):
+        ProjectionConfig(keep_weight=-1.0)
+
+
+@pytest.mark.parametrize("settle, keep_weight", [(0, 0.0), (6, 0.0), (0, 5.0)])
+def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference(settle, keep_weight):
     """project decodes the constraint voxels only (the octree path of the shipped PSSNet) and
     takes gradients at the violated ones; project_sequential decodes the whole grid through the
     ConvTranspose3d decoder with torch's Adam. Same verdicts, steps and latents."""
@@ -188,7 +206,7 @@ def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference(
         (torch.arange(8) >= 4)[:, None],  # the last four rows must explain the contact
     )
     mean, log_var = distribution.mean.expand(8, -1), distribution.log_var.expand(8, -1)
-    config = ProjectionConfig(max_steps=25, settle=settle)
+    config = ProjectionConfig(max_steps=25, settle=settle, keep_weight=keep_weight)
     sparse = project(prior, latents, mean, log_var, constraints, config)
     dense = project_sequential(prior, latents, mean, log_var, constraints, config)
     assert sparse.outcome.tolist() == dense.outcome.tolist()
