@@ -7,7 +7,7 @@ few; issue 13's deep_box finding is that it loses thousands (the latent step mov
 shape). Simulates the scene into a temporary folder, perceives it and runs ShapeEstimator.
 
     python benchmarks/projection_locality.py [--scene deep_box] [--seed 2] [--particles 32] [--best 5]
-        [--settle N] [--keep-weight W]
+        [--keep-weight W] [--max-steps 100]
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ def main() -> None:
     parser.add_argument("--particles", type=int, default=32)
     parser.add_argument("--checkpoint", default="pssnet_aab")
     parser.add_argument("--best", type=int, default=5, help="particles shown per measurement (lowest CD first)")
-    parser.add_argument("--settle", type=int, default=0, help="bisections of the satisfying step (ProjectionConfig)")
     parser.add_argument("--keep-weight", type=float, default=0.0, help="weight of L_keep (ProjectionConfig)")
+    parser.add_argument("--max-steps", type=int, default=100, help="the projection's step limit")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         simulate(args.scene, Path(tmp) / "log", SimulationConfig(seed=args.seed))
@@ -56,11 +56,11 @@ def main() -> None:
         seed=args.seed,
         robot=robot,
         groundtruth=groundtruth,
-        projection=ProjectionConfig(settle=args.settle, keep_weight=args.keep_weight),
+        projection=ProjectionConfig(keep_weight=args.keep_weight, max_steps=args.max_steps),
     )
     print(
         f"{args.scene} seed {args.seed}, {args.particles} particles, CLASP with {args.checkpoint}, "
-        f"settle {args.settle}, keep weight {args.keep_weight}; first object"
+        f"keep weight {args.keep_weight}, {args.max_steps} steps; first object"
     )
     obj = estimator.scene.objects[0]
     truth = obj.groundtruth.bool()
@@ -72,7 +72,9 @@ def main() -> None:
         cd_after = estimator.chamfer()
         free = obj.swept_free.bool()
         kind = "contact" if report.contact else "free motion"
-        print(f"measurement {k} ({kind}): {report.satisfied}/{report.projections} projections satisfied")
+        print(
+            f"measurement {k} ({kind}): {report.satisfied}/{report.projections} projections satisfied {report.outcomes}"
+        )
         for p in np.argsort(cd_before)[: args.best]:
             removed, added = before[p] & ~after[p], after[p] & ~before[p]
             print(

@@ -53,9 +53,7 @@ class ProjectionConfig:
     learning rate and the step limit; prior_term: "paper" (α·−log p), "hinge" (the original's
     clipped −log p / 10 with its floor at the hinge_quantile of hinge_samples prior samples) or
     "none"; contact_term: L_occ, "log" (−log max W) or "paper" (1 − max W); stall_tolerance:
-    relative loss change below which a row has stopped changing; settle: bisections of the step
-    that first satisfies a row (0: the paper's full step), which then ends at the shortest
-    fraction of that step found to satisfy it; keep_weight: the weight of L_keep (0: the paper's
+    relative loss change below which a row has stopped changing; keep_weight: the weight of L_keep (0: the paper's
     loss, which has none), over keep_voxels voxels drawn from those the rows hold at the start;
     bf16: decode under bfloat16 autocast."""
 
@@ -70,7 +68,6 @@ class ProjectionConfig:
     hinge_samples: int = 1000
     hinge_weight: float = 0.1
     stall_tolerance: float = 1e-7
-    settle: int = 0
     keep_weight: float = 0.0
     keep_voxels: int = 2048
     bf16: bool = False
@@ -82,8 +79,6 @@ class ProjectionConfig:
             raise ClaspError(f"contact term {self.contact_term!r} is not one of {', '.join(CONTACT_TERMS)}")
         if not 0.0 < self.delta < 1.0 or not 0.0 < self.occupied <= 1.0:
             raise ClaspError(f"thresholds must lie in (0, 1): delta {self.delta}, occupied {self.occupied}")
-        if isinstance(self.settle, bool) or not isinstance(self.settle, int) or not 0 <= self.settle <= 16:
-            raise ClaspError(f"settle must be a whole number of bisections from 0 to 16, got {self.settle!r}")
         if not (
             isinstance(self.keep_weight, (int, float)) and math.isfinite(self.keep_weight) and self.keep_weight >= 0
         ):
@@ -301,7 +296,6 @@ def project(
     always_local = torch.cat(always) if always else free_any.new_zeros(0, dtype=torch.long)
     B = len(latents)
     psi = latents.detach().float().clone()
-    before = psi.clone()  # each row's ψ before its last step (for settle)
     first, second = torch.zeros_like(psi), torch.zeros_like(psi)
     outcome = torch.full((B,), -1, dtype=torch.long, device=psi.device)
     steps = torch.zeros(B, dtype=torch.long, device=psi.device)
@@ -333,10 +327,6 @@ def project(
         ended[satisfied & finite] = Outcome.SATISFIED
         done = ended >= 0
         final_loss[active] = loss_now
-        if config.settle and step > 0 and (newly := active[satisfied & finite]).numel():
-            final_loss[newly] = _settle(
-                objective, decoding, local, psi, before, newly, loss_now[satisfied & finite], config.settle
-            )
         if done.any():
             outcome[active[done]] = ended[done]
         keep = ~done
@@ -351,34 +341,10 @@ def project(
         first[rows] = beta1 * first[rows] + (1 - beta1) * grad
         second[rows] = beta2 * second[rows] + (1 - beta2) * grad * grad
         denom = second[rows].sqrt() / math.sqrt(1 - beta2**t) + eps
-        before[rows] = psi[rows]
         psi[rows] = psi[rows] - (config.lr / (1 - beta1**t)) * first[rows] / denom
         steps[rows] += 1
         active = rows
     return ProjectionResult(psi, _decode_grids(prior, psi, config.bf16), outcome, steps, final_loss)
-
-
-@torch.no_grad()
-def _settle(objective, decoding, constraints, psi, before, rows, loss, bisections: int) -> torch.Tensor:
-    """Move ``rows`` (K,), satisfied at psi with ``loss`` (K,) and not at ``before`` (B, D), back
-    along their last step to the shortest fraction of it that ``bisections`` bisections find
-    satisfying (writes psi); their loss there (K,). A full step can carry a shape well past what
-    the constraints ask (a box face several voxels behind the swept space); settling stops it
-    within 2^−bisections of the step of the boundary."""
-    start, step = before[rows], psi[rows] - before[rows]
-    low, high = torch.zeros(len(rows), device=psi.device), torch.ones(len(rows), device=psi.device)
-    for _ in range(bisections):
-        middle = (low + high) / 2
-        trial = start + middle[:, None] * step
-        results = [
-            objective(decoding, constraints, trial[index], rows[index])[1:]
-            for index in _chunks(torch.arange(len(rows), device=rows.device), len(decoding.voxels))
-        ]
-        trial_loss, ok = (torch.cat(parts) for parts in zip(*results))
-        high, low = torch.where(ok, middle, high), torch.where(ok, low, middle)
-        loss = torch.where(ok, trial_loss, loss)
-    psi[rows] = start + high[:, None] * step
-    return loss
 
 
 def _gradient(objective, prior, constraints, voxels, latents, rows) -> torch.Tensor:
@@ -428,7 +394,7 @@ def project_sequential(
         row = torch.tensor([b], device=latents.device)
         psi = latents[b : b + 1].detach().float().clone().requires_grad_(True)
         optimizer = torch.optim.Adam([psi], lr=config.lr)
-        previous, before = math.nan, psi.detach().clone()
+        previous = math.nan
         for step in range(config.max_steps + 1):
             occupancy, loss, satisfied = objective(None, constraints, psi, row)
             value = float(loss.detach())
@@ -436,9 +402,6 @@ def project_sequential(
                 outcome = Outcome.NOT_FINITE
             elif bool(satisfied):
                 outcome = Outcome.SATISFIED
-                if config.settle and step > 0:
-                    settled = _settle_one(objective, constraints, psi.detach(), before, row, value, config.settle)
-                    psi, occupancy, value = settled
             elif step > 0 and abs(value - previous) <= config.stall_tolerance * max(abs(value), 1.0):
                 outcome = Outcome.STALLED
             elif step == config.max_steps:
@@ -446,7 +409,6 @@ def project_sequential(
             else:
                 optimizer.zero_grad()
                 loss.sum().backward()
-                before = psi.detach().clone()
                 optimizer.step()
                 previous = value
                 continue
@@ -459,20 +421,3 @@ def project_sequential(
         torch.tensor([r[3] for r in results]),
         torch.tensor([r[4] for r in results]),
     )
-
-
-@torch.no_grad()
-def _settle_one(objective, constraints, psi, before, row, value, bisections: int):
-    """:func:`_settle` for one row on the whole grid, as written out for the reference: ψ (1, D),
-    its occupancy (1, N) and loss."""
-    low, high, occupancy = 0.0, 1.0, None
-    for _ in range(bisections):
-        middle = (low + high) / 2
-        trial = before + middle * (psi - before)
-        trial_occupancy, trial_loss, ok = objective(None, constraints, trial, row)
-        if bool(ok):
-            high, value, occupancy = middle, float(trial_loss), trial_occupancy
-        else:
-            low = middle
-    settled = before + high * (psi - before)
-    return settled, occupancy if occupancy is not None else objective(None, constraints, settled, row)[0], value

@@ -124,8 +124,6 @@ def test_bad_settings_are_refused():
         ProjectionConfig(prior_term="bogus")
     with pytest.raises(ClaspError, match="delta"):
         ProjectionConfig(delta=1.5)
-    with pytest.raises(ClaspError, match="settle"):
-        ProjectionConfig(settle=-1)
 
 
 def test_the_log_contact_term_reaches_a_contact_the_paper_term_cannot():
@@ -145,23 +143,6 @@ def test_the_log_contact_term_reaches_a_contact_the_paper_term_cannot():
         ProjectionConfig(contact_term="bogus")
 
 
-def test_settling_ends_a_satisfying_step_at_the_constraint_boundary():
-    # with lr 0.3 the face (hi, starting at 9.6) jumps past the bound in whole steps; settled,
-    # it stops within 2^−8 of the last step of the bound, on the satisfied side
-    bound = 8.5 + logit(0.4) / S
-    full, _ = run([box(9.6)], problem([1], [], []), lr=0.3)
-    settled, _ = run([box(9.6)], problem([1], [], []), lr=0.3, settle=8)
-    reference, _ = run([box(9.6)], problem([1], [], []), batched=False, lr=0.3, settle=8)
-    assert full.outcome.tolist() == settled.outcome.tolist() == [Outcome.SATISFIED]
-    full_hi, settled_hi = float(full.latents[0, 3]), float(settled.latents[0, 3])
-    assert full_hi < bound - 0.05  # the paper's full step overshoots
-    assert bound - 0.3 / 2**8 - 1e-3 <= settled_hi <= bound + 1e-4
-    assert float(settled.occupancy[0].reshape(R, R, R)[8:].max()) <= 0.4
-    torch.testing.assert_close(settled.latents, reference.latents, rtol=0, atol=1e-6)
-    torch.testing.assert_close(settled.loss, reference.loss, rtol=1e-5, atol=1e-5)
-    assert settled.steps.tolist() == full.steps.tolist() == reference.steps.tolist()
-
-
 def test_the_keep_term_holds_the_faces_the_free_space_does_not_ask_to_move():
     # clearing x ≥ 8 moves hi_x behind the bound either way; without L_keep, shrinking y and z
     # lowers the summed L_free too, with it the box keeps its y and z extent
@@ -171,6 +152,7 @@ def test_the_keep_term_holds_the_faces_the_free_space_does_not_ask_to_move():
     reference, _ = run([box(9.0)], problem([1], [], []), batched=False, keep_weight=50.0, keep_voxels=4096)
     assert kept.outcome.tolist() == [Outcome.SATISFIED]
     assert bound - 0.03 <= float(kept.latents[0, 3]) <= bound + 1e-3
+
     def moved(result) -> float:  # how far the y and z faces moved, voxels
         return float((result.latents[0, [1, 2, 4, 5]] - torch.tensor([2.0, 2.0, 10.0, 10.0])).abs().sum())
 
@@ -180,8 +162,8 @@ def test_the_keep_term_holds_the_faces_the_free_space_does_not_ask_to_move():
         ProjectionConfig(keep_weight=-1.0)
 
 
-@pytest.mark.parametrize("settle, keep_weight", [(0, 0.0), (6, 0.0), (0, 5.0)])
-def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference(settle, keep_weight):
+@pytest.mark.parametrize("keep_weight", [0.0, 5.0])
+def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference(keep_weight):
     """project decodes the constraint voxels only (the octree path of the shipped PSSNet) and
     takes gradients at the violated ones; project_sequential decodes the whole grid through the
     ConvTranspose3d decoder with torch's Adam. Same verdicts, steps and latents."""
@@ -206,7 +188,7 @@ def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference(
         (torch.arange(8) >= 4)[:, None],  # the last four rows must explain the contact
     )
     mean, log_var = distribution.mean.expand(8, -1), distribution.log_var.expand(8, -1)
-    config = ProjectionConfig(max_steps=25, settle=settle, keep_weight=keep_weight)
+    config = ProjectionConfig(max_steps=25, keep_weight=keep_weight)
     sparse = project(prior, latents, mean, log_var, constraints, config)
     dense = project_sequential(prior, latents, mean, log_var, constraints, config)
     assert sparse.outcome.tolist() == dense.outcome.tolist()
