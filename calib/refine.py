@@ -73,7 +73,7 @@ def _perturbed(T: np.ndarray, p: np.ndarray) -> np.ndarray:
     return make_transform(R @ T[:3, :3], T[:3, 3] + p[3:])
 
 
-def _project(intrinsics: CameraIntrinsics, T_camera_board: np.ndarray, X: np.ndarray) -> np.ndarray:
+def project(intrinsics: CameraIntrinsics, T_camera_board: np.ndarray, X: np.ndarray) -> np.ndarray:
     """(M, 2) pixels of board points X (M, 3) seen at T_camera_board (4, 4)."""
     P = X @ T_camera_board[:3, :3].T + T_camera_board[:3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -117,7 +117,7 @@ def refine_hand_eye(
     def residuals(p):
         camera, board = poses(p)
         seen = view_poses(mode, camera, board, gripper)
-        predicted = np.concatenate([_project(intrinsics, T, x) for T, x in zip(seen, X)])
+        predicted = np.concatenate([project(intrinsics, T, x) for T, x in zip(seen, X)])
         return (predicted - observed).reshape(-1)
 
     start = residuals(np.zeros(12))

@@ -3,12 +3,14 @@
 Inputs are files as a user gives them: a folder of board images, a CSV of gripper poses
 (``image,tx,ty,tz,qx,qy,qz,qw``: per image file name, T_world_gripper in TUM order) and camera
 intrinsics (a camera JSON or a clasp log's meta.json). The record is what ``clasp calibrate``
-writes (:mod:`clasp_perception.io.calibration`), which the log reader applies for eye-to-hand:
-the solved poses (refined on the pixels, :mod:`clasp_perception.calib.refine`, unless asked not
-to), per-view residuals against the solution (implied constant transform in mm and degrees,
-reprojection RMS in px, outlier flag), "pose_spread" (views, largest relative rotation and axis
-spread in degrees), "warnings" (what makes the pose set weak) and "refinement" (loss, overall
-RMS, 1σ uncertainty of the camera pose in mm and degrees, dropped views, the closed-form pose).
+writes (:mod:`clasp_perception.io.calibration`), which the log reader applies: "mode",
+"gripper_link" (the URDF link whose pose the robot-poses CSV gives; for eye-in-hand the link the
+camera rides on, required there), the solved poses (refined on the pixels,
+:mod:`clasp_perception.calib.refine`, unless asked not to), per-view residuals against the
+solution (implied constant transform in mm and degrees, reprojection RMS in px, outlier flag),
+"pose_spread" (views, largest relative rotation and axis spread in degrees), "warnings" (what
+makes the pose set weak) and "refinement" (loss, overall RMS, 1σ uncertainty of the camera pose
+in mm and degrees, dropped views, the closed-form pose).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from clasp_perception.calib.handeye import (
     rotation_spread,
     solve_hand_eye,
 )
-from clasp_perception.calib.refine import LOSSES, Corners, refine_hand_eye
+from clasp_perception.calib.refine import LOSSES, Corners, project, refine_hand_eye, view_poses
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.calibration import CAMERA_KEYS, calibration_record
 from clasp_perception.io.files import load_json
@@ -57,15 +59,27 @@ def calibrate(
     refine: bool = True,
     drop_outliers: bool = False,
     loss: str = "soft_l1",
+    gripper_link: str | None = None,
+    recorder=None,
 ) -> dict:
     """The calibration record of the board ``images`` (folder) seen at the gripper poses of
     ``robot_poses`` (CSV) through the camera of ``intrinsics`` (JSON). ``mode``: "eye_to_hand" or
     "eye_in_hand". Images where the board is not found are skipped with a warning on stderr.
     ``progress`` wraps the loop over images. ``refine``: refine the closed-form solution on every
     corner of every view (calib.refine, robust ``loss``); ``drop_outliers``: solve again without
-    the views it flags."""
+    the views it flags. ``gripper_link``: the URDF link whose poses ``robot_poses`` gives (needed
+    for eye-in-hand: the log reader places the camera on it). ``recorder``: a recording.Recorder
+    that gets every view where the board was found under the final solution (camera frustum,
+    board pose, detected and reprojected corners, reprojection RMS), dropped views included."""
     if loss not in LOSSES:
         raise ClaspError(f"unknown robust loss '{loss}' (valid: {', '.join(LOSSES)})")
+    if gripper_link is not None and (not isinstance(gripper_link, str) or not gripper_link.strip()):
+        raise ClaspError(f"--gripper-link must name a URDF link, got {gripper_link!r}")
+    if mode == "eye_in_hand" and gripper_link is None:
+        raise ClaspError(
+            "eye-in-hand calibration needs --gripper-link: the URDF link whose pose --robot-poses gives, which the "
+            "camera rides on (e.g. iiwa_flange)"
+        )
     camera = read_intrinsics(intrinsics)
     gripper_poses = read_robot_poses(robot_poses)
     image_paths = list_images(images)
@@ -77,7 +91,7 @@ def calibrate(
     if unposed:
         raise ClaspError(f"no row for {', '.join(unposed)} (images in {images})", robot_poses)
 
-    used, skipped, T_world_gripper, T_camera_board, corners = [], [], [], [], []
+    used, skipped, T_world_gripper, T_camera_board, corners, kept_images = [], [], [], [], [], []
     for path in progress(image_paths):
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if image is None:
@@ -97,6 +111,8 @@ def calibrate(
         T_world_gripper.append(gripper_poses[path.name][0])
         T_camera_board.append(pose)
         corners.append(Corners(*found))
+        if recorder is not None:
+            kept_images.append(image)
     for name in skipped:
         warning = f"warning: {images / name}: board not found (fewer than {MIN_CORNERS} corners), skipped"
         print(warning, file=sys.stderr)
@@ -124,6 +140,8 @@ def calibrate(
         )
     camera_pose = refined.camera_pose if refined is not None else closed.camera_pose
     board_pose = refined.board_pose if refined is not None else closed.board_pose
+    if recorder is not None:
+        record_views(recorder, mode, camera, board, used, kept_images, gripper, corners, camera_pose, board_pose)
     implied = implied_board_poses(mode, camera_pose, gripper[keep], boards[keep])
     translation_mm, rotation_deg = board_residuals(implied, board_pose)
     largest, spread = rotation_spread(robot_side(mode, gripper[keep])[:, :3, :3])
@@ -139,6 +157,7 @@ def calibrate(
         residuals.append(row)
     record = {
         "mode": closed.mode,
+        **({"gripper_link": gripper_link} if gripper_link is not None else {}),
         closed.camera_pose_name: camera_pose.tolist(),
         closed.board_pose_name: board_pose.tolist(),
         "intrinsics": camera.to_dict(),
@@ -159,6 +178,25 @@ def calibrate(
             "closed_form": {closed.camera_pose_name: closed.camera_pose.tolist()},
         }
     return calibration_record(record)
+
+
+def record_views(
+    recorder, mode, camera, board, names, images, T_world_gripper, corners, camera_pose, board_pose
+) -> None:
+    """Every view into ``recorder`` under the solution camera_pose, board_pose (4, 4): the camera
+    and board in the world (T_world_camera, T_world_board per view), the image with its detected
+    corners and the same corners projected through the solution, and the view's RMS (px)."""
+    seen = view_poses(mode, camera_pose, board_pose, T_world_gripper)  # (N, 4, 4) T_camera_board
+    eye_to_hand = mode == "eye_to_hand"
+    T_world_camera = np.broadcast_to(camera_pose, seen.shape) if eye_to_hand else T_world_gripper @ camera_pose
+    board_corners = np.asarray(board.cv_board.getChessboardCorners(), dtype=np.float64)
+    for i, (name, image, found) in enumerate(zip(names, images, corners)):
+        T_wc = T_world_camera[i]
+        reprojected = project(camera, seen[i], found.object_points)
+        rms = float(np.sqrt(np.mean(np.sum((reprojected - found.image_points) ** 2, axis=1))))
+        recorder.log_calibration_view(
+            i, name, image, camera, T_wc, T_wc @ seen[i], board_corners, found.image_points, reprojected, rms
+        )
 
 
 def _weak_pose_warnings(views: int, largest_deg: float, spread_deg: float) -> list[str]:

@@ -19,7 +19,13 @@ Entity paths (world frame = robot base):
   link's collision geometry (static mesh, link frame);
 - ``world/probes/candidates``: the probe paths an active-touch decision weighed (line strips of
   the probe point, world frame), coloured by score from blue (lowest) to red (highest), and
-  ``world/probes/chosen``: the one executed (green, wider).
+  ``world/probes/chosen``: the one executed (green, wider);
+- ``world/calibration/views/<image>``: a hand-eye calibration view's camera under the solution
+  (Transform3D and Pinhole: its frustum), under it ``image`` (the board image), ``detected`` (the
+  corners found, green) and ``reprojected`` (the board's corners projected through the solution,
+  red), on the sequence timeline ``view``; ``world/calibration/boards/<image>``: the board's pose
+  in that view under the solution, with its chessboard corners (board frame);
+  ``calibration/reprojection_rms_px``: each view's reprojection RMS (px) as a scalar, by ``view``.
 
 The CLI and the library log through :class:`Recorder`; nothing else imports rerun.
 """
@@ -39,11 +45,16 @@ from clasp_perception.io.atomic import current_umask
 from clasp_perception.types import ObjectObservation, RGBDFrame, VoxelGrid
 
 TIMELINE = "frame_time"
+VIEW_TIMELINE = "view"
 CAMERA = "world/camera"
 OBJECTS = "world/objects"
 GROUNDTRUTH = "world/groundtruth"
 ROBOT = "world/robot"
 PROBES = "world/probes"
+CALIBRATION = "world/calibration"
+REPROJECTION_RMS = "calibration/reprojection_rms_px"
+DETECTED_COLOR = (40, 220, 60)
+REPROJECTED_COLOR = (255, 60, 40)
 
 # Distinct colours for object ids (id 0 = nothing: transparent).
 _PALETTE = np.array(
@@ -212,6 +223,51 @@ class Recorder:
             rr.LineStrips3D(strips, colors=colors, radii=0.002, labels=[f"{s:.3f}" for s in scores]),
         )
         self.stream.log(f"{PROBES}/chosen", rr.LineStrips3D([strips[chosen]], colors=(40, 220, 60), radii=0.005))
+
+    def log_calibration_view(
+        self,
+        view: int,
+        name: str,
+        image: np.ndarray,
+        intrinsics,
+        T_world_camera: np.ndarray,
+        T_world_board: np.ndarray,
+        board_corners: np.ndarray,
+        detected: np.ndarray,
+        reprojected: np.ndarray,
+        rms_px: float,
+    ) -> None:
+        """View ``view`` (step of the ``view`` timeline) of a hand-eye calibration, image file
+        ``name``: the camera's frustum at T_world_camera (4, 4) with intrinsics (a
+        CameraIntrinsics), its image ((H, W) grey or (H, W, 3) uint8), the detected corners
+        (M, 2) px and the same corners reprojected through the solution (M, 2) px, the board at
+        T_world_board (4, 4) with its chessboard corners (K, 3) in the board frame (m), and the
+        view's reprojection RMS (px)."""
+        self.stream.set_time(VIEW_TIMELINE, sequence=view)
+        part = rr.escape_entity_path_part(name)
+        camera = f"{CALIBRATION}/views/{part}"
+        cam = intrinsics
+        T = T_world_camera
+        self.stream.log(camera, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        self.stream.log(
+            camera,
+            rr.Pinhole(
+                focal_length=[cam.fx, cam.fy],
+                principal_point=[cam.cx, cam.cy],
+                width=cam.width,
+                height=cam.height,
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=0.1,
+            ),
+        )
+        self.stream.log(f"{camera}/image", rr.Image(image))
+        self.stream.log(f"{camera}/detected", rr.Points2D(detected, colors=DETECTED_COLOR, radii=2.0))
+        self.stream.log(f"{camera}/reprojected", rr.Points2D(reprojected, colors=REPROJECTED_COLOR, radii=1.5))
+        board = f"{CALIBRATION}/boards/{part}"
+        T = T_world_board
+        self.stream.log(board, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+        self.stream.log(board, rr.Points3D(board_corners, radii=0.002, colors=(230, 230, 230)))
+        self.stream.log(REPROJECTION_RMS, rr.Scalars(float(rms_px)))
 
     def log_swept_free(self, object_id: int, grid, voxel_size: float, T_world_grid: np.ndarray) -> None:
         """Swept free space (X, Y, Z) bool (torch or numpy) on an object grid, as points at voxel

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
+from typing import Optional
 
 import typer
 
-from clasp_perception.cli.common import QuietOption, progress
+from clasp_perception.cli.common import QuietOption, check_recording, progress
 from clasp_perception.errors import ClaspError
 
 # OpenCV, torch (through clasp_perception.types) and the solvers are imported where used, so that
@@ -38,6 +39,12 @@ def command(
         "--mode",
         help="eye-to-hand: fixed camera, board on the gripper. eye-in-hand: camera on the gripper, fixed board.",
     ),
+    gripper_link: Optional[str] = typer.Option(
+        None,
+        "--gripper-link",
+        help="The URDF link whose pose --robot-poses gives (e.g. iiwa_flange); needed for eye-in-hand, where the "
+        "log reader places the camera on it by forward kinematics.",
+    ),
     squares_x: int = typer.Option(..., "--squares-x", help="Board squares along its x (columns)."),
     squares_y: int = typer.Option(..., "--squares-y", help="Board squares along its y (rows)."),
     square_length: float = typer.Option(..., "--square-length", help="Chessboard square side, metres."),
@@ -52,6 +59,12 @@ def command(
     loss: str = typer.Option(
         "soft_l1", "--loss", help="Robust loss of the refinement: linear, soft_l1, huber, cauchy."
     ),
+    rrd: Optional[Path] = typer.Option(
+        None,
+        "--rrd",
+        help="Write a rerun recording: each view's camera frustum, board pose, detected vs reprojected corners "
+        "and reprojection RMS.",
+    ),
     quiet: bool = QuietOption,
 ) -> None:
     """Calibrate the camera against the robot from images of a ChArUco board.
@@ -60,34 +73,44 @@ def command(
 
     Images where the board is not found are skipped with a warning.
 
-    For eye-to-hand, write --out LOG/calibration.json to override the T_world_camera of LOG/meta.json.
+    Write --out LOG/calibration.json for the log reader to apply it: eye-to-hand overrides the
+    T_world_camera of LOG/meta.json; eye-in-hand places the camera per frame on --gripper-link
+    at the joint states of LOG/joints.csv.
     """
+    import contextlib
+
     from clasp_perception.calib.charuco import CharucoBoard
     from clasp_perception.calib.session import calibrate
     from clasp_perception.io.atomic import check_output, write_json
+    from clasp_perception.recording import Recorder
 
-    check_output(out, folder=False, inputs=[images, robot_poses, intrinsics], suffix=".json")
+    inputs = [images, robot_poses, intrinsics]
+    check_output(out, folder=False, inputs=inputs, suffix=".json")
+    check_recording(rrd, [*inputs, out])
     board = CharucoBoard(squares_x, squares_y, square_length, marker_length, dictionary)
-    calibration = calibrate(
-        images,
-        robot_poses,
-        intrinsics,
-        board,
-        mode.value.replace("-", "_"),
-        progress=lambda paths: progress(paths, "detecting board", total=len(paths), quiet=quiet),
-        refine=refine,
-        drop_outliers=drop_outliers,
-        loss=loss,
-    )
+    with Recorder(rrd) if rrd is not None else contextlib.nullcontext() as recorder:
+        calibration = calibrate(
+            images,
+            robot_poses,
+            intrinsics,
+            board,
+            mode.value.replace("-", "_"),
+            progress=lambda paths: progress(paths, "detecting board", total=len(paths), quiet=quiet),
+            refine=refine,
+            drop_outliers=drop_outliers,
+            loss=loss,
+            gripper_link=gripper_link,
+            recorder=recorder,
+        )
     try:
         write_json(out, calibration)
     except OSError as exc:
         raise ClaspError(f"cannot write calibration ({exc.strerror})", out) from None
     if not quiet:
-        _print_residuals(calibration, out)
+        _print_residuals(calibration, out, rrd)
 
 
-def _print_residuals(calibration: dict, out: Path) -> None:
+def _print_residuals(calibration: dict, out: Path, rrd: Optional[Path]) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -116,7 +139,8 @@ def _print_residuals(calibration: dict, out: Path) -> None:
     console.print(f"Residuals: each image's implied {board_pose} against the solution's.")
     console.print(table)
     used = len(calibration["residuals"])
-    console.print(f"{calibration['mode']} calibration from {used} images written to {out}")
+    recording = f", recording {rrd}" if rrd else ""
+    console.print(f"{calibration['mode']} calibration from {used} images written to {out}{recording}")
     if refinement:
         console.print(
             f"refined on every corner: 1σ uncertainty {refinement['uncertainty_mm']:.2f} mm, "

@@ -18,6 +18,12 @@ def command(
     no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
     noise_sigma: float = typer.Option(0.02, "--noise-sigma", help="Depth noise along the rays (m), paper A.1."),
     motions: int = typer.Option(3, "--motions", help="Probing motions (the first sweeps free space)."),
+    camera: str = typer.Option(
+        "head",
+        "--camera",
+        help="head: one frame from the fixed head camera; wrist: 3 frames from a camera on the gripper as the arm "
+        "leaves home (eye-in-hand: calibration.json places them by forward kinematics).",
+    ),
     mesh: Optional[Path] = typer.Option(None, "--mesh", help="Scene 'mesh': your object (obj/ply/stl, watertight)."),
     scale: str = typer.Option("1,1,1", "--scale", help="Scene 'mesh': scale per axis, sx,sy,sz."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
@@ -25,8 +31,9 @@ def command(
     force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
-    """Render SCENE from the robot's head camera, plan probing motions with exact contact, and write
-    the log (meta.json, frames.csv, rgb/, depth/, masks/, joints.csv, groundtruth/) to --out."""
+    """Render SCENE from the robot's head camera (or its wrist camera), plan probing motions with
+    exact contact, and write the log (meta.json, frames.csv, rgb/, depth/, masks/, joints.csv,
+    groundtruth/; calibration.json for the wrist camera) to --out."""
     from clasp_perception.simulation.scenes import SCENES
 
     if list_scenes:
@@ -40,7 +47,7 @@ def command(
         raise ClaspError("give a SCENE and --out LOG (or --list)")
     from clasp_perception.simulation.simulator import SimulationConfig, simulate
 
-    config = SimulationConfig(seed=seed, noise_sigma=None if no_noise else noise_sigma, motions=motions)
+    config = SimulationConfig(seed=seed, noise_sigma=None if no_noise else noise_sigma, motions=motions, camera=camera)
     scale_xyz = parse_scale(scale, "--scale")
     summary = simulate(scene, out, config, rrd, mesh=None if mesh is None else str(mesh), scale=scale_xyz, force=force)
     if not quiet:

@@ -1,6 +1,11 @@
 """Recorded log format, version 1 (see DESIGN.md): a folder with meta.json, frames.csv, rgb/,
 depth/, optional masks/, joints.csv, calibration.json and groundtruth/.
 
+A frame's T_world_camera comes from its frames.csv pose columns, else an eye-in-hand
+calibration.json (the camera on a robot link, placed by forward kinematics at the joint states
+interpolated at the frame's stamp: clasp_perception.robot.camera), else an eye-to-hand
+calibration.json, else meta.json.
+
 :class:`LogReader` streams frames and joint samples one at a time and refuses bad input with a
 :class:`~clasp_perception.errors.ClaspError` naming the file (and CSV line); :class:`LogWriter`
 writes a log atomically. :func:`clasp_perception.io.open_log` opens this and the other formats.
@@ -21,7 +26,7 @@ import numpy as np
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.atomic import atomic_directory, write_json
-from clasp_perception.io.calibration import CALIBRATION_FILE, CAMERA_KEYS, read_camera_pose
+from clasp_perception.io.calibration import CALIBRATION_FILE, CAMERA_KEYS, Calibration, read_calibration
 from clasp_perception.io.files import (
     check_header,
     check_time_order,
@@ -83,7 +88,9 @@ class RobotMeta:
 @dataclass(frozen=True, eq=False)
 class LogMeta:
     """What a log holds. ``T_world_camera`` (4, 4) is the static camera pose after any
-    calibration.json override; frames with pose columns (``has_poses``) carry their own."""
+    eye-to-hand calibration.json override; frames with pose columns (``has_poses``) carry their
+    own, and without them an ``eye_in_hand`` calibration places the camera per frame from the
+    joint states (meta.json's T_world_camera is then unused)."""
 
     intrinsics: CameraIntrinsics
     T_world_camera: np.ndarray
@@ -92,6 +99,7 @@ class LogMeta:
     has_poses: bool = False
     has_joints: bool = False
     has_groundtruth: bool = False
+    eye_in_hand: Calibration | None = None
 
 
 def _parse_meta(path: Path) -> tuple[CameraIntrinsics, np.ndarray, RobotMeta | None]:
@@ -191,8 +199,9 @@ class LogReader:
 
     Opening validates meta.json (and calibration.json, frames.csv's header) at once; frames and
     joint samples are validated as they are streamed, so an error surfaces at the bad line.
-    ``T_world_camera`` precedence: frames.csv pose columns, then an eye-to-hand calibration.json,
-    then meta.json.
+    ``T_world_camera`` precedence: frames.csv pose columns, then calibration.json (eye-in-hand:
+    per frame from the joint states; eye-to-hand: fixed), then meta.json. An eye-in-hand
+    calibration loads the robot model at opening, so that a link its URDF lacks is refused then.
     """
 
     urdf_file: Path | None = None
@@ -206,16 +215,18 @@ class LogReader:
         if not meta_path.is_file():
             raise _missing_meta(self.path)
         intrinsics, T_world_camera, robot = _parse_meta(meta_path)
-        calibration = self.path / CALIBRATION_FILE
-        if calibration.is_file():
-            T = read_camera_pose(calibration)
-            T_world_camera = T_world_camera if T is None else T
+        calibration = None
+        if (self.path / CALIBRATION_FILE).is_file():
+            calibration = read_calibration(self.path / CALIBRATION_FILE)
+            if calibration.mode == "eye_to_hand":
+                T_world_camera = calibration.T_world_camera
         (line, header), rows = _open_csv(self._frames_csv)
         rows.close()
         has_masks, has_poses = _frames_layout(header, self._frames_csv, line)
         joints_csv = self.path / "joints.csv"
         if joints_csv.exists() and robot is None:
             raise ClaspError("joints.csv is present but meta.json has no 'robot'", meta_path)
+        eye_in_hand = calibration if calibration is not None and calibration.mode == "eye_in_hand" else None
         self.meta = LogMeta(
             intrinsics=intrinsics,
             T_world_camera=T_world_camera,
@@ -224,7 +235,19 @@ class LogReader:
             has_poses=has_poses,
             has_joints=joints_csv.exists(),
             has_groundtruth=(self.path / "groundtruth" / "objects.json").exists(),
+            eye_in_hand=eye_in_hand,
         )
+        self._camera = None  # robot.camera.MountedCamera placing the frames: eye-in-hand, no pose columns
+        if eye_in_hand is not None and not has_poses:
+            if not self.meta.has_joints:
+                raise ClaspError(
+                    f"eye_in_hand calibration: the camera rides on link '{eye_in_hand.gripper_link}', and placing it "
+                    "needs the robot's joint states, but the log has no joints.csv",
+                    eye_in_hand.path,
+                )
+            from clasp_perception.robot.camera import mounted_camera
+
+            self._camera = mounted_camera(self, eye_in_hand)
 
     @property
     def _frames_csv(self) -> Path:
@@ -236,7 +259,7 @@ class LogReader:
 
     @property
     def T_world_camera(self) -> np.ndarray:
-        """(4, 4) static camera pose (before any per-frame pose)."""
+        """(4, 4) static camera pose (before any per-frame pose; unused by an eye-in-hand log's frames)."""
         return self.meta.T_world_camera
 
     def num_frames(self) -> int:
@@ -247,12 +270,18 @@ class LogReader:
     __len__ = num_frames
 
     def frames(self) -> Iterator[RGBDFrame]:
-        """Stream the frames in frames.csv order, one image set at a time."""
+        """Stream the frames in frames.csv order, one image set at a time (an eye-in-hand camera's
+        poses from the joint states, streamed alongside)."""
         path = self._frames_csv
         (line, header), rows = _open_csv(path)
         _, has_pose = _frames_layout(header, path, line)
         col = {name: i for i, name in enumerate(header)}
         previous = None
+        wrist = None
+        if self._camera is not None:
+            from clasp_perception.robot.camera import camera_poses
+
+            wrist = camera_poses(self, self._camera)
         for index, (line, cells) in enumerate(rows):
             _check_columns(cells, header, path, line)
             t = parse_number(cells[col["t"]], "t", path, line)
@@ -263,6 +292,9 @@ class LogReader:
                 pose = [parse_number(cells[col[c]], c, path, line) for c in POSE_COLUMNS]
                 with located(path, line):
                     T_world_camera = check_camera_pose(transform_from_tum(*pose), "pose")
+            elif wrist is not None:
+                with located(path, line):
+                    T_world_camera = check_camera_pose(wrist(t, f"frame {index}"), f"frame {index}: eye-in-hand pose")
             files = {
                 name: resolve_inside(self.path, cells[col[name]], path, line)
                 for name in ("depth", "rgb", "mask")

@@ -7,6 +7,7 @@ log. The scene simulator of the project builds richer scenes on the same rendere
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 import open3d as o3d
@@ -15,6 +16,8 @@ from clasp_perception.simulation.render import look_at, render_depth_and_labels
 from clasp_perception.types import CameraIntrinsics, RGBDFrame
 
 DEFAULT_CAMERA = CameraIntrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5, depth_scale=1000.0)
+ROBOT_LABEL = 65535
+"""Render label of the robot's meshes (masked out of every frame; object labels stay below it)."""
 
 
 @dataclass
@@ -44,13 +47,24 @@ class TabletopScene:
     colors: dict[int, tuple[int, int, int]] = field(default_factory=dict)
 
     def render(
-        self, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, t: float = 0.0, index: int = 0
+        self,
+        intrinsics: CameraIntrinsics,
+        T_world_camera: np.ndarray,
+        t: float = 0.0,
+        index: int = 0,
+        robot: Sequence[o3d.geometry.TriangleMesh] = (),
     ) -> RGBDFrame:
-        """A noise-free frame: z-depth, instance mask and a flat-shaded RGB image."""
-        meshes = [(0, self.table)] + [(o.label, o.mesh) for o in self.objects]
+        """A noise-free frame: z-depth, instance mask and a flat-shaded RGB image. ``robot``: the
+        robot's world-frame meshes, rendered (they hide what lies behind them) and then masked out
+        as a real pipeline masks the arm by rendering its model: their pixels get no depth reading
+        and label 0 (grey in RGB), so that no robot point reaches perception."""
+        meshes = [(0, self.table)] + [(o.label, o.mesh) for o in self.objects] + [(ROBOT_LABEL, m) for m in robot]
         depth, labels = render_depth_and_labels(meshes, intrinsics, T_world_camera)
+        arm = labels == ROBOT_LABEL
+        depth[arm], labels[arm] = 0.0, 0
         rgb = np.zeros((*depth.shape, 3), dtype=np.uint8)
         rgb[depth > 0] = (150, 120, 90)
+        rgb[arm] = (200, 200, 205)
         for obj in self.objects:
             rgb[labels == obj.label] = self.colors.get(obj.label, (60 + 40 * obj.label % 200, 160, 200))
         return RGBDFrame(

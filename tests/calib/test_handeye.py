@@ -12,10 +12,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from clitools import assert_recording_holds
 
-from clasp_perception.calib.charuco import CharucoBoard, detect_board_pose
+from clasp_perception.calib.charuco import CharucoBoard, detect_board_corners, detect_board_pose
 from clasp_perception.calib.handeye import solve_hand_eye
 from clasp_perception.errors import ClaspError
+from clasp_perception.io.calibration import read_calibration
 from clasp_perception.types import CameraIntrinsics, invert_transform, make_transform, tum_from_transform
 
 CLASP = Path(sys.executable).parent / "clasp"
@@ -155,14 +157,22 @@ def test_refuses_poses_rotating_about_one_axis():
         solve_hand_eye(T_world_gripper, consistent_board_poses(T_world_gripper), "eye_in_hand")
 
 
-def write_dataset(root: Path, views) -> tuple[Path, Path, Path]:
-    """Images (plus one without the board), robot-poses CSV and intrinsics JSON under root."""
+def true_gripper_pose(T_camera_board: np.ndarray, mode: str = "eye_to_hand") -> np.ndarray:
+    """T_world_gripper at which the ground truth of ``mode`` sees the board at T_camera_board."""
+    if mode == "eye_to_hand":
+        return T_WORLD_CAMERA @ T_camera_board @ invert_transform(T_GRIPPER_BOARD)
+    return T_WORLD_BOARD @ invert_transform(T_camera_board) @ invert_transform(T_GRIPPER_CAMERA)
+
+
+def write_dataset(root: Path, views, mode: str = "eye_to_hand") -> tuple[Path, Path, Path]:
+    """Images (plus one without the board), robot-poses CSV (the ground truth of ``mode``) and
+    intrinsics JSON under root."""
     images = root / "images"
     images.mkdir()
     rows = []
     for i, (T_camera_board, image) in enumerate(views):
         cv2.imwrite(str(images / f"view_{i:02d}.png"), image)
-        T_world_gripper = T_WORLD_CAMERA @ T_camera_board @ invert_transform(T_GRIPPER_BOARD)
+        T_world_gripper = true_gripper_pose(T_camera_board, mode)
         rows.append([f"view_{i:02d}.png", *tum_from_transform(T_world_gripper)])
     cv2.imwrite(str(images / "view_99_empty.png"), np.full((CAMERA.height, CAMERA.width), 255, np.uint8))
     rows.append(["view_99_empty.png", 0.4, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0])
@@ -211,3 +221,63 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, views):
     assert len(lines) == 1 and lines[0].startswith(f"error: {poses}:6: image 'view_50.png'"), run.stderr
     assert "Traceback" not in run.stderr
     assert not out.exists()
+
+
+def test_cli_eye_in_hand_stores_the_gripper_link_and_records_every_view(tmp_path, views):
+    images, poses, intrinsics = write_dataset(tmp_path, views[:6], "eye_in_hand")
+    out, rrd = tmp_path / "calibration.json", tmp_path / "calibration.rrd"
+    run = clasp_calibrate(images, poses, intrinsics, out, "--mode", "eye-in-hand", "--quiet")
+    assert run.returncode == 2 and "eye-in-hand calibration needs --gripper-link" in run.stderr, run.stderr
+    assert not out.exists()
+    run = clasp_calibrate(
+        images, poses, intrinsics, out, "--mode", "eye-in-hand", "--gripper-link", "iiwa_flange", "--rrd", rrd
+    )
+    assert run.returncode == 0, run.stderr
+    assert "recording" in run.stdout and rrd.stat().st_size > 0
+    calibration = read_calibration(out)
+    assert calibration.mode == "eye_in_hand" and calibration.gripper_link == "iiwa_flange"
+    assert np.linalg.norm(calibration.T_gripper_camera[:3, 3] - T_GRIPPER_CAMERA[:3, 3]) < 2e-3
+    view = "/world/calibration/views/view_00.png"
+    assert_recording_holds(
+        rrd,
+        {
+            view: ["Transform3D", "Pinhole"],
+            f"{view}/image": ["Image"],
+            f"{view}/detected": ["Points2D"],
+            f"{view}/reprojected": ["Points2D"],
+            "/world/calibration/views/view_05.png": ["Pinhole"],
+            "/world/calibration/boards/view_05.png": ["Transform3D", "Points3D"],
+            "/calibration/reprojection_rms_px": ["Scalars"],
+        },
+    )
+
+
+def test_recorded_views_reproject_through_the_solution(views):
+    """The recorder gets, per view, the camera and board poses whose composition is the view's
+    board pose, and reprojected corners whose RMS against the detected ones is the refinement's."""
+    from clasp_perception.calib.refine import Corners, refine_hand_eye
+    from clasp_perception.calib.session import record_views
+
+    class Sink:
+        def __init__(self):
+            self.views = []
+
+        def log_calibration_view(self, view, name, image, intrinsics, T_wc, T_wb, corners, detected, reprojected, rms):
+            self.views.append((T_wc, T_wb, detected, reprojected, rms))
+
+    boards = detected(views[:6])
+    grippers = np.stack([true_gripper_pose(T) for T, _ in views[:6]])
+    found = [Corners(*detect_board_corners(image, BOARD)) for _, image in views[:6]]
+    closed = solve_hand_eye(grippers, boards, "eye_to_hand")
+    refined = refine_hand_eye("eye_to_hand", closed.camera_pose, closed.board_pose, grippers, found, CAMERA)
+    sink = Sink()
+    names = [f"view_{i}" for i in range(6)]
+    images = [image for _, image in views[:6]]
+    record_views(
+        sink, "eye_to_hand", CAMERA, BOARD, names, images, grippers, found, refined.camera_pose, refined.board_pose
+    )
+    assert len(sink.views) == 6
+    for (T_wc, T_wb, _, reprojected, rms), gripper, expected_rms in zip(sink.views, grippers, refined.view_rms_px):
+        np.testing.assert_allclose(T_wc, refined.camera_pose, atol=1e-12)
+        np.testing.assert_allclose(T_wb, gripper @ refined.board_pose, atol=1e-9)
+        assert rms == pytest.approx(expected_rms, rel=1e-9) and rms < 0.5

@@ -2,6 +2,7 @@
 
 import itertools
 import json
+import re
 from pathlib import Path
 
 import logfixtures
@@ -108,8 +109,9 @@ def test_bad_csv_line_is_reached_lazily(tmp_path):
         next(frames)
 
 
-def _calibration(log: Path, mode: str, T: np.ndarray) -> None:
-    calib = {"format": "clasp-calibration", "version": 1, "mode": mode, "T_world_camera": T.tolist()}
+def _calibration(log: Path, mode: str, T: np.ndarray, **fields) -> None:
+    pose = "T_world_camera" if mode == "eye_to_hand" else "T_gripper_camera"
+    calib = {"format": "clasp-calibration", "version": 1, "mode": mode, pose: T.tolist(), **fields}
     (log / "calibration.json").write_text(json.dumps(calib))
 
 
@@ -121,32 +123,48 @@ def test_eye_to_hand_calibration_overrides_meta(tmp_path):
     _calibration(log, "eye_to_hand", T_CALIBRATED)
     reader = LogReader(log)
     np.testing.assert_array_equal(reader.T_world_camera, T_CALIBRATED)
+    assert reader.meta.eye_in_hand is None
     for frame in reader.frames():
         np.testing.assert_array_equal(frame.T_world_camera, T_CALIBRATED)
 
 
-def test_eye_in_hand_calibration_is_ignored_with_a_warning(tmp_path):
-    log = logfixtures.write_valid_log(tmp_path / "log")
-    _calibration(log, "eye_in_hand", T_CALIBRATED)
-    with pytest.warns(UserWarning, match="eye_in_hand"):
-        reader = LogReader(log)
-    np.testing.assert_array_equal(reader.T_world_camera, T_WORLD_CAMERA)
+@pytest.mark.parametrize(
+    "fields, with_joints, expected",
+    [
+        ({}, True, "calibration.json: eye_in_hand calibration needs gripper_link, the URDF link the camera rides on"),
+        ({"gripper_link": 7}, True, "needs gripper_link, the URDF link the camera rides on, got 7"),
+        (
+            {"gripper_link": "panda_hand"},
+            False,
+            "calibration.json: eye_in_hand calibration: the camera rides on link 'panda_hand', and placing it needs "
+            "the robot's joint states, but the log has no joints.csv",
+        ),
+    ],
+)
+def test_an_eye_in_hand_calibration_that_cannot_be_applied_is_refused(tmp_path, fields, with_joints, expected):
+    log = logfixtures.write_valid_log(tmp_path / "log", with_joints=with_joints)
+    _calibration(log, "eye_in_hand", T_CALIBRATED, **fields)
+    with pytest.raises(ClaspError, match=re.escape(expected)):
+        LogReader(log)
 
 
 def test_per_frame_poses_override_calibration_and_meta(tmp_path):
     poses = [
         make_transform(quaternion_to_matrix(np.sin(a), 0.0, 0.0, np.cos(a)), [a, 0.5, 1.0]) for a in (0.1, 0.2, 2.0)
     ]
-    with LogWriter(tmp_path / "log", INTRINSICS, T_WORLD_CAMERA) as writer:
-        for i, T in enumerate(poses):
-            frame = logfixtures.synthetic_frame(i)
-            frame.T_world_camera = T
-            writer.add_frame(frame, write_pose=True)
-    _calibration(tmp_path / "log", "eye_to_hand", T_CALIBRATED)
-    reader = LogReader(tmp_path / "log")
-    assert reader.meta.has_poses
-    got = [f.T_world_camera for f in reader.frames()]
-    np.testing.assert_allclose(got, poses, atol=1e-12)
+    for mode in ("eye_to_hand", "eye_in_hand"):
+        log = tmp_path / mode
+        with LogWriter(log, INTRINSICS, T_WORLD_CAMERA) as writer:
+            for i, T in enumerate(poses):
+                frame = logfixtures.synthetic_frame(i)
+                frame.T_world_camera = T
+                writer.add_frame(frame, write_pose=True)
+        # eye-in-hand: the pose columns win, and no robot model is loaded (this log has none)
+        _calibration(log, mode, T_CALIBRATED, gripper_link="panda_hand")
+        reader = LogReader(log)
+        assert reader.meta.has_poses
+        got = [f.T_world_camera for f in reader.frames()]
+        np.testing.assert_allclose(got, poses, atol=1e-12)
 
 
 def _edit_joints(log: Path, line: int, text: str) -> None:
