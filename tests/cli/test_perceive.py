@@ -171,8 +171,14 @@ def test_python_api_example_runs(tmp_path):
 
 @pytest.mark.parametrize("scene", ["multi_object", "shallow_box"])
 def test_example_logs_are_reproduced_by_their_commands(tmp_path, scene):
-    """Each bundled log is byte for byte what examples/README.md says made it."""
+    """Each bundled log is what examples/README.md says made it: byte for byte, but for the last
+    bits of floating point that differ between CPUs (the logs were made on an Intel machine; an
+    AMD one plans joints that differ by 1e-14 rad and rounds one depth pixel of 307,200 the other
+    way). So joints.csv is compared as numbers and the depth images pixel by pixel."""
     import filecmp
+
+    import cv2
+    import numpy as np
 
     example = REPO / "examples" / f"{scene}_log"
     proc = subprocess.run(
@@ -184,7 +190,20 @@ def test_example_logs_are_reproduced_by_their_commands(tmp_path, scene):
     assert proc.returncode == 0, proc.stderr
     files = sorted(p.relative_to(example) for p in example.rglob("*") if p.is_file())
     assert files == sorted(p.relative_to(tmp_path / "log") for p in (tmp_path / "log").rglob("*") if p.is_file())
-    assert all(filecmp.cmp(example / f, tmp_path / "log" / f, shallow=False) for f in files)
+    made = tmp_path / "log"
+    for f in files:
+        if f.name == "joints.csv":
+            assert (example / f).read_text().splitlines()[0] == (made / f).read_text().splitlines()[0]
+            expected, got = (np.loadtxt(folder / f, delimiter=",", skiprows=1) for folder in (example, made))
+            np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9, err_msg=str(f))
+        elif f.parts[0] == "depth":
+            expected, got = (
+                cv2.imread(str(folder / f), cv2.IMREAD_UNCHANGED).astype(int) for folder in (example, made)
+            )
+            differ = np.abs(got - expected)
+            assert differ.max() <= 1 and (differ > 0).mean() <= 1e-4, f
+        else:
+            assert filecmp.cmp(example / f, made / f, shallow=False), f
 
 
 def test_tum_folder_is_perceived_with_table_clustering(tmp_path, capfd):
