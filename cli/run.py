@@ -100,6 +100,10 @@ def command(
     contact_term: str = typer.Option(
         "log", "--contact-term", help="CLASP's L_occ: log (−log max W, the default) or paper (1 − max W)."
     ),
+    keep_weight: float = typer.Option(
+        0.0, "--keep-weight", help="Weight of L_keep, which keeps a particle's own voxels (0: the paper's loss)."
+    ),
+    max_steps: int = typer.Option(100, "--max-steps", help="The projection's step limit (the paper: 100)."),
     segmenter: Optional[str] = typer.Option(None, "--segmenter", help="Default: masks if the log has them."),
     out: Path = typer.Option(..., "--out", help="Output folder: metrics.csv, run.json, observation_<k>/."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
@@ -144,6 +148,8 @@ def command(
         segmenter=segmenter,
         logged_particles=logged_particles,
         contact_term=contact_term,
+        keep_weight=keep_weight,
+        max_steps=max_steps,
         bag=bag,
     )
     _run(log, settings, out, rrd, quiet, force)

@@ -59,8 +59,9 @@ class RunSettings:
     """prior/checkpoint: the shape prior; method: a name of METHODS; particles, seed; device:
     cpu or cuda; bf16: decode under bfloat16 autocast; prior_term: "paper" or "hinge" (CLASP's
     L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun;
-    contact_term: "log" or "paper" (CLASP's L_occ, clasp.projection); bag: how to read a ROS bag
-    (io.bag.BagOptions; None = its defaults)."""
+    contact_term: "log" or "paper" (CLASP's L_occ, clasp.projection); keep_weight: the weight of
+    L_keep (0: the paper's loss); max_steps: the projection's step limit; bag: how to read a ROS
+    bag (io.bag.BagOptions; None = its defaults)."""
 
     prior: str = "pssnet"
     checkpoint: str | None = None
@@ -73,6 +74,8 @@ class RunSettings:
     segmenter: str | None = None
     logged_particles: int = 8
     contact_term: str = "log"
+    keep_weight: float = 0.0
+    max_steps: int = 100
     bag: BagOptions | None = None
 
     def check(self) -> None:
@@ -83,10 +86,22 @@ class RunSettings:
         checks.count(self.logged_particles, "--logged-particles", minimum=0)
         if self.contact_term not in CONTACT_TERMS:
             raise ClaspError(f"--contact-term must be one of {', '.join(CONTACT_TERMS)}, got {self.contact_term!r}")
+        checks.non_negative(self.keep_weight, "--keep-weight")
+        checks.count(self.max_steps, "--max-steps")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ClaspError(f"--device must be cpu or cuda, got {self.device!r}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ClaspError(f"--device {self.device}: no CUDA device is available here (use --device cpu)")
+
+    def projection(self) -> ProjectionConfig:
+        """CLASP's projection as these settings choose it."""
+        return ProjectionConfig(
+            prior_term=self.prior_term,
+            bf16=self.bf16,
+            contact_term=self.contact_term,
+            keep_weight=self.keep_weight,
+            max_steps=self.max_steps,
+        )
 
 
 def _robot(reader, notes: list[str]):
@@ -229,9 +244,7 @@ def run_log(
     groundtruth = GroundTruth.from_log(reader)
     if groundtruth is None:
         notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
-    projection = ProjectionConfig(
-        prior_term=settings.prior_term, bf16=settings.bf16, contact_term=settings.contact_term
-    )
+    projection = settings.projection()
     estimator = ShapeEstimator(
         observations, prior, settings.method, settings.particles, settings.seed, model, groundtruth, projection
     )
@@ -329,9 +342,7 @@ def run_evidence(
     groundtruth = GroundTruth(evidence.groundtruth) if evidence.groundtruth else None
     if groundtruth is None:
         notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
-    projection = ProjectionConfig(
-        prior_term=settings.prior_term, bf16=settings.bf16, contact_term=settings.contact_term
-    )
+    projection = settings.projection()
     estimator = ShapeEstimator(
         observations, prior, settings.method, settings.particles, settings.seed, None, groundtruth, projection
     )

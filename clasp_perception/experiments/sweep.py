@@ -22,6 +22,7 @@ import csv
 import fcntl
 import io
 import json
+import math
 import multiprocessing
 import multiprocessing.connection
 import os
@@ -62,27 +63,49 @@ def split_method(label: str) -> tuple[str, str | None]:
     return method, variant or None
 
 
-def label_terms(label: str) -> dict[str, str]:
-    """The projection terms a method label sets, by RunSettings field: "clasp:hinge" (or
-    "clasp:prior=hinge") sets prior_term, "clasp:occ=paper" sets contact_term, and
-    "clasp:hinge:occ=paper" both; ClaspError naming the label and the valid names otherwise."""
+def label_terms(label: str) -> dict:
+    """The projection settings a method label sets, by RunSettings field: "clasp:hinge" (or
+    "clasp:prior=hinge") sets prior_term, "clasp:occ=paper" contact_term, "clasp:keep=50"
+    keep_weight and "clasp:steps=400" max_steps; several join, as "clasp:hinge:keep=50". ClaspError
+    naming the label and the valid values otherwise."""
     from clasp_perception.clasp.projection import CONTACT_TERMS, PRIOR_TERMS
 
-    kinds = {"prior": ("prior_term", "prior term", PRIOR_TERMS), "occ": ("contact_term", "contact term", CONTACT_TERMS)}
-    terms: dict[str, str] = {}
+    def among(valid):
+        return lambda name: name if name in valid else None
+
+    def number(kind):
+        def parse(text):
+            try:
+                value = kind(text)
+            except ValueError:
+                return None
+            return value if math.isfinite(value) and value >= (0 if kind is float else 1) else None
+
+        return parse
+
+    kinds = {
+        "prior": ("prior_term", "prior term", among(PRIOR_TERMS), ", ".join(PRIOR_TERMS)),
+        "occ": ("contact_term", "contact term", among(CONTACT_TERMS), ", ".join(CONTACT_TERMS)),
+        "keep": ("keep_weight", "keep weight", number(float), "a number ≥ 0"),
+        "steps": ("max_steps", "step limit", number(int), "a whole number ≥ 1"),
+    }
+    terms: dict = {}
     variant = split_method(label)[1]
     for part in variant.split(":") if variant else []:
         key, eq, name = part.partition("=")
         if not eq:
             key, name = "prior", key
         if key not in kinds:
-            raise ClaspError(f"method {label!r}: unknown variant {part!r}; use a prior term, prior=NAME or occ=NAME")
-        field_name, what, valid = kinds[key]
-        if name not in valid:
-            raise ClaspError(f"method {label!r}: unknown {what} {name!r}; valid: {', '.join(valid)}")
+            raise ClaspError(
+                f"method {label!r}: unknown variant {part!r}; use a prior term, prior=NAME, occ=NAME, keep=W or steps=N"
+            )
+        field_name, what, parse, valid = kinds[key]
+        value = parse(name)
+        if value is None:
+            raise ClaspError(f"method {label!r}: unknown {what} {name!r}; valid: {valid}")
         if field_name in terms:
             raise ClaspError(f"method {label!r}: the {what} is given twice")
-        terms[field_name] = name
+        terms[field_name] = value
     return terms
 
 
@@ -144,6 +167,8 @@ class EvalSettings:
             "bf16": self.bf16,
             "prior_term": label_terms(job.method).get("prior_term", self.prior_term),
             "contact_term": label_terms(job.method).get("contact_term", self.contact_term),
+            "keep_weight": float(label_terms(job.method).get("keep_weight", 0.0)),
+            "max_steps": label_terms(job.method).get("max_steps", 100),
             "device": self.device,
         }
 
@@ -263,6 +288,8 @@ def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[di
         bf16=settings.bf16,
         prior_term=terms["prior_term"],
         contact_term=terms["contact_term"],
+        keep_weight=terms["keep_weight"],
+        max_steps=terms["max_steps"],
     )
     result = run_log(log, run, run_dir)
     if not result.rows:

@@ -44,7 +44,7 @@ RESULT_COLUMNS = tuple(f.name for f in fields(ResultRow))
 
 JOB_STATUSES = ("done", "failed")
 
-LEGACY_JOB_SETTINGS = {"contact_term": "paper"}
+LEGACY_JOB_SETTINGS = {"contact_term": "paper", "keep_weight": 0.0, "max_steps": 100}
 """Job settings that records written before they existed ran with."""
 
 
@@ -65,6 +65,8 @@ class JobRecord:
     bf16: bool
     prior_term: str
     contact_term: str
+    keep_weight: float
+    max_steps: int
     device: str
     status: str
     error: str | None
@@ -83,6 +85,8 @@ class JobRecord:
             expect(name, isinstance(getattr(self, name), str), "text")
         checks.seed(self.seed, "job seed")
         checks.count(self.particles, "job particles")
+        checks.non_negative(self.keep_weight, "job keep_weight")
+        checks.count(self.max_steps, "job max_steps")
         expect("bf16", isinstance(self.bf16, bool), "true or false")
         kind = "text" if self.status == "failed" else "null"
         expect("error", isinstance(self.error, str) == (self.status == "failed"), f"{kind} for a {self.status} job")

@@ -245,6 +245,42 @@ def test_a_method_label_can_carry_its_contact_term_and_old_records_read_as_the_p
     assert sweep.finished(job) and sweep.record(job).contact_term == "paper"
 
 
+def test_a_method_label_can_carry_the_keep_weight_and_step_limit(tmp_path, capfd):
+    s = settings(tmp_path, methods=("clasp", "clasp:keep=50:steps=400", "clasp:hinge:keep=0.5"))
+    plain, kept, both = s.jobs()
+    assert (s.job_settings(plain)["keep_weight"], s.job_settings(plain)["max_steps"]) == (0.0, 100)
+    assert s.job_settings(kept) == {**s.job_settings(plain), "keep_weight": 50.0, "max_steps": 400}
+    assert s.job_settings(both) == {**s.job_settings(plain), "prior_term": "hinge", "keep_weight": 0.5}
+    assert kept.name == "shallow_box_0_clasp-keep=50-steps=400"
+    for label, message in [
+        ("clasp:keep=-1", "unknown keep weight '-1'; valid: a number ≥ 0"),
+        ("clasp:keep=lots", "unknown keep weight 'lots'"),
+        ("clasp:steps=0", "unknown step limit '0'; valid: a whole number ≥ 1"),
+        ("clasp:steps=2.5", "unknown step limit '2.5'"),
+        ("clasp:keep=1:keep=2", "the keep weight is given twice"),
+    ]:
+        code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", label], capfd)
+        assert code == 2 and f"method {label!r}: {message}" in err, err
+    # records written before the keep term ran without one, at the paper's 100 steps
+    sweep = sw.Sweep(settings(tmp_path, methods=("clasp",)), tmp_path / "old")
+    (job,) = sweep.jobs
+    record = old_record(sweep.settings, job)
+    del record["keep_weight"], record["max_steps"]
+    (tmp_path / "old" / "jobs" / f"{job.name}.json").write_text(json.dumps(record))
+    assert sweep.finished(job) and (sweep.record(job).keep_weight, sweep.record(job).max_steps) == (0.0, 100)
+
+
+def test_run_settings_choose_the_projection():
+    from clasp_perception.clasp.run import RunSettings
+
+    config = RunSettings(prior_term="hinge", contact_term="paper", keep_weight=50.0, max_steps=400).projection()
+    assert (config.prior_term, config.contact_term, config.keep_weight, config.max_steps) == ("hinge", "paper", 50, 400)
+    with pytest.raises(ClaspError, match="--keep-weight must be a number"):
+        RunSettings(keep_weight=-1.0).check()
+    with pytest.raises(ClaspError, match="--max-steps must be at least 1"):
+        RunSettings(max_steps=0).check()
+
+
 def test_job_records_written_before_the_dataclass_load_and_round_trip_unchanged(tmp_path):
     s = settings(tmp_path, seeds=(0, 1, 2))
     sweep, jobs = sw.Sweep(s, tmp_path / "out"), tmp_path / "out" / "jobs"
