@@ -8,6 +8,7 @@ shape). Simulates the scene into a temporary folder, perceives it and runs Shape
 
     python benchmarks/projection_locality.py [--scene deep_box] [--seed 2] [--particles 32] [--best 5]
         [--keep-weight W] [--max-steps 100]
+        [--prior-term paper|hinge|none]
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ def main() -> None:
     parser.add_argument("--best", type=int, default=5, help="particles shown per measurement (lowest CD first)")
     parser.add_argument("--keep-weight", type=float, default=0.0, help="weight of L_keep (ProjectionConfig)")
     parser.add_argument("--max-steps", type=int, default=100, help="the projection's step limit")
+    parser.add_argument("--prior-term", default="paper", help="CLASP's L_prior: paper, hinge or none")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         simulate(args.scene, Path(tmp) / "log", SimulationConfig(seed=args.seed))
@@ -56,11 +58,11 @@ def main() -> None:
         seed=args.seed,
         robot=robot,
         groundtruth=groundtruth,
-        projection=ProjectionConfig(keep_weight=args.keep_weight, max_steps=args.max_steps),
+        projection=ProjectionConfig(keep_weight=args.keep_weight, max_steps=args.max_steps, prior_term=args.prior_term),
     )
     print(
         f"{args.scene} seed {args.seed}, {args.particles} particles, CLASP with {args.checkpoint}, "
-        f"keep weight {args.keep_weight}, {args.max_steps} steps; first object"
+        f"prior term {args.prior_term}, keep weight {args.keep_weight}, {args.max_steps} steps; first object"
     )
     obj = estimator.scene.objects[0]
     truth = obj.groundtruth.bool()
