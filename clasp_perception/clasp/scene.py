@@ -80,11 +80,23 @@ def check_prior_holds(observation: ObjectObservation, prior: ShapePrior) -> None
     extent = prior.resolution * prior.voxel_size
     points = transform_points(invert_transform(observation.T_world_grid), observation.points_world)
     if len(points) and (points.min() < -1e-9 or points.max() > extent + 1e-9):
-        span = points.max(axis=0) - points.min(axis=0)
+        low, high = points.min(axis=0), points.max(axis=0)
+        outside = [
+            f"{name} from {lo:.3f} to {hi:.3f} m"
+            for name, lo, hi in zip("xyz", low, high)
+            if lo < -1e-9 or hi > extent + 1e-9
+        ]
+        below = int((points[:, 2] < -1e-9).sum())
+        hint = (
+            f"; {below} of {len(points)} points lie below the grid floor (the table), which depth noise along steep "
+            "rays can cause"
+            if below
+            else ""
+        )
         raise ClaspError(
-            f"object {observation.object_id}: its visible points span {np.round(span, 3).tolist()} m from the grid "
-            f"corner up to {float(points.max()):.3f} m, but prior '{prior.name}' holds {prior.resolution}³ voxels of "
-            f"{prior.voxel_size * 1000:g} mm = {extent:.3f} m: use a prior with a larger grid"
+            f"object {observation.object_id}: its visible points reach outside the grid along "
+            f"{', '.join(outside)} (grid frame), but prior '{prior.name}' holds {prior.resolution}³ voxels of "
+            f"{prior.voxel_size * 1000:g} mm = 0 to {extent:.3f} m per axis{hint}: use a prior with a larger grid"
         )
 
 

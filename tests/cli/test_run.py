@@ -94,7 +94,7 @@ def tiny_prior(tmp_path) -> Path:
         (["--method", "bogus"], "unknown method 'bogus'; valid: clasp, direct_edit, rejection"),
         (["--device", "cuda"], "--device cuda: no CUDA device is available here"),
         (["--particles", 0], "--particles must be at least 1"),
-        (["--checkpoint", "{tiny}"], "object 1: its visible points span"),
+        (["--checkpoint", "{tiny}"], "object 1: its visible points reach outside the grid along"),
         (["--prior", "nope"], "unknown shape prior 'nope'"),
     ],
 )
