@@ -124,22 +124,27 @@ class Recorder:
     def set_time(self, t: float) -> None:
         self.stream.set_time(TIMELINE, duration=float(t))
 
-    def log_frame(self, frame: RGBDFrame) -> None:
-        """Camera pose, pinhole, RGB and depth of one frame, at its time."""
-        self.set_time(frame.t)
-        cam = frame.intrinsics
-        T = frame.T_world_camera
-        self.stream.log(CAMERA, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+    def _log_camera(self, path: str, cam, T_world_camera: np.ndarray, **pinhole) -> None:
+        """A camera at ``path``: its pose (4, 4) world frame and its pinhole (cam: CameraIntrinsics;
+        ``pinhole``: further rr.Pinhole arguments)."""
+        T = T_world_camera
+        self.stream.log(path, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         self.stream.log(
-            CAMERA,
+            path,
             rr.Pinhole(
                 focal_length=[cam.fx, cam.fy],
                 principal_point=[cam.cx, cam.cy],
                 width=cam.width,
                 height=cam.height,
                 camera_xyz=rr.ViewCoordinates.RDF,
+                **pinhole,
             ),
         )
+
+    def log_frame(self, frame: RGBDFrame) -> None:
+        """Camera pose, pinhole, RGB and depth of one frame, at its time."""
+        self.set_time(frame.t)
+        self._log_camera(CAMERA, frame.intrinsics, frame.T_world_camera)
         if frame.rgb is not None:
             self.stream.log(f"{CAMERA}/rgb", rr.Image(frame.rgb))
         self.stream.log(f"{CAMERA}/depth", rr.DepthImage(frame.depth, meter=1.0))
@@ -246,20 +251,7 @@ class Recorder:
         self.stream.set_time(VIEW_TIMELINE, sequence=view)
         part = rr.escape_entity_path_part(name)
         camera = f"{CALIBRATION}/views/{part}"
-        cam = intrinsics
-        T = T_world_camera
-        self.stream.log(camera, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-        self.stream.log(
-            camera,
-            rr.Pinhole(
-                focal_length=[cam.fx, cam.fy],
-                principal_point=[cam.cx, cam.cy],
-                width=cam.width,
-                height=cam.height,
-                camera_xyz=rr.ViewCoordinates.RDF,
-                image_plane_distance=0.1,
-            ),
-        )
+        self._log_camera(camera, intrinsics, T_world_camera, image_plane_distance=0.1)
         self.stream.log(f"{camera}/image", rr.Image(image))
         self.stream.log(f"{camera}/detected", rr.Points2D(detected, colors=DETECTED_COLOR, radii=2.0))
         self.stream.log(f"{camera}/reprojected", rr.Points2D(reprojected, colors=REPROJECTED_COLOR, radii=1.5))
