@@ -223,6 +223,42 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, views):
     assert not out.exists()
 
 
+def _one_line_refusal(run, out, *expected: str) -> None:
+    """Exit 2, one error line holding ``expected`` (beside the warnings of skipped views), no
+    traceback, nothing written."""
+    assert run.returncode == 2, run.stderr
+    errors = [line for line in run.stderr.splitlines() if not line.startswith("warning: ")]
+    assert len(errors) == 1 and errors[0].startswith("error: "), run.stderr
+    assert all(text in errors[0] for text in expected), run.stderr
+    assert not out.exists()
+
+
+def test_cli_refuses_a_board_never_detected_in_one_line(tmp_path, views):
+    images, poses, intrinsics = write_dataset(tmp_path, views[:4])
+    for image in images.glob("view_0*.png"):  # every view blanked: no board anywhere
+        cv2.imwrite(str(image), np.full((CAMERA.height, CAMERA.width), 255, np.uint8))
+    out = tmp_path / "calibration.json"
+    _one_line_refusal(clasp_calibrate(images, poses, intrinsics, out, "--quiet"), out, "board was found in only 0")
+
+
+def test_cli_refuses_intrinsics_of_another_image_size_in_one_line(tmp_path, views):
+    images, poses, intrinsics = write_dataset(tmp_path, views[:4])
+    camera = {**CAMERA.to_dict(), "width": CAMERA.width // 2, "height": CAMERA.height // 2}
+    intrinsics.write_text(json.dumps({"format": "clasp-log", "version": 1, "camera": camera}))
+    out = tmp_path / "calibration.json"
+    run = clasp_calibrate(images, poses, intrinsics, out, "--quiet")
+    _one_line_refusal(run, out, f"{CAMERA.width}", f"{CAMERA.width // 2}")
+
+
+def test_cli_refuses_degenerate_poses_in_one_line(tmp_path, views):
+    images, poses, intrinsics = write_dataset(tmp_path, views[:4])
+    rows = poses.read_text().splitlines()
+    same = rows[1].split(",")[1:]  # every view at the first view's robot pose: no rotation between them
+    poses.write_text("\n".join([rows[0], *[",".join([r.split(",")[0], *same]) for r in rows[1:]]]) + "\n")
+    out = tmp_path / "calibration.json"
+    _one_line_refusal(clasp_calibrate(images, poses, intrinsics, out, "--quiet"), out, "degenerate")
+
+
 def test_cli_eye_in_hand_stores_the_gripper_link_and_records_every_view(tmp_path, views):
     images, poses, intrinsics = write_dataset(tmp_path, views[:6], "eye_in_hand")
     out, rrd = tmp_path / "calibration.json", tmp_path / "calibration.rrd"
