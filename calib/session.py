@@ -10,7 +10,10 @@ camera rides on, required there), the solved poses (refined on the pixels,
 solution (implied constant transform in mm and degrees, reprojection RMS in px, outlier flag),
 "pose_spread" (views, largest relative rotation and axis spread in degrees), "warnings" (what
 makes the pose set weak) and "refinement" (loss, overall RMS, 1σ uncertainty of the camera pose
-in mm and degrees, dropped views, the closed-form pose).
+in mm and degrees, dropped views, the closed-form pose). When the intrinsics were refined too
+(``refine_intrinsics``), "intrinsics" holds the refined fx, fy, cx, cy and "refinement" has
+"intrinsics": {"refined": ["fx", "fy", "cx", "cy"], "uncertainty_px": their 1σ, "given": the
+intrinsics file's camera}; distortion is not modelled (the images are taken as undistorted).
 """
 
 from __future__ import annotations
@@ -31,7 +34,15 @@ from clasp_perception.calib.handeye import (
     rotation_spread,
     solve_hand_eye,
 )
-from clasp_perception.calib.refine import LOSSES, Corners, project, refine_hand_eye, view_poses
+from clasp_perception.calib.refine import (
+    INTRINSIC_KEYS,
+    LOSSES,
+    MIN_INTRINSICS_VIEWS,
+    Corners,
+    project,
+    refine_hand_eye,
+    view_poses,
+)
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.calibration import CAMERA_KEYS, calibration_record
 from clasp_perception.io.files import load_json
@@ -61,6 +72,7 @@ def calibrate(
     loss: str = "soft_l1",
     gripper_link: str | None = None,
     recorder=None,
+    refine_intrinsics: bool = False,
 ) -> dict:
     """The calibration record of the board ``images`` (folder) seen at the gripper poses of
     ``robot_poses`` (CSV) through the camera of ``intrinsics`` (JSON). ``mode``: "eye_to_hand" or
@@ -70,9 +82,15 @@ def calibrate(
     the views it flags. ``gripper_link``: the URDF link whose poses ``robot_poses`` gives (needed
     for eye-in-hand: the log reader places the camera on it). ``recorder``: a recording.Recorder
     that gets every view where the board was found under the final solution (camera frustum,
-    board pose, detected and reprojected corners, reprojection RMS), dropped views included."""
+    board pose, detected and reprojected corners, reprojection RMS), dropped views included.
+    ``refine_intrinsics``: also refine fx, fy, cx, cy in that refinement, started from the given
+    ones (distortion not modelled); needs ``refine`` and the board in at least
+    MIN_INTRINSICS_VIEWS images (ClaspError otherwise). A second solve after dropping outliers
+    starts again from the given intrinsics."""
     if loss not in LOSSES:
         raise ClaspError(f"unknown robust loss '{loss}' (valid: {', '.join(LOSSES)})")
+    if refine_intrinsics and not refine:
+        raise ClaspError("--refine-intrinsics needs the refinement (it cannot go with --no-refine)")
     if gripper_link is not None and (not isinstance(gripper_link, str) or not gripper_link.strip()):
         raise ClaspError(f"--gripper-link must name a URDF link, got {gripper_link!r}")
     if mode == "eye_in_hand" and gripper_link is None:
@@ -122,12 +140,21 @@ def calibrate(
             f"{MIN_POSES} (check --squares-x/--squares-y/--dictionary against the printed board)",
             images,
         )
+    if refine_intrinsics and len(used) < MIN_INTRINSICS_VIEWS:
+        raise ClaspError(
+            f"--refine-intrinsics needs the board in at least {MIN_INTRINSICS_VIEWS} images to constrain fx, fy, "
+            f"cx, cy; it was found in {len(used)} of {len(image_paths)}",
+            images,
+        )
 
     gripper, boards = np.stack(T_world_gripper), np.stack(T_camera_board)
     keep = np.arange(len(used))
     closed = solve_hand_eye(gripper, boards, mode)
+    options = {"loss": loss, "refine_intrinsics": refine_intrinsics}
     refined = (
-        refine_hand_eye(mode, closed.camera_pose, closed.board_pose, gripper, corners, camera, loss) if refine else None
+        refine_hand_eye(mode, closed.camera_pose, closed.board_pose, gripper, corners, camera, **options)
+        if refine
+        else None
     )
     dropped = []
     if refined is not None and drop_outliers and refined.outlier_views:
@@ -136,10 +163,15 @@ def calibrate(
         closed = solve_hand_eye(gripper[keep], boards[keep], mode)
         kept_corners = [corners[i] for i in keep]
         refined = refine_hand_eye(
-            mode, closed.camera_pose, closed.board_pose, gripper[keep], kept_corners, camera, loss
+            mode, closed.camera_pose, closed.board_pose, gripper[keep], kept_corners, camera, **options
         )
     camera_pose = refined.camera_pose if refined is not None else closed.camera_pose
     board_pose = refined.board_pose if refined is not None else closed.board_pose
+    given = camera
+    if refine_intrinsics:  # the solution's camera: residuals and recording through the refined K
+        camera = refined.intrinsics
+        again = [board_pose_from_corners(c.object_points, c.image_points, camera) for c in corners]
+        boards = np.stack([T if T is not None else B for T, B in zip(again, boards)])
     if recorder is not None:
         record_views(recorder, mode, camera, board, used, kept_images, gripper, corners, camera_pose, board_pose)
     implied = implied_board_poses(mode, camera_pose, gripper[keep], boards[keep])
@@ -177,6 +209,12 @@ def calibrate(
             "dropped": dropped,
             "closed_form": {closed.camera_pose_name: closed.camera_pose.tolist()},
         }
+        if refine_intrinsics:
+            record["refinement"]["intrinsics"] = {
+                "refined": list(INTRINSIC_KEYS),
+                "uncertainty_px": refined.intrinsics_uncertainty_px,
+                "given": given.to_dict(),
+            }
     return calibration_record(record)
 
 

@@ -53,6 +53,13 @@ def command(
     refine: bool = typer.Option(
         True, "--refine/--no-refine", help="Refine the closed-form solution on every corner of every view."
     ),
+    refine_intrinsics: bool = typer.Option(
+        False,
+        "--refine-intrinsics",
+        help="Also refine the pinhole intrinsics fx, fy, cx, cy, starting from --intrinsics; distortion is not "
+        "modelled (the images are taken as undistorted). Needs the board in at least 5 images (tilted ones); "
+        "calibration.json then holds the refined intrinsics and their 1σ (px).",
+    ),
     drop_outliers: bool = typer.Option(
         False, "--drop-outliers", help="Solve again without the views whose reprojection error is flagged."
     ),
@@ -101,6 +108,7 @@ def command(
             loss=loss,
             gripper_link=gripper_link,
             recorder=recorder,
+            refine_intrinsics=refine_intrinsics,
         )
     try:
         write_json(out, calibration)
@@ -147,3 +155,6 @@ def _print_residuals(calibration: dict, out: Path, rrd: Optional[Path]) -> None:
             f"{refinement['uncertainty_deg']:.3f}°"
             + (f"; dropped {', '.join(refinement['dropped'])}" if refinement["dropped"] else "")
         )
+    if refinement and "intrinsics" in refinement:
+        sigma, K = refinement["intrinsics"]["uncertainty_px"], calibration["intrinsics"]
+        console.print("refined intrinsics (px, ±1σ): " + ", ".join(f"{k} {K[k]:.2f} ± {sigma[k]:.2f}" for k in sigma))
