@@ -5,12 +5,12 @@ The head camera's frame is perceived once (the camera is static). Each round the
 probes (active.policies, from the belief alone); the simulator executes the best one against the
 TRUE meshes (:func:`execute_probe`: fcl at every sample, the torque model and sample rate of
 simulation.motions); its joint samples go through a MeasurementSplitter, and each measurement
-they complete updates the estimator (CLASP). The robot starts the next round where the last one
-ended.
+they complete updates the estimator (CLASP, or ExploreSettings.method). The robot starts the next
+round where the last one ended.
 
 Output folder: ``log/`` (the executed trajectory as an ordinary v1 log: the frame, joints.csv with
-torques and contact flags, ground truth; ``clasp run OUT/log`` with the same prior, particles and
-seed replays it to the same metrics) and what ``clasp run`` writes (metrics.csv, run.json with an
+torques and contact flags, ground truth; ``clasp run OUT/log`` with the same prior, method, particles
+and seed replays it to the same metrics) and what ``clasp run`` writes (metrics.csv, run.json with an
 ``explore`` section, observation_<k>/). The perception reads the frame and ground truth from a
 log written as the final one is, so the replay sees exactly the loop's inputs.
 """
@@ -31,6 +31,7 @@ from clasp_perception.active.robot import ProbingRobot
 from clasp_perception.active.types import POLICIES, ProbeProposal, ProposalConfig
 from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
+from clasp_perception.clasp.methods import METHODS
 from clasp_perception.clasp.projection import ProjectionConfig
 from clasp_perception.clasp.run import (
     ObservationCollector,
@@ -66,8 +67,9 @@ CONTACT_THRESHOLD = 2.0  # N·m, the simulated log's contact torque threshold (s
 class ExploreSettings:
     """policy: one of POLICIES; probes: rounds K; seed: scene jitter, depth noise, torque noise,
     proposals and the belief; particles, prior, checkpoint: the belief (as ``clasp run``);
-    noise_sigma: m of depth noise along the rays (None: none); proposal, probing: how probes are
-    proposed and executed."""
+    method: how the belief is updated, a name of clasp.methods.METHODS ("clasp", the paper's; or
+    "clasp_resample", which redraws depleted particles); noise_sigma: m of depth noise along the
+    rays (None: none); proposal, probing: how probes are proposed and executed."""
 
     policy: str = "ig"
     probes: int = 3
@@ -75,6 +77,7 @@ class ExploreSettings:
     particles: int = 30
     prior: str = "pssnet"
     checkpoint: str | None = None
+    method: str = "clasp"
     noise_sigma: float | None = 0.02
     proposal: ProposalConfig = field(default_factory=ProposalConfig)
     probing: ProbingConfig = field(default_factory=ProbingConfig)
@@ -85,13 +88,17 @@ class ExploreSettings:
         checks.count(self.probes, "--probes")
         checks.seed(self.seed)
         checks.count(self.particles, "--particles")
+        if self.method not in METHODS:
+            raise ClaspError(f"--method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if self.noise_sigma is not None:
             checks.non_negative(self.noise_sigma, "--noise-sigma (m)", maximum=MAX_NOISE_SIGMA)
         self.probing.validate()
 
     def run_settings(self) -> RunSettings:
         """The settings of the ``clasp run`` that replays the output's log."""
-        return RunSettings(prior=self.prior, checkpoint=self.checkpoint, particles=self.particles, seed=self.seed)
+        return RunSettings(
+            prior=self.prior, checkpoint=self.checkpoint, method=self.method, particles=self.particles, seed=self.seed
+        )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -185,10 +192,10 @@ def explore(
         prior_term=run_settings.prior_term, bf16=run_settings.bf16, contact_term=run_settings.contact_term
     )
     estimator = ShapeEstimator(
-        observations, prior, "clasp", settings.particles, settings.seed, model, groundtruth, projection
+        observations, prior, settings.method, settings.particles, settings.seed, model, groundtruth, projection
     )
     initialised = time.perf_counter()
-    collected = ObservationCollector(estimator, "clasp")
+    collected = ObservationCollector(estimator, settings.method)
     collected.add(None, 0.0)
     notes: list[str] = []
     if recorder is not None:

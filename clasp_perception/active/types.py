@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from clasp_perception import checks
 from clasp_perception.errors import ClaspError
+
+if TYPE_CHECKING:
+    from clasp_perception.active.experiment import ExperimentSettings
 
 POLICIES = ("ig", "goal", "random")
 """ig: the candidate with the largest information gain; goal: towards the nearest goal behind the
@@ -87,3 +91,47 @@ class ProbeProposal:
             "object_id": self.object_id,
             "particle": int(self.particle),
         }
+
+
+@dataclass(frozen=True)
+class SeedCurve:
+    """One explore run, probe by probe (k = 0..K; 0: vision only, k: after the updates of the
+    measurements the k-th probe completed): the observation of metrics.csv that is, the mean
+    Chamfer distance of its accepted particles (cm; None: none accepted) and how many were
+    accepted, of ``particles``."""
+
+    observations: list[int]
+    mean_cm: list[float | None]
+    accepted: list[int]
+    particles: int
+
+
+@dataclass
+class ExperimentData:
+    """An experiment folder as read (active.experiment's layout): its settings and experiment.json's
+    content, the curves of the finished runs and the one-line errors of the failed jobs, by (scene,
+    policy, seed), and each job's wall time (s) from its record."""
+
+    settings: ExperimentSettings
+    info: dict
+    curves: dict[tuple[str, str, int], SeedCurve]
+    errors: dict[tuple[str, str, int], str]
+    seconds: dict[tuple[str, str, int], float]
+
+
+@dataclass(frozen=True)
+class SceneChecks:
+    """One scene's must-shows (active.report.REACH_RULE, RANDOM_RULE). runs: finished runs per
+    policy; goal_final_cm: goal's mean over seeds after K probes (None: no valid particle or not
+    run); reach: per ig seed (finished or failed), the first probe whose CD ≤ goal_final_cm (None:
+    not within K); mean_reach: their mean, a seed not reaching counting K + 1 (None: no goal final
+    or no ig seed); reaches: mean_reach < K; finals_cm: policy → its mean after K probes;
+    beats_random: ig and goal → final strictly below random's (None: either is missing)."""
+
+    runs: dict[str, int]
+    goal_final_cm: float | None
+    reach: dict[int, int | None]
+    mean_reach: float | None
+    reaches: bool | None
+    finals_cm: dict[str, float | None]
+    beats_random: dict[str, bool | None]
