@@ -159,16 +159,20 @@ class EvalSettings:
         return [Job(s, seed, m) for s in self.scenes for seed in self.seeds for m in self.methods]
 
     def job_settings(self, job: Job) -> dict:
-        """The settings a job's record stores (and a resumed sweep compares)."""
+        """The settings a job's record stores (and a resumed sweep compares): the sweep's, with
+        what the method label sets; keep_weight and max_steps default as in RunSettings."""
+        from clasp_perception.clasp.run import RunSettings
+
+        terms = label_terms(job.method)
         return {
             "prior": self.prior,
             "checkpoint": self.checkpoints[job.scene],
             "particles": self.particles,
             "bf16": self.bf16,
-            "prior_term": label_terms(job.method).get("prior_term", self.prior_term),
-            "contact_term": label_terms(job.method).get("contact_term", self.contact_term),
-            "keep_weight": float(label_terms(job.method).get("keep_weight", 0.0)),
-            "max_steps": label_terms(job.method).get("max_steps", 100),
+            "prior_term": terms.get("prior_term", self.prior_term),
+            "contact_term": terms.get("contact_term", self.contact_term),
+            "keep_weight": float(terms.get("keep_weight", RunSettings.keep_weight)),
+            "max_steps": terms.get("max_steps", RunSettings.max_steps),
             "device": self.device,
         }
 
