@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -14,15 +14,30 @@ import torch
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.io.files import resolve_inside
+from clasp_perception.priors.data import SURFACE_BAND
 from clasp_perception.robot.chs import CollisionHypotheses
 from clasp_perception.robot.contact import ContactConfig, Measurement, split_measurements
 from clasp_perception.robot.model import RobotModel
-from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
+from clasp_perception.robot.voxelize import CENTRE_MARGIN, RobotVoxelizer, RobotVoxelSettings
 from clasp_perception.types import JointSample, ObjectObservation
 
 LOG_JOINT_TOLERANCE = 0.05
 """Radians (or metres) a recorded joint value may lie outside its URDF limits (encoder and
 controller overshoot)."""
+
+NEAR_CONTACT_EROSION = CENTRE_MARGIN + SURFACE_BAND
+"""Voxel sizes (RobotVoxelSettings.erosion) for the samples of a free motion near a contact: there
+a voxel is swept free only where its centre lay at least SURFACE_BAND deep inside the robot, the
+dual of the occupancy rule (an object occupies every voxel whose centre lies within SURFACE_BAND
+of its surface, priors.data). Elsewhere the geometry itself sweeps (the default erosion). With the
+geometry itself everywhere, the approach of the contacting link swept 8-14 of the true box's
+voxels on simulated box logs (every one next to the contact), and a projection can clear those
+only by moving a whole face."""
+
+NEAR_CONTACT_TRAVEL = 2.0
+"""Voxels: a free sample is near a contact when no link point lies farther than this from where it
+is in the contact configuration that ends its motion or that the motion leaves from (bounded by
+the links' bounding-box corners, summed over the samples between)."""
 
 
 def log_urdf(log: Path, urdf: str) -> str | Path:
@@ -90,12 +105,16 @@ class ObjectSweep:
 
 class GridSweeper:
     """Robot evidence on fixed object grids, one measurement at a time (what a live CLASP update
-    consumes). grids: object id → (shape (X, Y, Z), T_world_grid (4, 4)), all at voxel_size."""
+    consumes). grids: object id → (shape (X, Y, Z), T_world_grid (4, 4)), all at voxel_size. A free
+    motion sweeps with the geometry itself, its samples near a contact with NEAR_CONTACT_EROSION;
+    a CHS takes the robot grown (robot.chs)."""
 
     def __init__(self, model: RobotModel, grids: dict, voxel_size: float, restrict: bool = True):
         settings = RobotVoxelSettings(voxel_size=voxel_size)
         self.grids = {i: (tuple(shape), np.asarray(T)) for i, (shape, T) in grids.items()}
         self.voxelizer = RobotVoxelizer(model, settings)
+        self.near_contact = RobotVoxelizer(model, replace(settings, erosion=NEAR_CONTACT_EROSION))
+        self.left_contact: np.ndarray | None = None  # (n,) the contact configuration of the last measurement
         self.hypotheses: CollisionHypotheses | None = None  # built at the first contact
         self.model, self.settings = model, settings
         self.restrict = restrict
@@ -107,9 +126,11 @@ class GridSweeper:
         """Adds measurement m: the cumulative swept free space per object (X, Y, Z) bool, the CHS of
         its contact per object (None without contact) and the warnings (one per empty CHS).
         known_free: object id → (X, Y, Z) bool other free space (e.g. vision's) the CHS excludes."""
+        pieces = self._pieces(m)
         for i, (shape, T) in self.grids.items():
-            if len(m.free_q):
-                self.swept[i] = self.swept[i] | self.voxelizer.swept(m.free_q, shape, T)
+            for voxelizer, q in pieces:
+                self.swept[i] = self.swept[i] | voxelizer.swept(q, shape, T)
+        self.left_contact = None if m.contact is None else np.asarray(m.contact.q, dtype=np.float64)
         if m.contact is None:
             return dict(self.swept), None, []
         if self.hypotheses is None:
@@ -122,6 +143,26 @@ class GridSweeper:
                 name = f"contact of measurement {m.index}, object {i}"
                 chs[i] = self.hypotheses.build(m.contact, shape, T, free, self.restrict, name)
         return dict(self.swept), chs, [str(w.message) for w in caught]
+
+    def _pieces(self, m: Measurement) -> list[tuple[RobotVoxelizer, np.ndarray]]:
+        """m's free motion as contiguous runs of samples (K_i, n), each with the voxelizer that sweeps
+        it: NEAR_CONTACT_EROSION's for the samples near the contact it leaves from or ends in
+        (NEAR_CONTACT_TRAVEL), the geometry's for the rest; neighbouring runs share a sample."""
+        q = np.asarray(m.free_q, dtype=np.float64)
+        if not len(q):
+            return []
+        reach = NEAR_CONTACT_TRAVEL * self.settings.voxel_size
+        near = np.zeros(len(q), dtype=bool)
+        if self.left_contact is not None:
+            near |= self.voxelizer.travel(np.concatenate([self.left_contact[None], q]))[1:] < reach
+        if m.contact is not None:
+            near |= self.voxelizer.travel(np.concatenate([np.asarray(m.contact.q)[None], q[::-1]]))[1:][::-1] < reach
+        starts = np.flatnonzero(np.diff(near.astype(np.int8), prepend=np.int8(2)) != 0)
+        ends = np.append(starts[1:] + 1, len(q))
+        return [
+            (self.near_contact if near[a] else self.voxelizer, q[a : min(b, len(q))])
+            for a, b in zip(starts, ends, strict=True)
+        ]
 
 
 def sweep_objects(

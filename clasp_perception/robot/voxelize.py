@@ -476,6 +476,15 @@ class RobotVoxelizer:
             steps[link] = torch.linalg.norm(world[1:] - world[:-1], dim=-1).amax(dim=-1).cpu().numpy()
         return steps
 
+    def travel(self, q: np.ndarray) -> np.ndarray:
+        """(K,) m: for each sample of the path q (K, n), a bound on how far any link point lies from
+        where it was at q[0] (the links' bounding-box corners' straight steps, summed along q)."""
+        q = np.asarray(q, dtype=np.float64)
+        if len(q) < 2:
+            return np.zeros(len(q))
+        steps = np.stack(list(self._link_steps(q).values()))  # (links, K − 1)
+        return np.concatenate([[0.0], np.cumsum(steps, axis=1).max(axis=0)])
+
     def densify(self, q: np.ndarray) -> np.ndarray:
         """Insert joint-space samples into the path q (K, n) so that no link point moves more than
         ``max_step`` voxels between consecutive samples; returns (K', n), K' >= K."""

@@ -227,3 +227,19 @@ def test_mesh_links_take_the_sample_kernel():
 def test_settings_are_validated(field, value):
     with pytest.raises(ClaspError, match=field):
         RobotVoxelSettings(**{field: value})
+
+
+def test_travel_bounds_every_link_point_from_the_start(model, voxelizer):
+    """Against sampled points of every link, moved by FK: each lies no farther from where it was at
+    q[0] than travel() says, and the bound is not loose by more than a factor of two."""
+    q = np.linspace(random_q(model, 1, seed=5)[0], random_q(model, 1, seed=6)[0], 40)
+    bound = voxelizer.travel(q)
+    assert bound[0] == 0.0 and np.all(np.diff(bound) >= 0)
+    fk = model.forward_kinematics(torch.as_tensor(q, dtype=torch.float64))
+    moved = np.zeros(len(q))
+    for link, samples in voxelizer.samples.items():
+        T = fk[link].numpy()
+        world = samples.numpy() @ T[:, :3, :3].transpose(0, 2, 1) + T[:, None, :3, 3]  # (K, P, 3)
+        moved = np.maximum(moved, np.linalg.norm(world - world[:1], axis=-1).max(axis=1))
+    assert np.all(moved <= bound + 1e-12)
+    assert moved[-1] > 0.5 * bound[-1]
