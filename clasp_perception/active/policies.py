@@ -18,13 +18,19 @@ robot's step. A candidate is kept only if its voxelized robot at every sample (r
 settings) meets no known-occupied voxel of any object, and fcl finds no sample touching a known
 obstacle (the table).
 
-Policies rank the candidates: ``ig`` by information gain: the scored particles are the accepted
-ones (all, when none is); for each, the first path sample whose voxelized robot meets a voxel its
-shape occupies (p > 0.5) — the contact it predicts — binned by ``bin_samples`` samples, with "no
-contact" a bin of its own; the score is the entropy (bits) of that outcome over the particles
-(uniform weights), the expected information of observing it, since the outcome is certain given a
-particle. Ties go to the shorter path. ``goal``: goals only, nearest first (largest joint change);
-``random``: a random order (the floor). All randomness comes from the numpy Generator passed in.
+Policies rank the candidates: ``ig`` by the expected reduction in the particles' disagreement.
+The scored particles are the accepted ones (all, when none is); for each, the outcome of a probe
+is the first path sample whose voxelized robot meets a voxel its shape occupies (p > 0.5) — the
+contact it predicts — binned by ``bin_samples`` samples, with "no contact" a bin of its own, and
+certain given the particle. Observing the outcome keeps the particles that predicted it, so the
+expected disagreement left is the within-group occupancy variance, and the score is what the
+outcome removes of it: Σ_g (n_g / P) · Σ_v (m_g,v − m_v)², in voxels, with m the particles' mean
+occupancy and m_g that of the n_g particles of outcome g (the between-group part of the total
+variance Σ_v m_v (1 − m_v)). Unlike the entropy of the outcome (:func:`outcome_entropy`, kept in
+ProbeProposal.information), it weighs a split by how much the two groups' shapes differ, not
+only by how evenly it splits them. Ties go to the shorter path. ``goal``: goals only, nearest
+first (largest joint change); ``random``: a random order (the floor). All randomness comes from
+the numpy Generator passed in.
 """
 
 from __future__ import annotations
@@ -134,6 +140,20 @@ def outcome_entropy(outcomes: np.ndarray) -> float:
     _, counts = np.unique(outcomes, return_counts=True)
     f = counts / counts.sum()
     return float(-(f * np.log2(f)).sum())
+
+
+def disagreement_reduction(outcomes: np.ndarray, shapes: list[torch.Tensor]) -> float:
+    """Voxels: Σ_g (n_g / P) · Σ_v (m_g,v − m_v)² (module docstring) of the outcomes (P,) int, over
+    the objects' shapes, each (P, M) float occupancy of the same P particles."""
+    groups = [torch.from_numpy(np.flatnonzero(outcomes == g)) for g in np.unique(outcomes)]
+    if len(groups) < 2:
+        return 0.0
+    total = 0.0
+    for occupancy in shapes:
+        mean = occupancy.double().mean(dim=0)
+        for members in groups:
+            total += len(members) / len(outcomes) * float(((occupancy[members].double().mean(dim=0) - mean) ** 2).sum())
+    return total
 
 
 class Proposer:
@@ -352,9 +372,11 @@ class Proposer:
             return sorted(candidates, key=lambda c: -c.score)
         if policy == "random":
             return [candidates[i] for i in self.rng.permutation(len(candidates))]
+        shapes = [crop[2] for crop in self._crops if crop is not None]
         for c in candidates:
             c.outcomes = self.outcomes(c.q)
-            c.score = outcome_entropy(c.outcomes)
+            c.score = disagreement_reduction(c.outcomes, shapes)
+            c.information = outcome_entropy(c.outcomes)
         return sorted(candidates, key=lambda c: (-c.score, len(c.q)))
 
     # ---- helpers -----------------------------------------------------------------------------

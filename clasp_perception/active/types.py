@@ -61,9 +61,11 @@ class ProbeProposal:
 
     q: (K, n) joint path (rad, model.joint_names order), q[0] the configuration it starts from;
     every sample is IK-reachable, clear of the known obstacles (fcl) and of every known-occupied
-    voxel of the belief's objects. score: ig, the entropy (bits) over the scored particles of
-    where each first touches its shape (bins of ProposalConfig.bin_samples samples, plus "no
-    contact"); goal, minus the largest joint change (rad) to the goal; random, 0. policy: the one
+    voxel of the belief's objects. score: ig, the expected reduction in the scored particles'
+    disagreement (voxels, active.policies) given where each first touches its shape (bins of
+    ProposalConfig.bin_samples samples, plus "no contact"); goal, minus the largest joint change
+    (rad) to the goal; random, 0. information: ig, the entropy (bits) of that outcome over the
+    scored particles (None for the others). policy: the one
     that ranked it. kind: "goal" (towards a goal behind the objects) or "surface" (an approach to
     a point of a particle's surface the camera does not see). target: (3,) world m, the goal or
     the surface point. object_id, particle: the object and particle it aimed at (object_id None
@@ -79,6 +81,7 @@ class ProbeProposal:
     object_id: int | None
     particle: int
     outcomes: np.ndarray | None = None
+    information: float | None = None
 
     def summary(self) -> dict:
         """JSON-ready description (without the path's samples)."""
@@ -86,6 +89,7 @@ class ProbeProposal:
             "policy": self.policy,
             "kind": self.kind,
             "score": float(self.score),
+            "information": None if self.information is None else float(self.information),
             "samples": int(len(self.q)),
             "target": np.round(self.target, 4).tolist(),
             "object_id": self.object_id,

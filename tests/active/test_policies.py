@@ -1,5 +1,5 @@
-"""Probe proposals from the belief: the information gain's entropy on a hand-made belief, the goal
-generator's placement, random's reproducibility and bad input."""
+"""Probe proposals from the belief: the information gain's score and entropy on a hand-made belief,
+the goal generator's placement, random's reproducibility and bad input."""
 
 from types import SimpleNamespace
 
@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from clasp_perception.active.policies import BeliefGrid, Proposer, outcome_entropy, propose_probes
+from clasp_perception.active.policies import (
+    BeliefGrid,
+    Proposer,
+    disagreement_reduction,
+    outcome_entropy,
+    propose_probes,
+)
 from clasp_perception.active.robot import ProbingRobot
 from clasp_perception.active.types import ProbeProposal, ProposalConfig
 from clasp_perception.errors import ClaspError
@@ -58,6 +64,23 @@ def test_entropy_is_in_bits_over_particles():
     assert outcome_entropy(np.array([0, 1, 2, 3])) == pytest.approx(2.0)
 
 
+def test_disagreement_reduction_is_the_between_group_variance():
+    """Two pairs of particles whose shapes differ in 10 voxels: an outcome that tells the pairs
+    apart removes the whole variance, Σ_v m(1 − m) = 10 · 0.25, and one that splits each pair
+    (same shapes on both sides) removes none, though its entropy is the same 1 bit."""
+    a = torch.zeros(4, 30)
+    a[:2, :10] = 1.0  # particles 0, 1: voxels 0-9
+    a[2:, 10:20] = 1.0  # particles 2, 3: voxels 10-19
+    a[:, 20:] = 1.0  # all agree on the rest
+    assert disagreement_reduction(np.array([0, 0, -1, -1]), [a]) == pytest.approx(20 * 0.25)
+    assert disagreement_reduction(np.array([0, -1, 0, -1]), [a]) == pytest.approx(0.0)
+    assert disagreement_reduction(np.array([3, 3, 3, 3]), [a]) == 0.0
+    # objects add up; a three-way split of particles 0 | 1 | 2, 3 leaves the pair's agreement
+    three = np.array([0, 1, 2, 2])
+    assert disagreement_reduction(three, [a, a]) == pytest.approx(2 * disagreement_reduction(three, [a]))
+    assert disagreement_reduction(three, [a]) == pytest.approx(20 * 0.25)
+
+
 def test_ig_picks_the_probe_along_which_the_particles_disagree(robot):
     home = robot.home
     step = robot.step
@@ -82,7 +105,9 @@ def test_ig_picks_the_probe_along_which_the_particles_disagree(robot):
     candidates = [ProbeProposal(p, 0.0, "", "surface", np.zeros(3), 1, 0) for p in paths]
     ranked = proposer.rank(candidates, "ig", home)
     assert ranked[0].q is paths[0]
-    assert ranked[0].score == pytest.approx(1.0) and ranked[1].score == 0.0
+    # the particles differ in one voxel: the split removes its variance, 0.25
+    assert ranked[0].score == pytest.approx(0.25) and ranked[1].score == 0.0
+    assert ranked[0].information == pytest.approx(1.0) and ranked[1].information == 0.0
     # the predicted first contact: the first sample whose voxelized robot meets the particle's voxels
     expected = int(torch.nonzero((per_sample[0] & first).flatten(1).any(dim=1))[0])
     assert ranked[0].outcomes.tolist() == [expected, -1]
