@@ -42,7 +42,8 @@ from clasp_perception.types import MAX_WORLD_COORDINATE, ObjectObservation, Voxe
 EVIDENCE_FORMAT = "clasp-evidence"
 EVIDENCE_VERSION = 1
 EVIDENCE_FILE = "evidence.json"
-_GRID_CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(GridConfig))
+# floor_noise is the front end's (perception.voxelize.ObjectVolume): evidence points are taken as given
+_GRID_CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(GridConfig) if f.name != "floor_noise")
 
 
 @dataclass
@@ -77,7 +78,8 @@ class EvidenceGrid:
             raise ClaspError(f"grid ray_radius must be a number in 0..0.5 (voxels) or null, got {r!r}")
 
     def to_dict(self) -> dict:
-        return {**self.grid.to_dict(), "ray_radius": self.ray_radius}
+        grid = self.grid.to_dict()
+        return {**{k: grid[k] for k in _GRID_CONFIG_KEYS}, "ray_radius": self.ray_radius}
 
 
 @dataclass

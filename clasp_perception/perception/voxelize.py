@@ -33,7 +33,10 @@ class GridConfig:
     resolution: voxels along each side. voxel_size: metres. behind: metres of grid left behind the
     farthest visible point (the original implementation left 0.1–0.2 m). front_margin: voxels kept
     in front of the nearest visible point at least. free_margin: metres a voxel centre must lie in
-    front of the measured depth to be free (default: one voxel).
+    front of the measured depth to be free (default: one voxel). floor_noise: metres below the
+    grid floor within which an object's points are depth noise and dropped (default: one voxel;
+    a later frame's noisy points reach below the floor that the first frame placed); points
+    farther below are kept, and a prior's grid refuses them (clasp.scene.check_prior_holds).
     """
 
     resolution: int = 64
@@ -41,6 +44,7 @@ class GridConfig:
     behind: float = 0.15
     front_margin: int = 2
     free_margin: float | None = None
+    floor_noise: float | None = None
 
     @property
     def side(self) -> float:
@@ -49,6 +53,11 @@ class GridConfig:
     @property
     def carve_margin(self) -> float:
         return self.voxel_size if self.free_margin is None else self.free_margin
+
+    @property
+    def floor_drop(self) -> float:
+        """Metres: floor_noise or its default."""
+        return self.voxel_size if self.floor_noise is None else self.floor_noise
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -180,8 +189,11 @@ class ObjectVolume:
     def integrate(
         self, limits: torch.Tensor, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, points_world: np.ndarray
     ) -> None:
-        """Fuse one frame: carve limits from :func:`carve_limits`, this object's points (M, 3, world)."""
+        """Fuse one frame: carve limits from :func:`carve_limits`, this object's points (M, 3, world)
+        less those within GridConfig.floor_noise below the grid floor."""
         cfg = self.config
+        height = points_world @ self.T_world_grid[:3, 2] - float(self.T_world_grid[:3, 2] @ self.T_world_grid[:3, 3])
+        points_world = points_world[(height >= 0) | (height < -cfg.floor_drop)]
         T_camera_grid = invert_transform(T_world_camera) @ self.T_world_grid
         self.free |= known_free_from_depth(limits, intrinsics, T_camera_grid, cfg.resolution, cfg.voxel_size)
         self.occupied |= known_occupied_from_points(points_world, self.T_world_grid, cfg.resolution, cfg.voxel_size).to(

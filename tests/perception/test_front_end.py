@@ -153,3 +153,25 @@ def test_stable_ids_across_frames(scene, frame, second_frame):
     for oid in first.object_ids:
         truth = np.bincount(frame.mask[first.labels == oid]).argmax()
         assert np.bincount(second_frame.mask[second.labels == oid]).argmax() == truth
+
+
+def test_points_just_below_the_grid_floor_are_dropped_as_depth_noise():
+    """Points up to GridConfig.floor_noise (one voxel) under the floor that the first frame placed
+    are dropped; points farther below are kept, for the prior's grid check to refuse."""
+    from clasp_perception.perception.voxelize import GridConfig, ObjectVolume, carve_limits
+    from clasp_perception.types import CameraIntrinsics
+
+    config = GridConfig(resolution=16, voxel_size=0.01)
+    T_world_grid = np.eye(4)
+    T_world_grid[:3, 3] = [0.5, -0.08, 0.2]  # the floor at z = 0.2 m
+    volume = ObjectVolume(1, T_world_grid, config)
+    above, just_below, far_below = [0.55, 0.0, 0.21], [0.55, 0.0, 0.195], [0.55, 0.0, 0.185]
+    points = np.array([above, just_below, far_below, [0.56, 0.01, 0.2]])
+    intrinsics = CameraIntrinsics(width=4, height=4, fx=100.0, fy=100.0, cx=2.0, cy=2.0)
+    nothing_carved = carve_limits(np.zeros((4, 4), np.float32), config.carve_margin)
+    volume.integrate(nothing_carved, intrinsics, np.eye(4), points)
+    np.testing.assert_array_equal(volume.points_world, points[[0, 2, 3]])
+    assert int(volume.occupied.sum()) == 2  # the two points inside the grid
+    keep_all = ObjectVolume(1, T_world_grid, GridConfig(resolution=16, voxel_size=0.01, floor_noise=0.0))
+    keep_all.integrate(nothing_carved, intrinsics, np.eye(4), points)
+    np.testing.assert_array_equal(keep_all.points_world, points)
