@@ -30,8 +30,8 @@ from clasp_perception import checks
 from clasp_perception.active.explore import ExploreSettings, explore
 from clasp_perception.active.types import POLICIES
 from clasp_perception.errors import ClaspError
-from clasp_perception.experiments.statistics import _read_json
-from clasp_perception.experiments.sweep import Job, _now, check_names, parse_checkpoints, run_in_processes
+from clasp_perception.experiments.statistics import read_json
+from clasp_perception.experiments.sweep import Job, check_names, parse_checkpoints, run_in_processes, utc_now
 from clasp_perception.experiments.types import JobRecord
 from clasp_perception.io.atomic import mark_output, write_json
 
@@ -164,14 +164,14 @@ class Experiment:
         """experiment.json: the settings, command, machine, workers; started (the first run into
         OUT) and finished (None while running)."""
         path = self.out / "experiment.json"
-        info = _read_json(path, {}, dict)
-        info.setdefault("started", _now())
+        info = read_json(path, {}, dict)
+        info.setdefault("started", utc_now())
         info.update(
             settings=self.settings.to_dict(),
             command=self.command,
             workers=self.workers,
             machine=f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}",
-            finished=_now() if finished else None,
+            finished=utc_now() if finished else None,
         )
         write_json(path, info)
 

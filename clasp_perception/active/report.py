@@ -24,8 +24,15 @@ from matplotlib.figure import Figure
 from clasp_perception.active.experiment import ExperimentSettings
 from clasp_perception.active.types import ExperimentData, SceneChecks, SeedCurve
 from clasp_perception.errors import ClaspError
-from clasp_perception.experiments.report import _code, _heading, _spread_text, _table, _text, _wall_time
-from clasp_perception.experiments.statistics import _parse, _read_json
+from clasp_perception.experiments.report import (
+    code_block,
+    heading,
+    markdown_table,
+    setting_text,
+    spread_text,
+    wall_time,
+)
+from clasp_perception.experiments.statistics import parse_cell, read_json
 from clasp_perception.experiments.types import Spread
 from clasp_perception.io.atomic import atomic_file
 from clasp_perception.types import METRIC_COLUMNS
@@ -63,9 +70,9 @@ def _metrics(path: Path) -> dict[int, tuple[int, list[float]]]:
             if list(reader.fieldnames or []) != list(METRIC_COLUMNS):
                 raise ClaspError(f"expected the columns {','.join(METRIC_COLUMNS)}", path)
             for row in reader:
-                obs = _parse(row, "observation", int, path, reader.line_num)
-                accepted = _parse(row, "accepted", int, path, reader.line_num)
-                chamfer = _parse(row, "chamfer_m", float, path, reader.line_num)
+                obs = parse_cell(row, "observation", int, path, reader.line_num)
+                accepted = parse_cell(row, "accepted", int, path, reader.line_num)
+                chamfer = parse_cell(row, "chamfer_m", float, path, reader.line_num)
                 particles, chamfers = found.get(obs, (0, []))
                 found[obs] = (particles + 1, chamfers + [100.0 * chamfer] if accepted else chamfers)
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
@@ -77,7 +84,7 @@ def read_run(folder: Path, probes: int) -> SeedCurve:
     """The curve of the explore run in ``folder`` (ClaspError naming the file when it is bad or
     does not hold ``probes`` rounds)."""
     path = folder / "run.json"
-    summary = _read_json(path, None, dict)
+    summary = read_json(path, None, dict)
     try:
         after = probe_observations(summary)
     except (KeyError, TypeError, ValueError):
@@ -102,7 +109,7 @@ def experiment_settings(out: Path) -> ExperimentSettings:
     path = out / "experiment.json"
     if not path.is_file():
         raise ClaspError("no experiment here (missing experiment.json): run clasp explore-eval first", path)
-    info = _read_json(path, {}, dict)
+    info = read_json(path, {}, dict)
     try:
         return ExperimentSettings(**info["settings"])
     except (KeyError, TypeError) as exc:
@@ -115,10 +122,10 @@ def load(out: str | Path) -> ExperimentData:
     """OUT's runs and job records for the jobs of its experiment.json."""
     out = Path(out)
     settings = experiment_settings(out)
-    data = ExperimentData(settings, _read_json(out / "experiment.json", {}, dict), {}, {}, {})
+    data = ExperimentData(settings, read_json(out / "experiment.json", {}, dict), {}, {}, {})
     for job in settings.jobs():
         key = (job.scene, job.method, job.seed)
-        record = _read_json(out / "jobs" / f"{job.name}.json", {}, dict)
+        record = read_json(out / "jobs" / f"{job.name}.json", {}, dict)
         if isinstance(record.get("seconds"), (int, float)):
             data.seconds[key] = float(record["seconds"])
         if (out / "runs" / job.name / "run.json").is_file():
@@ -222,13 +229,13 @@ def _figure(data: ExperimentData, path: Path) -> None:
 def _cell(s: Spread | None, failed: int, seeds: int) -> str:
     if s is None:
         return f"failed ({failed}/{seeds})" if failed else "not run"
-    return _spread_text(s) + (f"; failed ({failed}/{seeds})" if failed else "")
+    return spread_text(s) + (f"; failed ({failed}/{seeds})" if failed else "")
 
 
 def _scene_blocks(data: ExperimentData) -> list[str]:
     settings = data.settings
     header = ["policy", "0 (vision)", *map(str, range(1, settings.probes + 1))]
-    blocks = [_heading(f"Mean Chamfer distance (cm) against probes, K = {settings.probes}")]
+    blocks = [heading(f"Mean Chamfer distance (cm) against probes, K = {settings.probes}")]
     blocks.append(
         "Each cell: the mean over seeds of the seed's mean Chamfer distance of its accepted particles after that "
         "many probes ± the population standard deviation over seeds. Seeds with no valid (accepted) particle are "
@@ -244,7 +251,7 @@ def _scene_blocks(data: ExperimentData) -> list[str]:
                 [_cell(x, failed, len(settings.seeds)) for x in s] if s else [_cell(None, failed, len(settings.seeds))]
             )
             rows.append([policy, *cells, *[""] * (len(header) - 1 - len(cells))])
-        blocks += [_heading(scene, 3), _table(header, rows)]
+        blocks += [heading(scene, 3), markdown_table(header, rows)]
     blocks.append(f"![CD against probes per scene]({FIGURE})")
     return blocks
 
@@ -312,9 +319,9 @@ def _checks_blocks(data: ExperimentData) -> list[str]:
         f"{listed(beat['ig'])}, goal on {listed(beat['goal'])}.",
     ]
     return [
-        _heading("Checks"),
+        heading("Checks"),
         REACH_RULE + " " + RANDOM_RULE,
-        _table(header, rows),
+        markdown_table(header, rows),
         "\n".join(f"- {v}" for v in verdicts),
     ]
 
@@ -325,39 +332,43 @@ def _job_blocks(data: ExperimentData) -> list[str]:
     blocks = []
     if data.errors:
         rows = [[s, str(seed), p, e] for (s, p, seed), e in data.errors.items()]
-        blocks += [_heading("Failed jobs"), _table(["scene", "seed", "policy", "error"], rows)]
+        blocks += [heading("Failed jobs"), markdown_table(["scene", "seed", "policy", "error"], rows)]
     keys = {j.name: (j.scene, j.method, j.seed) for j in jobs}
     missing = [name for name, key in keys.items() if key not in data.curves and key not in data.errors]
     if missing:
-        blocks += [_heading("Not run yet"), f"{len(missing)} of {len(jobs)} jobs: {', '.join(missing)}."]
+        blocks += [heading("Not run yet"), f"{len(missing)} of {len(jobs)} jobs: {', '.join(missing)}."]
     rows = []
     for policy in settings.policies:
         seconds = [t for key, t in data.seconds.items() if key[1] == policy and key in data.curves]
         median, most = (f"{statistics.median(seconds):.0f}", f"{max(seconds):.0f}") if seconds else ("n/a", "n/a")
         rows.append([policy, median, most, str(len(seconds))])
-    return [*blocks, _heading("Wall time per job"), _table(["policy", "median (s)", "max (s)", "finished jobs"], rows)]
+    return [
+        *blocks,
+        heading("Wall time per job"),
+        markdown_table(["policy", "median (s)", "max (s)", "finished jobs"], rows),
+    ]
 
 
 def report_markdown(data: ExperimentData) -> str:
     settings = data.settings
     rows = [
-        ["scenes", _text(settings.scenes)],
-        ["policies", _text(settings.policies)],
-        ["seeds", _text(settings.seeds)],
+        ["scenes", setting_text(settings.scenes)],
+        ["policies", setting_text(settings.policies)],
+        ["seeds", setting_text(settings.seeds)],
         ["probes (K)", str(settings.probes)],
         ["particles", str(settings.particles)],
         ["method", settings.method],
-        ["prior", f"{settings.prior}; " + _text(settings.checkpoints)],
-        ["depth noise (m)", _text(settings.noise_sigma)],
-        ["workers", _text(data.info.get("workers"))],
-        ["machine", _text(data.info.get("machine"))],
-        ["wall time", _wall_time(data.info)],
+        ["prior", f"{settings.prior}; " + setting_text(settings.checkpoints)],
+        ["depth noise (m)", setting_text(settings.noise_sigma)],
+        ["workers", setting_text(data.info.get("workers"))],
+        ["machine", setting_text(data.info.get("machine"))],
+        ["wall time", wall_time(data.info)],
     ]
     blocks = [
-        _heading("Active touch: Chamfer distance against the number of probes", 1),
-        _code(_text(data.info.get("command"))),
-        _heading("Settings"),
-        _table(["setting", "value"], rows),
+        heading("Active touch: Chamfer distance against the number of probes", 1),
+        code_block(setting_text(data.info.get("command"))),
+        heading("Settings"),
+        markdown_table(["setting", "value"], rows),
         *_scene_blocks(data),
         *_checks_blocks(data),
         *_job_blocks(data),

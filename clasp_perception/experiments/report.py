@@ -34,16 +34,19 @@ def _cell(text) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
-def _heading(text: str, level: int = 2) -> str:
+def heading(text: str, level: int = 2) -> str:
+    """A markdown heading of ``level``."""
     return "#" * level + " " + text
 
 
-def _code(text: str) -> str:
+def code_block(text: str) -> str:
+    """A fenced markdown code block holding ``text``, its fence longer than any backtick run in it."""
     fence = "`" * max(3, 1 + max((len(r) for r in re.findall("`+", text)), default=0))
     return f"{fence}\n{text}\n{fence}"
 
 
-def _table(header: list[str], rows: list[list[str]]) -> str:
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    """A markdown table of the header and rows, cells escaped."""
     lines = [header, ["---"] * len(header), *rows]
     return "\n".join("| " + " | ".join(_cell(c) for c in row) + " |" for row in lines)
 
@@ -66,7 +69,7 @@ def _html(markdown: str) -> str:
 
 
 # -- report content ----------------------------------------------------------------------------------------------
-def _text(value) -> str:
+def setting_text(value) -> str:
     """A setting as text: n/a when missing, lists comma-separated, mappings as key: value pairs."""
     if value is None or value == "" or value == [] or value == {}:
         return "n/a"
@@ -77,9 +80,10 @@ def _text(value) -> str:
     return str(value)
 
 
-def _wall_time(settings: dict) -> str:
+def wall_time(settings: dict) -> str:
+    """Settings' "started" → "finished" (ISO stamps) as text, with the minutes between them."""
     started, finished = settings.get("started"), settings.get("finished")
-    text = f"{_text(started)} → {_text(finished)}"
+    text = f"{setting_text(started)} → {setting_text(finished)}"
     try:
         seconds = (datetime.fromisoformat(finished) - datetime.fromisoformat(started)).total_seconds()
     except (TypeError, ValueError):
@@ -101,11 +105,11 @@ def _settings_blocks(settings: dict) -> list[str]:
         "machine",
         "version",
     ]
-    rows = [[key.replace("_", " "), _text(settings.get(key))] for key in keys]
-    rows.append(["wall time", _wall_time(settings)])
+    rows = [[key.replace("_", " "), setting_text(settings.get(key))] for key in keys]
+    rows.append(["wall time", wall_time(settings)])
     return [
-        _heading("Settings"),
-        _table(["setting", "value"], rows),
+        heading("Settings"),
+        markdown_table(["setting", "value"], rows),
         (
             "Chamfer distances are metric, in cm: the mean distance from each voxel centre of the estimate to the "
             "nearest voxel centre of the ground truth plus the mean the other way. The original code reported "
@@ -114,7 +118,8 @@ def _settings_blocks(settings: dict) -> list[str]:
     ]
 
 
-def _spread_text(s: Spread) -> str:
+def spread_text(s: Spread) -> str:
+    """A Spread as "mean ± sd" in cm, with how many seeds had no valid particle."""
     if s.mean is None:
         return f"none ({s.empty}/{s.seeds} seeds)"
     text = f"{cm_text(s.mean)} ± {cm_text(s.std)}" if math.isfinite(s.mean) else "inf"
@@ -123,7 +128,7 @@ def _spread_text(s: Spread) -> str:
 
 def _table_blocks(summaries: dict[str, SceneSummary]) -> list[str]:
     chamfer = [
-        [scene, method_label(m), _spread_text(ms.first), _spread_text(ms.last)]
+        [scene, method_label(m), spread_text(ms.first), spread_text(ms.last)]
         for scene, s in summaries.items()
         for m, ms in s.methods.items()
     ]
@@ -139,17 +144,17 @@ def _table_blocks(summaries: dict[str, SceneSummary]) -> list[str]:
     ]
     privileged = any(method_label(m) != m for s in summaries.values() for m in s.methods)
     return [
-        _heading("Mean Chamfer distance (cm), first → last observation"),
+        heading("Mean Chamfer distance (cm), first → last observation"),
         (
             "First: observation 0 (vision only); last: each seed's last observation. Each cell: the mean over seeds "
             "of the seed's mean Chamfer distance of its accepted particles ± the (population) standard deviation "
             "over seeds. Seeds with no valid (accepted) particle are left out of the mean and counted as "
             '"none (k/n seeds)".'
         ),
-        _table(["scene", "method", "first (cm)", "last (cm)"], chamfer),
+        markdown_table(["scene", "method", "first (cm)", "last (cm)"], chamfer),
         *(["† uses the true contact voxels (privileged, paper A.3)."] if privileged else []),
-        _heading("Accepted particles at the last observation"),
-        _table(["scene", "method", "accepted / particles", "seeds"], accepted),
+        heading("Accepted particles at the last observation"),
+        markdown_table(["scene", "method", "accepted / particles", "seeds"], accepted),
     ]
 
 
@@ -171,8 +176,8 @@ def _timing_blocks(data: SweepData) -> list[str]:
             ]
         )
     return [
-        _heading("Wall time"),
-        _table(["method", "median update (s)", "max update (s)", "median job, done (s)", "updates"], rows),
+        heading("Wall time"),
+        markdown_table(["method", "median update (s)", "max update (s)", "median job, done (s)", "updates"], rows),
     ]
 
 
@@ -181,9 +186,15 @@ def _failed_blocks(jobs: list[dict]) -> list[str]:
     if not failed:
         return []
     rows = [
-        [_text(j.get("scene")), _text(j.get("seed")), _text(j.get("method")), _text(j.get("error"))] for j in failed
+        [
+            setting_text(j.get("scene")),
+            setting_text(j.get("seed")),
+            setting_text(j.get("method")),
+            setting_text(j.get("error")),
+        ]
+        for j in failed
     ]
-    return [_heading("Failed jobs"), _table(["scene", "seed", "method", "error"], rows)]
+    return [heading("Failed jobs"), markdown_table(["scene", "seed", "method", "error"], rows)]
 
 
 def _with_spread(s: Spread) -> str:
@@ -240,11 +251,11 @@ def _scene_sentences(s: SceneSummary) -> list[str]:
 
 
 def _scene_blocks(summaries: dict[str, SceneSummary]) -> list[str]:
-    blocks = [_heading("Scenes")]
+    blocks = [heading("Scenes")]
     for scene, s in summaries.items():
         chamfer, likelihood = figure_paths(scene)
         blocks += [
-            _heading(scene, 3),
+            heading(scene, 3),
             " ".join(_scene_sentences(s)),
             _figure(chamfer, f"{scene}: Chamfer distance (cm) of accepted particles"),
             _figure(likelihood, f"{scene}: likelihood of the ground truth (0 = no valid particle)"),
@@ -263,9 +274,9 @@ def _checks_blocks(summaries: dict[str, SceneSummary]) -> list[str]:
         falls = _verdict(c.falls_after_contacts, f" ({c.falls}/{c.contacts})")
         rows.append([scene, _verdict(c.best_or_tied), falls])
     return [
-        _heading("Checks"),
+        heading("Checks"),
         TIE_RULE + " " + FALL_RULE,
-        _table(["scene", "CLASP best or tied at the last observation", "CLASP falls after each contact"], rows),
+        markdown_table(["scene", "CLASP best or tied at the last observation", "CLASP falls after each contact"], rows),
     ]
 
 
@@ -273,7 +284,7 @@ def _notes_blocks(jobs: list[dict]) -> list[str]:
     notes = Counter(str(note) for j in jobs for note in j.get("notes") or [])
     if not notes:
         return []
-    return [_heading("Job notes"), _bullets([f"{note} ({n} job{'s' if n > 1 else ''})" for note, n in notes.items()])]
+    return [heading("Job notes"), _bullets([f"{note} ({n} job{'s' if n > 1 else ''})" for note, n in notes.items()])]
 
 
 def write_report(out_dir: Path) -> Path:
@@ -284,8 +295,8 @@ def write_report(out_dir: Path) -> Path:
     summaries = stats.summaries(data)
     write_figures(data, summaries, out_dir)
     blocks = [
-        _heading(TITLE, 1),
-        _code(_text(data.settings.get("command"))),
+        heading(TITLE, 1),
+        code_block(setting_text(data.settings.get("command"))),
         *_settings_blocks(data.settings),
         *_failed_blocks(data.jobs),
         *(_table_blocks(summaries) if summaries else ["results.csv has no rows."]),

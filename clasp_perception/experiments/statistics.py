@@ -75,7 +75,8 @@ def ordered(found, preferred) -> list[str]:
     return sorted(dict.fromkeys(found), key=lambda v: rank.get(v, len(rank)))
 
 
-def _parse(row: dict, column: str, kind, path: Path, line: int):
+def parse_cell(row: dict, column: str, kind, path: Path, line: int):
+    """row[column] converted by ``kind``; ClaspError naming the file, line and column if it fails."""
     try:
         return kind(row[column])
     except (TypeError, ValueError):
@@ -95,11 +96,11 @@ def _read_results(path: Path) -> tuple[dict[tuple[str, str, int], Track], dict[s
                 raise ClaspError(f"missing column(s) {', '.join(missing)}; expected {HEADER}", path)
             for row in reader:
                 line = reader.line_num
-                seed, obs = _parse(row, "seed", int, path, line), _parse(row, "observation", int, path, line)
-                _parse(row, "particle", int, path, line)
-                accepted = _parse(row, "accepted", int, path, line)
-                chamfer_m = _parse(row, "chamfer_m", float, path, line)
-                likelihood = _parse(row, "likelihood", float, path, line)
+                seed, obs = parse_cell(row, "seed", int, path, line), parse_cell(row, "observation", int, path, line)
+                parse_cell(row, "particle", int, path, line)
+                accepted = parse_cell(row, "accepted", int, path, line)
+                chamfer_m = parse_cell(row, "chamfer_m", float, path, line)
+                likelihood = parse_cell(row, "likelihood", float, path, line)
                 if accepted not in (0, 1) or obs < 0 or row["event"] not in EVENTS:
                     raise ClaspError(
                         "accepted must be 0/1, observation ≥ 0, event one of " + "/".join(EVENTS), path, line
@@ -115,7 +116,9 @@ def _read_results(path: Path) -> tuple[dict[tuple[str, str, int], Track], dict[s
     return tracks, priors
 
 
-def _read_json(path: Path, default, kind: type):
+def read_json(path: Path, default, kind: type):
+    """The JSON of ``path`` if it is a ``kind``, ``default`` if the file is missing; ClaspError
+    naming the file otherwise."""
     if not path.is_file():
         return default
     try:
@@ -128,7 +131,7 @@ def _read_json(path: Path, default, kind: type):
 
 
 def _read_jobs(path: Path) -> list[dict]:
-    jobs = _read_json(path, [], list)
+    jobs = read_json(path, [], list)
     try:
         for job in jobs:
             job["update_seconds"] = [float(s) for s in job.get("update_seconds") or []]
@@ -142,7 +145,7 @@ def load(out_dir: Path) -> SweepData:
     """The sweep's outputs in ``out_dir`` (ClaspError naming the file when one is bad)."""
     out_dir = Path(out_dir)
     tracks, priors = _read_results(out_dir / "results.csv")
-    return SweepData(tracks, priors, _read_json(out_dir / "eval.json", {}, dict), _read_jobs(out_dir / "jobs.json"))
+    return SweepData(tracks, priors, read_json(out_dir / "eval.json", {}, dict), _read_jobs(out_dir / "jobs.json"))
 
 
 # -- numbers -----------------------------------------------------------------------------------------------------

@@ -507,9 +507,9 @@ class Sweep:
         write_json(self.out / "jobs.json", records)
         meta = self.out / "eval.json"
         info = json.loads(meta.read_text()) if meta.is_file() else {}
-        info.setdefault("started", _now())  # of the first run into OUT
+        info.setdefault("started", utc_now())  # of the first run into OUT
         info.update(self.description())
-        info["finished"] = _now() if finished else None
+        info["finished"] = utc_now() if finished else None
         write_json(meta, info)
 
     def description(self) -> dict:
@@ -556,5 +556,6 @@ def run_sweep(sweep: Sweep, on_result: Callable[[dict], None] | None = None) -> 
     return records
 
 
-def _now() -> str:
+def utc_now() -> str:
+    """The current UTC time, ISO 8601 to the second."""
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
