@@ -34,7 +34,7 @@ class GridConfig:
     farthest visible point (the original implementation left 0.1–0.2 m). front_margin: voxels kept
     in front of the nearest visible point at least. free_margin: metres a voxel centre must lie in
     front of the measured depth to be free (default: one voxel). floor_noise: metres below the
-    grid floor within which an object's points are depth noise and dropped (default: one voxel;
+    grid floor within which an object's points are depth noise and dropped (default: two voxels;
     a later frame's noisy points reach below the floor that the first frame placed); points
     farther below are kept, and a prior's grid refuses them (clasp.scene.check_prior_holds).
     """
@@ -57,7 +57,7 @@ class GridConfig:
     @property
     def floor_drop(self) -> float:
         """Metres: floor_noise or its default."""
-        return self.voxel_size if self.floor_noise is None else self.floor_noise
+        return 2 * self.voxel_size if self.floor_noise is None else self.floor_noise
 
     def to_dict(self) -> dict:
         return asdict(self)

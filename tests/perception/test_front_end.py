@@ -156,7 +156,7 @@ def test_stable_ids_across_frames(scene, frame, second_frame):
 
 
 def test_points_just_below_the_grid_floor_are_dropped_as_depth_noise():
-    """Points up to GridConfig.floor_noise (one voxel) under the floor that the first frame placed
+    """Points up to GridConfig.floor_noise (two voxels) under the floor that the first frame placed
     are dropped; points farther below are kept, for the prior's grid check to refuse."""
     from clasp_perception.perception.voxelize import GridConfig, ObjectVolume, carve_limits
     from clasp_perception.types import CameraIntrinsics
@@ -165,7 +165,7 @@ def test_points_just_below_the_grid_floor_are_dropped_as_depth_noise():
     T_world_grid = np.eye(4)
     T_world_grid[:3, 3] = [0.5, -0.08, 0.2]  # the floor at z = 0.2 m
     volume = ObjectVolume(1, T_world_grid, config)
-    above, just_below, far_below = [0.55, 0.0, 0.21], [0.55, 0.0, 0.195], [0.55, 0.0, 0.185]
+    above, just_below, far_below = [0.55, 0.0, 0.21], [0.55, 0.0, 0.185], [0.55, 0.0, 0.175]
     points = np.array([above, just_below, far_below, [0.56, 0.01, 0.2]])
     intrinsics = CameraIntrinsics(width=4, height=4, fx=100.0, fy=100.0, cx=2.0, cy=2.0)
     nothing_carved = carve_limits(np.zeros((4, 4), np.float32), config.carve_margin)
