@@ -144,15 +144,19 @@ def outcome_entropy(outcomes: np.ndarray) -> float:
 
 def disagreement_reduction(outcomes: np.ndarray, shapes: list[torch.Tensor]) -> float:
     """Voxels: Σ_g (n_g / P) · Σ_v (m_g,v − m_v)² (module docstring) of the outcomes (P,) int, over
-    the objects' shapes, each (P, M) float occupancy of the same P particles."""
-    groups = [torch.from_numpy(np.flatnonzero(outcomes == g)) for g in np.unique(outcomes)]
-    if len(groups) < 2:
+    the objects' shapes, each (P, M) float occupancy of the same P particles (voxels on which they
+    all agree add nothing, so callers may leave them out)."""
+    labels, group = np.unique(outcomes, return_inverse=True)
+    if len(labels) < 2:
         return 0.0
+    members = torch.zeros(len(labels), len(outcomes), dtype=torch.float64)
+    members[torch.from_numpy(group), torch.arange(len(outcomes))] = 1.0  # (G, P) one-hot
+    counts = members.sum(dim=1, keepdim=True)  # (G, 1)
     total = 0.0
     for occupancy in shapes:
-        mean = occupancy.double().mean(dim=0)
-        for members in groups:
-            total += len(members) / len(outcomes) * float(((occupancy[members].double().mean(dim=0) - mean) ** 2).sum())
+        occupancy = occupancy.double()
+        between = (members @ occupancy) / counts - occupancy.mean(dim=0)  # (G, M): m_g − m
+        total += float((counts / len(outcomes) * between**2).sum())
     return total
 
 
@@ -372,7 +376,8 @@ class Proposer:
             return sorted(candidates, key=lambda c: -c.score)
         if policy == "random":
             return [candidates[i] for i in self.rng.permutation(len(candidates))]
-        shapes = [crop[2] for crop in self._crops if crop is not None]
+        # the particles' occupancy where they disagree: the only voxels a split can change
+        shapes = [c[2][:, (c[2].amin(dim=0) < c[2].amax(dim=0))] for c in self._crops if c is not None]
         for c in candidates:
             c.outcomes = self.outcomes(c.q)
             c.score = disagreement_reduction(c.outcomes, shapes)
