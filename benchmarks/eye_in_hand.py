@@ -67,10 +67,11 @@ def main() -> None:
                 checkpoint=args.checkpoint, method=args.method, particles=args.particles, seed=seed, device=args.device
             )
             try:
-                head, wrist = final_chamfers(args.scene, seed, settings, Path(tmp)).values()
+                final = final_chamfers(args.scene, seed, settings, Path(tmp))
             except ClaspError as exc:
                 print(f"seed {seed}: left out, a log was refused: {exc}")
                 continue
+            head, wrist = final["head"], final["wrist"]
             if head is None or wrist is None:
                 print(f"seed {seed}: left out, a run has no accepted particle at its last observation")
                 continue

@@ -32,7 +32,6 @@ from clasp_perception.active.types import POLICIES, ProbeProposal, ProposalConfi
 from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import METHODS
-from clasp_perception.clasp.projection import ProjectionConfig
 from clasp_perception.clasp.run import (
     ObservationCollector,
     RunSettings,
@@ -188,9 +187,7 @@ def explore(
         groundtruth = GroundTruth.from_log(reader)
     perceived = time.perf_counter()
     prior = run_prior(run_settings, len(observations))
-    projection = ProjectionConfig(
-        prior_term=run_settings.prior_term, bf16=run_settings.bf16, contact_term=run_settings.contact_term
-    )
+    projection = run_settings.projection()
     estimator = ShapeEstimator(
         observations, prior, settings.method, settings.particles, settings.seed, model, groundtruth, projection
     )

@@ -154,7 +154,7 @@ def disagreement_reduction(outcomes: np.ndarray, shapes: list[torch.Tensor]) -> 
     counts = members.sum(dim=1, keepdim=True)  # (G, 1)
     total = 0.0
     for occupancy in shapes:
-        occupancy = occupancy.double()
+        occupancy = occupancy.double()  # a no-op for the float64 shapes rank passes
         between = (members @ occupancy) / counts - occupancy.mean(dim=0)  # (G, M): m_g − m
         total += float((counts / len(outcomes) * between**2).sum())
     return total
@@ -377,7 +377,7 @@ class Proposer:
         if policy == "random":
             return [candidates[i] for i in self.rng.permutation(len(candidates))]
         # the particles' occupancy where they disagree: the only voxels a split can change
-        shapes = [c[2][:, (c[2].amin(dim=0) < c[2].amax(dim=0))] for c in self._crops if c is not None]
+        shapes = [c[2][:, (c[2].amin(dim=0) < c[2].amax(dim=0))].double() for c in self._crops if c is not None]
         for c in candidates:
             c.outcomes = self.outcomes(c.q)
             c.score = disagreement_reduction(c.outcomes, shapes)

@@ -30,9 +30,9 @@ NEAR_CONTACT_EROSION = CENTRE_MARGIN + SURFACE_BAND
 a voxel is swept free only where its centre lay at least SURFACE_BAND deep inside the robot, the
 dual of the occupancy rule (an object occupies every voxel whose centre lies within SURFACE_BAND
 of its surface, priors.data). Elsewhere the geometry itself sweeps (the default erosion). With the
-geometry itself everywhere, the approaches to the contacts swept 8-14 of the true box's voxels on
-simulated box logs (tests/clasp/test_swept_free.py), which a projection can clear only by moving
-a whole face."""
+geometry itself everywhere, the approaches to shallow_box seed 1's two contacts swept 2 and then
+14 of the true box's voxels (tests/clasp/test_swept_free.py), which a projection can clear only
+by moving a whole face."""
 
 NEAR_CONTACT_TRAVEL = 2.0
 """Voxels: a free sample is near a contact when no link point lies farther than this from where it
