@@ -170,17 +170,23 @@ class Proposer:
         self.placing = min(config.particles, len(grids[0].occupied))
         self.voxelizers = [robot.voxelizer(g.voxel_size) for g in grids]
         self.top = max([robot.top, *(self._top(g) for g in grids)])  # m: highest obstacle or belief voxel
-        self._crops = [self._crop(g) for g in grids]
+        self._crops = [crop_to(g.occupied, g) for g in grids]  # the scored shapes, for outcomes
+        self._known = [crop_to(g.known_occupied[None], g) for g in grids]  # for the safety check
 
     # ---- safety ------------------------------------------------------------------------------
 
     def safe(self, path: np.ndarray) -> bool:
-        """Whether no sample of path (K, n) meets a known-occupied voxel (voxelized robot)."""
-        for g, voxelizer in zip(self.grids, self.voxelizers):
-            if not g.known_occupied.any():
+        """Whether no sample of path (K, n) meets a known-occupied voxel (voxelized robot). Only the
+        samples that may reach the known-occupied voxels' bounding box (RobotVoxelizer.may_meet)
+        are voxelized, on that box alone: the same answer as the whole grid's."""
+        for crop, voxelizer in zip(self._known, self.voxelizers):
+            if crop is None:
                 continue
-            swept = voxelizer.occupancy(path, tuple(g.known_occupied.shape), g.T_world_grid, union=True)
-            if (swept & g.known_occupied).any():
+            near = voxelizer.may_meet(path, crop.T_world_grid, crop.lo, crop.hi)
+            if not near.any():
+                continue
+            swept = voxelizer.occupancy(path[near], crop.shape, crop.T_world_crop, union=True)
+            if (swept & crop.voxels).any():
                 return False
         return True
 
@@ -358,8 +364,8 @@ class Proposer:
         for crop, voxelizer in zip(self._crops, self.voxelizers):
             if crop is None:
                 continue
-            shape, T_world_crop, occupied = crop  # occupied: (P, M) float32 over the crop's voxels
-            robot = voxelizer.occupancy(path, shape, T_world_crop).reshape(len(path), -1).float()
+            occupied = crop.voxels.reshape(len(crop.voxels), -1).float()  # (P, M) over the crop's voxels
+            robot = voxelizer.occupancy(path, crop.shape, crop.T_world_crop).reshape(len(path), -1).float()
             hits = (robot @ occupied.T) > 0  # (K, P)
             touched = hits.any(dim=0).numpy()
             index = hits.int().argmax(dim=0).numpy()
@@ -377,7 +383,8 @@ class Proposer:
         if policy == "random":
             return [candidates[i] for i in self.rng.permutation(len(candidates))]
         # the particles' occupancy where they disagree: the only voxels a split can change
-        shapes = [c[2][:, (c[2].amin(dim=0) < c[2].amax(dim=0))].double() for c in self._crops if c is not None]
+        flat = [c.voxels.flatten(1) for c in self._crops if c is not None]  # (P, M) bool each
+        shapes = [f[:, f.any(dim=0) & ~f.all(dim=0)].double() for f in flat]
         for c in candidates:
             c.outcomes = self.outcomes(c.q)
             c.score = disagreement_reduction(c.outcomes, shapes)
@@ -392,17 +399,31 @@ class Proposer:
         idx = torch.nonzero(g.known_occupied | g.occupied.any(dim=0)).numpy()
         return float(g.centres(idx)[:, 2].max()) if len(idx) else -np.inf
 
-    @staticmethod
-    def _crop(g: BeliefGrid):
-        """(shape, T_world_crop, occupied (P, M) float32) on the smallest box of whole voxels of the
-        grid holding every scored particle's shape (None when they are all empty): what
-        :meth:`outcomes` voxelizes the robot on."""
-        union = g.occupied.any(dim=0)
-        idx = torch.nonzero(union)
-        if not len(idx):
-            return None
-        lo, hi = idx.min(dim=0).values, idx.max(dim=0).values + 1
-        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
-        occupied = g.occupied[(slice(None), *box)].reshape(len(g.occupied), -1).float()
-        T_world_crop = g.T_world_grid @ make_transform(np.eye(3), lo.numpy() * g.voxel_size)
-        return tuple(int(b - a) for a, b in zip(lo, hi)), T_world_crop, occupied
+
+@dataclass
+class Crop:
+    """The smallest box of whole voxels [lo, hi) (3,) of a BeliefGrid's grid holding every voxel
+    of a mask: ``voxels`` (B, X, Y, Z) bool, the mask on the box; ``shape`` (X, Y, Z); its frame
+    T_world_crop (the grid's, moved to voxel lo) and the grid's T_world_grid."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    voxels: torch.Tensor
+    T_world_grid: np.ndarray
+    T_world_crop: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(int(v) for v in self.hi - self.lo)
+
+
+def crop_to(mask: torch.Tensor, g: BeliefGrid) -> Crop | None:
+    """The Crop of mask (B, R, R, R) bool on g's grid (None when it is empty): what the proposer
+    voxelizes the robot on, the particles' shapes for :meth:`Proposer.outcomes`, the known-occupied
+    voxels for :meth:`Proposer.safe`."""
+    idx = torch.nonzero(mask.any(dim=0))
+    if not len(idx):
+        return None
+    lo, hi = idx.min(dim=0).values.numpy(), idx.max(dim=0).values.numpy() + 1
+    voxels = mask[:, lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+    return Crop(lo, hi, voxels, g.T_world_grid, g.T_world_grid @ make_transform(np.eye(3), lo * g.voxel_size))

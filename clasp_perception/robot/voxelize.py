@@ -476,6 +476,31 @@ class RobotVoxelizer:
             steps[link] = torch.linalg.norm(world[1:] - world[:-1], dim=-1).amax(dim=-1).cpu().numpy()
         return steps
 
+    def may_meet(self, q, T_world_grid: np.ndarray, lo, hi) -> np.ndarray:
+        """(K,) bool: for each configuration of q (K, n), whether R(q) may hold a voxel of the
+        index box [lo, hi) (3,) of the grid T_world_grid (occupancy's voxel size). False means it
+        holds none: each link's primitive lies farther than its bounding sphere (the column
+        kernel's ``reach``) from every voxel centre of the box, and a link with a mesh has its
+        samples' bounding box outside the box's voxels. A cheap filter for callers that voxelize
+        only the configurations near a region (active.policies' safety check)."""
+        q = torch.as_tensor(q, dtype=torch.float64).reshape(-1, self.model.n_joints).to(self.device)
+        to_index = np.diag([1 / self.settings.voxel_size] * 3 + [1.0]) @ invert_transform(T_world_grid)
+        T_index_world = torch.as_tensor(to_index, dtype=torch.float64, device=self.device)
+        lo = torch.as_tensor(np.asarray(lo, dtype=np.float64), device=self.device)
+        hi = torch.as_tensor(np.asarray(hi, dtype=np.float64), device=self.device)
+        fk = self.model.forward_kinematics(q)
+        near = torch.zeros(len(q), dtype=torch.bool, device=self.device)
+        for g in self.primitives:
+            for s, link in enumerate(g.links):
+                centre = (T_index_world @ fk[link].to(torch.float64) @ g.T_link_shape[s])[:, :3, 3]  # (K, 3)
+                outside = torch.maximum(lo + 0.5 - centre, centre - (hi - 0.5)).clamp(min=0)
+                near |= torch.linalg.norm(outside, dim=1) <= g.reach
+        for link in self.mesh_links:
+            T = T_index_world @ fk[link].to(torch.float64)
+            corners = self.corners[link].to(torch.float64) @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
+            near |= ((corners.amin(dim=1) < hi) & (corners.amax(dim=1) >= lo)).all(dim=1)
+        return near.cpu().numpy()
+
     def travel(self, q: np.ndarray) -> np.ndarray:
         """(K,) m: for each sample of the path q (K, n), a bound on how far any link point lies from
         where it was at q[0] (the links' bounding-box corners' straight steps, summed along q)."""

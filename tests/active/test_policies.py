@@ -177,3 +177,22 @@ def test_bad_input_is_refused(robot):
         propose_probes(estimator, robot, robot.home, [0, 0], 1)
     with pytest.raises(ClaspError, match="ProposalConfig.candidates"):
         ProposalConfig(candidates=0)
+
+
+def test_the_safety_check_agrees_with_the_whole_grid(robot):
+    """Proposer.safe voxelizes only the samples near the known-occupied voxels, on their bounding
+    box: on joint lines from home to random configurations it gives the whole grid's answer."""
+    occupied, known = box_belief()
+    known[20:26, 14:18, 0:10] = True  # a second patch, so that the bounding box holds free voxels
+    belief = BeliefGrid(1, grid_frame(), VOXEL, known, ~known, occupied)
+    proposer = Proposer(robot, [belief], ProposalConfig(), np.random.default_rng(0))
+    voxelizer = robot.voxelizer(VOXEL)
+    rng = np.random.default_rng(3)
+    answers = []
+    for _ in range(40):
+        end = rng.uniform(robot.model.lower, robot.model.upper)
+        path = np.concatenate([robot.home[None], joint_line(robot.home, end, robot.step)])
+        whole = voxelizer.occupancy(path, (R,) * 3, grid_frame(), union=True)
+        answers.append(not (whole & known).any())
+        assert proposer.safe(path) == answers[-1]
+    assert 0 < sum(answers) < len(answers)  # both answers occur

@@ -243,3 +243,25 @@ def test_travel_bounds_every_link_point_from_the_start(model, voxelizer):
         moved = np.maximum(moved, np.linalg.norm(world - world[:1], axis=-1).max(axis=1))
     assert np.all(moved <= bound + 1e-12)
     assert moved[-1] > 0.5 * bound[-1]
+
+
+@pytest.mark.parametrize("robot", ["primitives", "mesh"])
+def test_may_meet_is_false_only_where_no_voxel_of_the_box_is_held(model, voxelizer, robot):
+    """Against occupancy on the whole grid: wherever R(q) holds a voxel of a box, may_meet says it
+    may; and it says so for at most twice as many (configuration, box) pairs as R(q) holds."""
+    if robot == "mesh":
+        model = RobotModel.load(THREE_LINK)
+        voxelizer = RobotVoxelizer(model, RobotVoxelSettings(voxel_size=VOXEL))
+    q = random_q(model, 60, seed=9)
+    each = voxelizer.occupancy(q, SHAPE, T_WORLD_GRID)
+    rng = np.random.default_rng(10)
+    held_voxels = torch.nonzero(each.any(dim=0)).numpy()
+    ruled_out = held = 0
+    for _ in range(12):  # boxes of 3-9 voxels a side, each beside a voxel some configuration holds
+        lo = np.maximum(held_voxels[rng.integers(len(held_voxels))] - rng.integers(0, 6, size=3), 0)
+        hi = lo + rng.integers(3, 10, size=3)
+        inside = each[:, lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]].flatten(1).any(dim=1).numpy()
+        near = voxelizer.may_meet(q, T_WORLD_GRID, lo, hi)
+        assert not (inside & ~near).any(), np.flatnonzero(inside & ~near)
+        ruled_out, held = ruled_out + int((~near).sum()), held + int(inside.sum())
+    assert held > 0 and 12 * len(q) - ruled_out <= 2 * held  # not loose by more than a factor of two
