@@ -7,8 +7,9 @@ home configuration each policy proposes up to --candidates (default 20) candidat
 behind the objects and approaches to unseen surface points of the particles' shapes, every sample
 checked against the known-occupied voxels and the table) and ranks them: ``ig`` scores every
 candidate by the expected reduction in the particles' disagreement (where each predicts first
-contact splits them into groups), ``random`` only shuffles them (the baseline: candidate generation and safety checks without scoring). The figure
-is the median wall time of one decision (k = 1) over --repeats runs, each with its own seed.
+contact splits them into groups), ``random`` only shuffles them (the baseline: candidate
+generation and safety checks without scoring). The figure is the median wall time of one
+decision (k = 1) over --repeats runs, each with its own seed.
 
     python benchmarks/active_touch.py [--particles 30] [--candidates 20] [--repeats 3]
 
