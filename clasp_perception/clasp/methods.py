@@ -198,6 +198,7 @@ class Clasp(Method):
     summary = "CLASP: latent projection onto free-space and contact constraints, contact assignment"
     accept_failed = False
     disambiguate = True
+    own_assignment = False
 
     def initialise(self, scene, particles, generator):
         belief = super().initialise(scene, particles, generator)
@@ -254,7 +255,14 @@ class Clasp(Method):
             else:
                 choose = torch.zeros((len(alive), len(record.candidates)), dtype=torch.bool)
                 columns = [record.candidates.index(j) for j in feasible]
-                if self.disambiguate:
+                if self.own_assignment:  # among the feasible objects this particle's projection explains
+                    allowed = torch.zeros_like(choose)
+                    allowed[:, columns] = True
+                    own = allowed & satisfied
+                    allowed = torch.where(own.any(dim=1, keepdim=True), own, allowed)
+                    pick = torch.multinomial(allowed.float(), 1, generator=generator)[:, 0]
+                    choose[torch.arange(len(alive)), pick] = True
+                elif self.disambiguate:
                     pick = torch.randint(len(feasible), (len(alive),), generator=generator)
                     choose[torch.arange(len(alive)), torch.tensor(columns)[pick]] = True
                 else:
@@ -341,6 +349,17 @@ class ClaspAcceptFailed(Clasp):
     accept_failed = True
 
 
+class ClaspOwnAssignment(Clasp):
+    """Beyond the paper: each particle's new contact is assigned uniformly among the feasible
+    objects that its own projection explains (the paper draws among the objects some particle's
+    projection explains, so a particle drawn an object it cannot explain is rejected); a particle
+    that explains it on none is assigned as in the paper, and rejected."""
+
+    name = "clasp_own_assignment"
+    summary = "beyond the paper: CLASP assigning each contact among the objects the particle itself explains"
+    own_assignment = True
+
+
 class ClaspNoDisambiguation(Clasp):
     name = "no_disambiguation"
     summary = "ablation: each contact assigned to every object that can explain it"
@@ -424,6 +443,7 @@ METHODS: dict[str, type[Method]] = {
         ClaspAcceptFailed,
         ClaspNoDisambiguation,
         ClaspResample,
+        ClaspOwnAssignment,
     )
 }
 

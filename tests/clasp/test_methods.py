@@ -2,6 +2,8 @@
 where what each method must do is known: faces retreat from swept space, contacts are assigned to
 the objects that can explain them, rejection sampling runs dry, edits land where they should."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -120,6 +122,37 @@ def test_clasp_assigns_each_contact_to_one_object_per_particle_and_the_ablation_
     assert belief.assigned[:, 0].all()
 
 
+def test_own_assignment_keeps_every_particle_that_explains_the_contact_on_some_object():
+    """Against the same belief updated with the contact on one grid at a time (where plain CLASP
+    keeps exactly the particles whose own projection explains it there): with both grids as
+    candidates, clasp_own_assignment keeps their union and assigns each kept particle an object
+    it explains; the paper's rule, drawing among the objects some particle explains, keeps fewer."""
+    config = ProjectionConfig(lr=0.05, max_steps=5)  # few steps: only some particles reach each voxel
+    s, prior = scene(objects=2)
+    initial = make_method("clasp", prior, config).initialise(s, 24, torch.Generator().manual_seed(0))
+    empty = torch.zeros((R,) * 3, dtype=torch.bool)
+
+    def update(name, chs):
+        s, _ = scene(objects=2)
+        method = make_method(name, prior, config)
+        method.initialise(s, 24, torch.Generator().manual_seed(0))  # the same encoding as ``initial``
+        belief = copy.deepcopy(initial)
+        s.add_evidence([swept_from(14), swept_from(14)], chs, 0)
+        method.update(belief, s, torch.Generator().manual_seed(1))
+        return belief
+
+    both = [voxel(7, 6, 2), voxel(8, 6, 2)]
+    on_1, on_2 = (update("clasp", chs).accepted for chs in ([both[0], empty], [empty, both[1]]))
+    assert (on_1 ^ on_2).sum() >= 5 and not (on_1 | on_2).all()  # the objects split the particles
+    own, paper = update("clasp_own_assignment", both), update("clasp", both)
+    assert torch.equal(own.accepted, on_1 | on_2)
+    assigned = own.assigned[:, 0]  # (P, J)
+    assert (assigned.sum(-1) == 1).all()
+    kept = own.accepted
+    assert (assigned[kept, 0] <= on_1[kept]).all() and (assigned[kept, 1] <= on_2[kept]).all()
+    assert paper.accepted.sum() < own.accepted.sum()
+
+
 def test_a_contact_no_object_can_explain_is_reported_and_the_free_space_update_goes_on():
     s, prior = scene(objects=2, depth_guess=5.0)
     method, belief, gen = start("clasp", s, prior)
@@ -189,6 +222,7 @@ def test_same_seed_same_belief_and_every_method_is_listed():
     assert set(METHODS) == {
         "clasp",
         "clasp_resample",
+        "clasp_own_assignment",
         "ignore_prior",
         "accept_failed",
         "no_disambiguation",
