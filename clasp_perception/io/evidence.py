@@ -59,20 +59,7 @@ class EvidenceGrid:
     grid: GridConfig = field(default_factory=GridConfig)
     ray_radius: float | None = 0.25
 
-    def __post_init__(self):
-        g = self.grid
-        if isinstance(g.resolution, bool) or not isinstance(g.resolution, int) or not 2 <= g.resolution <= 512:
-            raise ClaspError(f"grid resolution must be an integer in 2..512, got {g.resolution!r}")
-        for name in ("voxel_size", "behind", "free_margin"):
-            value = getattr(g, name)
-            if value is None and name == "free_margin":
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
-                raise ClaspError(f"grid {name} must be a finite number ≥ 0 (metres), got {value!r}")
-        if g.voxel_size <= 0:
-            raise ClaspError(f"grid voxel_size must be positive (metres), got {g.voxel_size!r}")
-        if isinstance(g.front_margin, bool) or not isinstance(g.front_margin, int) or g.front_margin < 0:
-            raise ClaspError(f"grid front_margin must be an integer ≥ 0 (voxels), got {g.front_margin!r}")
+    def __post_init__(self):  # the grid's fields are checked by GridConfig itself
         r = self.ray_radius
         if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 <= r <= 0.5):
             raise ClaspError(f"grid ray_radius must be a number in 0..0.5 (voxels) or null, got {r!r}")
@@ -248,8 +235,8 @@ def _parse_grid(raw, path: Path) -> EvidenceGrid:
     if not isinstance(raw, dict) or set(raw) - set(keys):
         unknown = sorted(set(raw) - set(keys)) if isinstance(raw, dict) else raw
         raise ClaspError(f"'grid' may hold {', '.join(keys)}; got {unknown!r}", path)
-    grid = GridConfig(**{k: raw[k] for k in _GRID_CONFIG_KEYS if k in raw})
     try:
+        grid = GridConfig(**{k: raw[k] for k in _GRID_CONFIG_KEYS if k in raw})
         return EvidenceGrid(grid, raw["ray_radius"]) if "ray_radius" in raw else EvidenceGrid(grid)
     except ClaspError as exc:
         raise ClaspError(str(exc), path) from None

@@ -14,6 +14,7 @@ of a static scene fuse by union; a voxel seen occupied in any frame is never fre
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import cv2
@@ -45,6 +46,22 @@ class GridConfig:
     front_margin: int = 2
     free_margin: float | None = None
     floor_noise: float | None = None
+
+    def __post_init__(self):
+        r = self.resolution
+        if isinstance(r, bool) or not isinstance(r, int) or not 2 <= r <= 512:
+            raise ClaspError(f"grid resolution must be an integer in 2..512, got {r!r}")
+        for name in ("voxel_size", "behind", "free_margin", "floor_noise"):
+            value = getattr(self, name)
+            if value is None and name in ("free_margin", "floor_noise"):
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
+                raise ClaspError(f"grid {name} must be a finite number ≥ 0 (metres), got {value!r}")
+        if self.voxel_size <= 0:
+            raise ClaspError(f"grid voxel_size must be positive (metres), got {self.voxel_size!r}")
+        m = self.front_margin
+        if isinstance(m, bool) or not isinstance(m, int) or m < 0:
+            raise ClaspError(f"grid front_margin must be an integer ≥ 0 (voxels), got {m!r}")
 
     @property
     def side(self) -> float:

@@ -175,3 +175,23 @@ def test_points_just_below_the_grid_floor_are_dropped_as_depth_noise():
     keep_all = ObjectVolume(1, T_world_grid, GridConfig(resolution=16, voxel_size=0.01, floor_noise=0.0))
     keep_all.integrate(nothing_carved, intrinsics, np.eye(4), points)
     np.testing.assert_array_equal(keep_all.points_world, points)
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("resolution", 1),
+        ("resolution", 32.0),
+        ("voxel_size", 0.0),
+        ("behind", -0.1),
+        ("front_margin", 1.5),
+        ("free_margin", float("nan")),
+        ("floor_noise", -0.01),
+    ],
+)
+def test_grid_settings_are_validated(field, value):
+    from clasp_perception.errors import ClaspError
+    from clasp_perception.perception.voxelize import GridConfig
+
+    with pytest.raises(ClaspError, match=f"grid {field} must be"):
+        GridConfig(**{field: value})
