@@ -21,7 +21,8 @@ whose defaults 1 and 1.0 give the plain loss; ``validation_metrics(batch, n_samp
 of the mean-latent decode and best-of-n IoU; ``save(path, extra)`` writes a checkpoint.
 
 Checkpoints: NAME.safetensors (the state dict) + NAME.json ({"plugin", "config", ...extra}) beside
-it; ``load`` never unpickles.
+it; ``load`` never unpickles. An extra ``"unknown_columns": true`` (training with slits writes it)
+sets the prior's ShapePrior.unknown_columns.
 """
 
 from __future__ import annotations
@@ -439,7 +440,11 @@ class VoxelVAE(TrainablePrior):
         non_finite = [k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all()]
         if non_finite:
             raise ClaspError(f"tensor '{non_finite[0]}' holds NaN or infinite values ({len(non_finite)} such)", path)
+        unknown_columns = meta.get("unknown_columns", False)
+        if not isinstance(unknown_columns, bool):
+            raise ClaspError(f"'unknown_columns' must be true or false, got {unknown_columns!r}", json_path)
         prior.load_state_dict(tensors)
+        prior.unknown_columns = unknown_columns
         return prior.to(device).eval()
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from clasp_perception.clasp.groundtruth import GroundTruth, contacted_voxels, match_objects
 from clasp_perception.clasp.metrics import occupied_centres
@@ -21,7 +22,7 @@ from clasp_perception.errors import ClaspError
 from clasp_perception.perception.voxelize import known_occupied_from_points
 from clasp_perception.priors.interface import ShapePrior
 from clasp_perception.priors.placement import Placement, placed_view
-from clasp_perception.priors.resample import orthographic_view, view_to_prior
+from clasp_perception.priors.resample import hide_columns, orthographic_view, view_to_prior
 from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.model import RobotModel
 from clasp_perception.robot.sweep import GridSweeper
@@ -100,6 +101,24 @@ def check_prior_holds(observation: ObjectObservation, prior: ShapePrior) -> None
         )
 
 
+def hidden_columns(target: ObjectEvidence, others: list[ObjectEvidence], resolution: int) -> torch.Tensor:
+    """(R, R) bool: the columns (j, k) of target's grid that ``others`` hide (Scene._hide_occluded_columns)."""
+    R = resolution
+    seen = torch.nonzero(target.view_occupied)
+    hidden = torch.zeros((R, R), dtype=torch.bool)
+    if not len(seen):
+        return hidden
+    front = int(seen[:, 0].min())
+    to_grid = invert_transform(target.T_world_grid)
+    for other in others:
+        world = occupied_centres(other.known_occupied, other.voxel_size, other.T_world_grid)
+        index = transform_points(to_grid, world) / target.voxel_size
+        j, k = np.floor(index[:, 1]).astype(np.int64), np.floor(index[:, 2]).astype(np.int64)
+        keep = (index[:, 0] < front) & (j >= 0) & (j < R) & (k >= 0) & (k < R)
+        hidden[torch.from_numpy(j[keep]), torch.from_numpy(k[keep])] = True
+    return F.max_pool2d(hidden[None, None].float(), 3, stride=1, padding=1)[0, 0] > 0
+
+
 class Scene:
     """The evidence of all objects; ``add_measurement`` takes one robot measurement.
 
@@ -119,6 +138,7 @@ class Scene:
         self.prior, self.groundtruth = prior, groundtruth
         matches = match_objects(observations, groundtruth) if groundtruth is not None else {}
         self.objects: list[ObjectEvidence] = [self._evidence(obs, matches) for obs in observations]
+        self._hide_occluded_columns()
         self.contacts: list[ContactRecord] = []
         self.measurements = 0
         self.last_measurement: int | None = None
@@ -172,6 +192,7 @@ class Scene:
         if evidence.groundtruth is not None:
             evidence.true_contacts = [empty] * len(self.contacts)
         self.objects.append(evidence)
+        self._hide_occluded_columns()
         if self._sweeper is not None:
             j = len(self.objects) - 1
             self._sweeper.grids[j] = (tuple(empty.shape), evidence.T_world_grid)
@@ -197,9 +218,25 @@ class Scene:
 
     def refresh_views(self) -> None:
         """The encoder's views of every object from its current known-occupied voxels, on its grid
-        as placed at first (priors.resample.orthographic_view)."""
+        as placed at first (priors.resample.orthographic_view, and :meth:`_hide_occluded_columns`)."""
         for o in self.objects:
             o.view_occupied, o.view_free = orthographic_view(o.known_occupied)
+        self._hide_occluded_columns()
+
+    def _hide_occluded_columns(self) -> None:
+        """For a prior that reads unknown columns (ShapePrior.unknown_columns), the columns of each
+        object's view that another object hides become unknown (priors.resample.hide_columns):
+        those (j, k) onto which another object's known-occupied voxel centres fall, projected
+        along the grid's +x (the horizontal view direction: an orthographic stand-in for the
+        camera's rays), from nearer the camera than the object's nearest known-occupied voxel,
+        grown by one column for the rays' slant. Without it, such a column reads as free and the
+        prior completes the object short of what the other one hides."""
+        if not self.prior.unknown_columns or len(self.objects) < 2:
+            return
+        R = self.prior.resolution
+        hidden = [hidden_columns(o, [other for other in self.objects if other is not o], R) for o in self.objects]
+        for o, columns in zip(self.objects, hidden):
+            o.view_free = hide_columns(o.view_occupied, o.view_free, columns)
 
     @property
     def has_groundtruth(self) -> bool:

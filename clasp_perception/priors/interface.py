@@ -69,12 +69,17 @@ class ShapePrior(abc.ABC, torch.nn.Module):
 
     Class attributes a plugin sets: ``name``; ``placed_views``: True (the default) for a prior
     trained with objects where priors.data places them, whose views are moved there before
-    encoding (priors.placement), False for one that completes views anywhere on its grid.
-    Instance attributes: ``resolution`` (R), ``voxel_size`` (m), ``latent_dim`` (D).
+    encoding (priors.placement), False for one that completes views anywhere on its grid;
+    ``unknown_columns``: True for a prior trained on views with unseen columns (priors.data's
+    slits), which reads the columns another object hides as unknown (clasp.scene), False (the
+    default) for one trained on unoccluded views, to which every column without a seen voxel is
+    free (a plugin may set it per checkpoint). Instance attributes: ``resolution`` (R),
+    ``voxel_size`` (m), ``latent_dim`` (D).
     """
 
     name: str = ""
     placed_views: bool = True
+    unknown_columns: bool = False
     resolution: int
     voxel_size: float
     latent_dim: int

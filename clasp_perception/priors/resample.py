@@ -80,3 +80,12 @@ def orthographic_view(known_occupied: torch.Tensor) -> tuple[torch.Tensor, torch
     hit = known_occupied.any(0)
     first = torch.where(hit, known_occupied.to(torch.uint8).argmax(0), torch.full_like(hit, R, dtype=torch.long))
     return (i == first[None]) & hit[None], (i < first[None]).expand(R, R, R).clone()
+
+
+def hide_columns(view_occupied: torch.Tensor, view_free: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
+    """view_free (R, R, R) bool of an orthographic view with the columns (j, k) of hidden (R, R)
+    bool that hold no known-occupied voxel made unknown (no longer free): columns another object
+    hides from the camera, which a view that sees nothing there would otherwise call free
+    (:func:`orthographic_view`), as a slit of training's views leaves them (priors.data.observe)."""
+    unknown = hidden & ~view_occupied.any(0)
+    return view_free & ~unknown[None]

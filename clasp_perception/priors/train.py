@@ -214,9 +214,9 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
             )
             if figures.get("iou", -1.0) > best:
                 best = figures["iou"]
-                prior.save(out / "best", {"step": done, "validation": figures})
+                prior.save(out / "best", {"step": done, "validation": figures, **_view_flags(config)})
         if rank == 0 and (done % config.checkpoint_every == 0 or done == config.steps):
-            _checkpoint(prior, optimizers, out, done, figures)
+            _checkpoint(prior, optimizers, out, done, {"validation": figures, **_view_flags(config)})
         if rank == 0 and progress is not None:
             progress(done, logs)
     if world_size > 1:
@@ -228,11 +228,17 @@ def _to(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device) for k, v in batch.items()}
 
 
-def _checkpoint(prior, optimizers, out: Path, step: int, figures: dict) -> None:
+def _view_flags(config: TrainConfig) -> dict:
+    """What a checkpoint's JSON says about the views it was trained on: "unknown_columns" for
+    views with slits (the prior reads unseen columns as unknown, ShapePrior.unknown_columns)."""
+    return {"unknown_columns": True} if config.data.slit else {}
+
+
+def _checkpoint(prior, optimizers, out: Path, step: int, extra: dict) -> None:
     tensors, other = _optimizer_tensors(optimizers)
     with atomic_file(out / "last.optim.safetensors", "wb") as f:
         f.write(safetensors.torch.save(tensors, metadata={"other": json.dumps(other), "step": str(step)}))
-    prior.save(out / "last", {"step": step, "validation": figures})
+    prior.save(out / "last", {"step": step, **extra})
 
 
 def _resume(prior, optimizers, out: Path, config: TrainConfig) -> int:

@@ -8,7 +8,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from clasp_perception.clasp.scene import Scene
+from clasp_perception.clasp.scene import Scene, hidden_columns
 from clasp_perception.io import LogReader, open_log
 from clasp_perception.perception.pipeline import perceive_log
 from clasp_perception.priors.interface import load_prior
@@ -56,3 +56,34 @@ def test_both_boxes_are_candidates_at_every_contact(log):
     assert len(records) == 2
     for record in records:
         assert sorted(scene.objects[j].object_id for j in record.candidates) == [FRONT, BACK]
+
+
+def test_the_columns_hidden_from_the_back_box_are_those_the_front_box_blocks(log):
+    """Against ray casting from the camera to the true front box: the columns hidden_columns marks
+    on the back box's grid are those whose ray, at the back box's nearest seen depth, meets the
+    front box first (up to the one-column margin and the rule's orthographic stand-in for rays)."""
+    out, _ = log
+    reader = open_log(out)
+    camera = reader.T_world_camera[:3, 3]
+    observations, _ = perceive_log(reader, None)
+    prior = load_prior("pssnet", "pssnet_aab")
+    scene = Scene(observations, prior)
+    front, back = (next(o for o in scene.objects if o.object_id == i) for i in (FRONT, BACK))
+    hidden = hidden_columns(back, [front], prior.resolution).numpy()
+    R, size = prior.resolution, prior.voxel_size
+    depth = int(np.argwhere(back.view_occupied.numpy())[:, 0].min())
+    j, k = np.meshgrid(np.arange(R), np.arange(R), indexing="ij")
+    local = np.stack([np.full(j.shape, depth + 0.5), j + 0.5, k + 0.5], axis=-1).reshape(-1, 3) * size
+    targets = local @ back.T_world_grid[:3, :3].T + back.T_world_grid[:3, 3]
+    obj = next(o for o in reader.groundtruth() if o["id"] == FRONT)
+    mesh = o3d.io.read_triangle_mesh(str(obj["mesh"])).transform(obj["T_world_object"])
+    rays = o3d.t.geometry.RaycastingScene()
+    rays.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    length = np.linalg.norm(targets - camera, axis=1)
+    direction = (targets - camera) / length[:, None]
+    cast = np.concatenate([np.broadcast_to(camera, targets.shape), direction], axis=1).astype(np.float32)
+    blocked = (rays.cast_rays(o3d.core.Tensor(cast))["t_hit"].numpy() < length).reshape(R, R)
+    assert blocked.sum() > 100  # the front box hides a strip of the back box's grid
+    # seed 0: 717 of the 780 blocked columns are hidden; 95 of the 812 hidden ones are not blocked
+    assert (blocked & hidden).sum() >= 0.9 * blocked.sum()
+    assert (hidden & ~blocked).sum() <= 0.2 * hidden.sum()

@@ -197,6 +197,7 @@ def test_checkpoint_round_trip(make, tmp_path):
     b = loaded.encode(batch["known_occupied"], batch["known_free"])
     assert torch.equal(a.mean, b.mean) and torch.equal(a.log_var, b.log_var)
     assert torch.equal(prior.decode(a.mean), loaded.decode(a.mean))
+    assert loaded.unknown_columns is False
 
 
 class _Touch:

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,9 @@ import safetensors.torch
 import torch
 from clitools import run_cli
 
+from clasp_perception.errors import ClaspError
 from clasp_perception.priors.data import DataConfig
+from clasp_perception.priors.interface import load_prior
 from clasp_perception.priors.resample import view_to_prior
 from clasp_perception.priors.train import TrainConfig, train
 
@@ -205,3 +208,18 @@ def test_hidden_handle_figures_of_a_prior_that_samples_all_or_nothing():
     assert figures["samples_with_handle"] == pytest.approx(0.5, abs=0.08)
     assert figures["back_spread_voxels"] == 0.0
     assert figures["front_motion_voxels"] == pytest.approx(prior.front, abs=1)
+
+
+def test_a_checkpoint_trained_with_slits_reads_unknown_columns(tmp_path):
+    """Training with slits writes "unknown_columns" into the checkpoint; loading sets the prior's
+    flag (clasp.scene then hides occluded columns); a checkpoint without it, or a bad value, does not."""
+    config = tiny_config("pssnet", 1)
+    train(replace(config, data=replace(config.data, slit=True)), tmp_path / "slit")
+    meta = json.loads((tmp_path / "slit" / "last.json").read_text())
+    assert meta["unknown_columns"] is True
+    assert load_prior("pssnet", tmp_path / "slit" / "last.safetensors").unknown_columns is True
+    train(config, tmp_path / "plain")
+    assert load_prior("pssnet", tmp_path / "plain" / "last.safetensors").unknown_columns is False
+    (tmp_path / "slit" / "last.json").write_text(json.dumps({**meta, "unknown_columns": "yes"}))
+    with pytest.raises(ClaspError, match=r"last\.json.*'unknown_columns' must be true or false"):
+        load_prior("pssnet", tmp_path / "slit" / "last.safetensors")
