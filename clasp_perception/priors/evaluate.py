@@ -2,7 +2,8 @@
 at the training placement and its completions mapped back (priors.placement), as in use.
 
 - best-of-N IoU: for held-out noisy views, the best IoU (threshold 0.5) among N sampled
-  completions, averaged over views; and the IoU of the mean latent's completion;
+  completions, averaged over views; and the IoU of the mean latent's completion (with --slit
+  also on the same views with a slit of unseen columns, priors.data.observe);
 - face-on ambiguity: for boxes seen face-on, the spread (10th–90th percentile, voxels) of the
   sampled depth along the viewing axis, and how far the sampled visible face moves;
 - hidden-handle ambiguity (mugs, pitchers): for shapes whose handle points away from the camera,
@@ -12,13 +13,14 @@ at the training placement and its completions mapped back (priors.placement), as
   with a handle behind the body's silhouette and the spread of the sampled handle's angle.
 
     python -m clasp_perception.priors.evaluate PLUGIN CHECKPOINT [--dataset aab|mugs|pitchers]
-        [--views 32] [--samples 100]
+        [--views 32] [--samples 100] [--slit]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -234,10 +236,13 @@ def main() -> None:
     parser.add_argument("--dataset", default="aab")
     parser.add_argument("--views", type=int, default=32)
     parser.add_argument("--samples", type=int, default=100)
+    parser.add_argument("--slit", action="store_true", help="also on held-out views with a slit of unseen columns")
     args = parser.parse_args()
     prior = load_prior(args.plugin, args.checkpoint).eval()
     data = DataConfig(dataset=args.dataset, resolution=prior.resolution, voxel_size=prior.voxel_size)
     figures = {"held_out": held_out_iou(prior, data, args.views, args.samples)}
+    if args.slit:
+        figures["held_out_slit"] = held_out_iou(prior, replace(data, slit=True), args.views, args.samples)
     if args.dataset == "aab":
         figures["face_on"] = face_on_spread(prior, prior.resolution, samples=args.samples)
     if args.dataset in ("mugs", "pitchers"):

@@ -7,7 +7,11 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 import pytest
+import torch
 
+from clasp_perception.clasp.groundtruth import GroundTruth
+from clasp_perception.clasp.methods import make_method
+from clasp_perception.clasp.metrics import chamfer_distance, occupied_centres
 from clasp_perception.clasp.scene import Scene, hidden_columns
 from clasp_perception.io import LogReader, open_log
 from clasp_perception.perception.pipeline import perceive_log
@@ -87,3 +91,27 @@ def test_the_columns_hidden_from_the_back_box_are_those_the_front_box_blocks(log
     # seed 0: 717 of the 780 blocked columns are hidden; 95 of the 812 hidden ones are not blocked
     assert (blocked & hidden).sum() >= 0.9 * blocked.sum()
     assert (hidden & ~blocked).sum() <= 0.2 * hidden.sum()
+
+
+def back_box_chamfer(reader, observations, checkpoint: str, particles: int = 16) -> float:
+    """Mean Chamfer distance (m) to the true back box of the vision-only particles of ``checkpoint``."""
+    prior = load_prior("pssnet", checkpoint)
+    scene = Scene(observations, prior, GroundTruth.from_log(reader))
+    back = next(j for j, o in enumerate(scene.objects) if o.object_id == BACK)
+    belief = make_method("clasp", prior).initialise(scene, particles, torch.Generator().manual_seed(0))
+    o = scene.objects[back]
+    truth = occupied_centres(o.groundtruth, o.voxel_size, o.T_world_grid)
+    shapes = belief.occupancy[:, back].reshape(particles, *o.groundtruth.shape)
+    return float(np.mean([chamfer_distance(occupied_centres(s, o.voxel_size, o.T_world_grid), truth) for s in shapes]))
+
+
+def test_a_prior_trained_with_slits_completes_the_back_box_behind_the_front_one(log):
+    """Against the true back box: pssnet_aab reads the columns the front box hides as free and
+    completes the back box only as wide as it is seen; pssnet_aab_slit, trained on views with
+    slits, reads them as unknown and comes nearer the truth (seed 0, 16 particles: 2.96 against
+    2.30 cm)."""
+    out, _ = log
+    reader = open_log(out)
+    observations, _ = perceive_log(reader, None)
+    plain, slit = (back_box_chamfer(reader, observations, c) for c in ("pssnet_aab", "pssnet_aab_slit"))
+    assert slit < 0.85 * plain, (plain, slit)

@@ -38,7 +38,13 @@ def test_something_is_shipped_for_mugs():
 
 @pytest.mark.parametrize(
     "checkpoint, dataset",
-    [("pssnet_aab", "aab"), ("pssnet_mugs", "mugs"), ("pssnet_mugs_bom", "mugs"), ("pssnet_pitchers", "pitchers")],
+    [
+        ("pssnet_aab", "aab"),
+        ("pssnet_aab_slit", "aab"),
+        ("pssnet_mugs", "mugs"),
+        ("pssnet_mugs_bom", "mugs"),
+        ("pssnet_pitchers", "pitchers"),
+    ],
 )
 def test_shipped_prior_beats_an_untrained_one_on_its_data(checkpoint, dataset):
     from clasp_perception.plugins.pssnet import PSSNet
