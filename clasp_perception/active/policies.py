@@ -171,6 +171,7 @@ class Proposer:
         self.voxelizers = [robot.voxelizer(g.voxel_size) for g in grids]
         self.top = max([robot.top, *(self._top(g) for g in grids)])  # m: highest obstacle or belief voxel
         self._crops = [crop_to(g.occupied, g) for g in grids]  # the scored shapes, for outcomes
+        self._shapes = [None if c is None else c.voxels.flatten(1).float() for c in self._crops]  # (P, M) each
         self._known = [crop_to(g.known_occupied[None], g) for g in grids]  # for the safety check
 
     # ---- safety ------------------------------------------------------------------------------
@@ -361,10 +362,9 @@ class Proposer:
         (K, n) whose voxelized robot meets a voxel of its shape (-1: none) (module docstring)."""
         P = len(self.grids[0].occupied)
         first = np.full(P, len(path), dtype=np.int64)
-        for crop, voxelizer in zip(self._crops, self.voxelizers):
+        for crop, occupied, voxelizer in zip(self._crops, self._shapes, self.voxelizers):
             if crop is None:
                 continue
-            occupied = crop.voxels.reshape(len(crop.voxels), -1).float()  # (P, M) over the crop's voxels
             robot = voxelizer.occupancy(path, crop.shape, crop.T_world_crop).reshape(len(path), -1).float()
             hits = (robot @ occupied.T) > 0  # (K, P)
             touched = hits.any(dim=0).numpy()
@@ -383,8 +383,7 @@ class Proposer:
         if policy == "random":
             return [candidates[i] for i in self.rng.permutation(len(candidates))]
         # the particles' occupancy where they disagree: the only voxels a split can change
-        flat = [c.voxels.flatten(1) for c in self._crops if c is not None]  # (P, M) bool each
-        shapes = [f[:, f.any(dim=0) & ~f.all(dim=0)].double() for f in flat]
+        shapes = [f[:, f.amin(dim=0) < f.amax(dim=0)].double() for f in self._shapes if f is not None]
         for c in candidates:
             c.outcomes = self.outcomes(c.q)
             c.score = disagreement_reduction(c.outcomes, shapes)
