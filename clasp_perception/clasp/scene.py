@@ -231,7 +231,7 @@ class Scene:
         camera's rays), from nearer the camera than the object's nearest known-occupied voxel,
         grown by one column for the rays' slant. Without it, such a column reads as free and the
         prior completes the object short of what the other one hides."""
-        if not self.prior.unknown_columns or len(self.objects) < 2:
+        if not getattr(self.prior, "unknown_columns", False) or len(self.objects) < 2:  # duck-typed priors too
             return
         R = self.prior.resolution
         hidden = [hidden_columns(o, [other for other in self.objects if other is not o], R) for o in self.objects]
