@@ -183,12 +183,22 @@ class Proposer:
         for crop, voxelizer in zip(self._known, self.voxelizers):
             if crop is None:
                 continue
-            near = voxelizer.may_meet(path, crop.T_world_grid, crop.lo, crop.hi)
+            near = voxelizer.may_meet(path, crop.T_world_crop, (0, 0, 0), crop.shape)
             if not near.any():
                 continue
             swept = voxelizer.occupancy(path[near], crop.shape, crop.T_world_crop, union=True)
             if (swept & crop.voxels).any():
                 return False
+        return True
+
+    def safe_reference(self, path: np.ndarray) -> bool:
+        """:meth:`safe` the plain way, every sample voxelized on every whole grid: the reference
+        it is tested (tests/active) and timed (benchmarks/active_touch.py) against."""
+        for g, voxelizer in zip(self.grids, self.voxelizers):
+            if g.known_occupied.any():
+                swept = voxelizer.occupancy(path, tuple(g.known_occupied.shape), g.T_world_grid, union=True)
+                if (swept & g.known_occupied).any():
+                    return False
         return True
 
     def _free_config(self, q: np.ndarray) -> bool:
@@ -401,19 +411,16 @@ class Proposer:
 
 @dataclass
 class Crop:
-    """The smallest box of whole voxels [lo, hi) (3,) of a BeliefGrid's grid holding every voxel
-    of a mask: ``voxels`` (B, X, Y, Z) bool, the mask on the box; ``shape`` (X, Y, Z); its frame
-    T_world_crop (the grid's, moved to voxel lo) and the grid's T_world_grid."""
+    """The smallest box of whole voxels of a BeliefGrid's grid holding every voxel of a mask:
+    ``voxels`` (B, X, Y, Z) bool, the mask on the box, whose frame T_world_crop is the grid's
+    moved to the box's first voxel."""
 
-    lo: np.ndarray
-    hi: np.ndarray
     voxels: torch.Tensor
-    T_world_grid: np.ndarray
     T_world_crop: np.ndarray
 
     @property
     def shape(self) -> tuple[int, int, int]:
-        return tuple(int(v) for v in self.hi - self.lo)
+        return tuple(self.voxels.shape[1:])
 
 
 def crop_to(mask: torch.Tensor, g: BeliefGrid) -> Crop | None:
@@ -425,4 +432,4 @@ def crop_to(mask: torch.Tensor, g: BeliefGrid) -> Crop | None:
         return None
     lo, hi = idx.min(dim=0).values.numpy(), idx.max(dim=0).values.numpy() + 1
     voxels = mask[:, lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
-    return Crop(lo, hi, voxels, g.T_world_grid, g.T_world_grid @ make_transform(np.eye(3), lo * g.voxel_size))
+    return Crop(voxels, g.T_world_grid @ make_transform(np.eye(3), lo * g.voxel_size))

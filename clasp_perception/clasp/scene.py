@@ -101,9 +101,9 @@ def check_prior_holds(observation: ObjectObservation, prior: ShapePrior) -> None
         )
 
 
-def hidden_columns(target: ObjectEvidence, others: list[ObjectEvidence], resolution: int) -> torch.Tensor:
+def hidden_columns(target: ObjectEvidence, others: list[ObjectEvidence]) -> torch.Tensor:
     """(R, R) bool: the columns (j, k) of target's grid that ``others`` hide (Scene._hide_occluded_columns)."""
-    R = resolution
+    R = target.view_occupied.shape[1]
     seen = torch.nonzero(target.view_occupied)
     hidden = torch.zeros((R, R), dtype=torch.bool)
     if not len(seen):
@@ -233,8 +233,7 @@ class Scene:
         prior completes the object short of what the other one hides."""
         if not getattr(self.prior, "unknown_columns", False) or len(self.objects) < 2:  # duck-typed priors too
             return
-        R = self.prior.resolution
-        hidden = [hidden_columns(o, [other for other in self.objects if other is not o], R) for o in self.objects]
+        hidden = [hidden_columns(o, [other for other in self.objects if other is not o]) for o in self.objects]
         for o, columns in zip(self.objects, hidden):
             o.view_free = hide_columns(o.view_occupied, o.view_free, columns)
 

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 import torch
 
+from clasp_perception import checks
 from clasp_perception.errors import ClaspError
 from clasp_perception.types import CameraIntrinsics, VoxelGrid, invert_transform
 
@@ -48,9 +49,9 @@ class GridConfig:
     floor_noise: float | None = None
 
     def __post_init__(self):
-        r = self.resolution
-        if isinstance(r, bool) or not isinstance(r, int) or not 2 <= r <= 512:
-            raise ClaspError(f"grid resolution must be an integer in 2..512, got {r!r}")
+        if checks.count(self.resolution, "grid resolution", minimum=2) > 512:
+            raise ClaspError(f"grid resolution must be at most 512, got {self.resolution}")
+        checks.count(self.front_margin, "grid front_margin", minimum=0)  # voxels
         for name in ("voxel_size", "behind", "free_margin", "floor_noise"):
             value = getattr(self, name)
             if value is None and name in ("free_margin", "floor_noise"):
@@ -59,9 +60,6 @@ class GridConfig:
                 raise ClaspError(f"grid {name} must be a finite number ≥ 0 (metres), got {value!r}")
         if self.voxel_size <= 0:
             raise ClaspError(f"grid voxel_size must be positive (metres), got {self.voxel_size!r}")
-        m = self.front_margin
-        if isinstance(m, bool) or not isinstance(m, int) or m < 0:
-            raise ClaspError(f"grid front_margin must be an integer ≥ 0 (voxels), got {m!r}")
 
     @property
     def side(self) -> float:

@@ -194,5 +194,5 @@ def test_the_safety_check_agrees_with_the_whole_grid(robot):
         path = np.concatenate([robot.home[None], joint_line(robot.home, end, robot.step)])
         whole = voxelizer.occupancy(path, (R,) * 3, grid_frame(), union=True)
         answers.append(not (whole & known).any())
-        assert proposer.safe(path) == answers[-1]
+        assert proposer.safe(path) == proposer.safe_reference(path) == answers[-1]
     assert 0 < sum(answers) < len(answers)  # both answers occur

@@ -73,7 +73,7 @@ def test_the_columns_hidden_from_the_back_box_are_those_the_front_box_blocks(log
     prior = load_prior("pssnet", "pssnet_aab")
     scene = Scene(observations, prior)
     front, back = (next(o for o in scene.objects if o.object_id == i) for i in (FRONT, BACK))
-    hidden = hidden_columns(back, [front], prior.resolution).numpy()
+    hidden = hidden_columns(back, [front]).numpy()
     R, size = prior.resolution, prior.voxel_size
     depth = int(np.argwhere(back.view_occupied.numpy())[:, 0].min())
     j, k = np.meshgrid(np.arange(R), np.arange(R), indexing="ij")
