@@ -28,9 +28,12 @@ outcome removes of it: Σ_g (n_g / P) · Σ_v (m_g,v − m_v)², in voxels, with
 occupancy and m_g that of the n_g particles of outcome g (the between-group part of the total
 variance Σ_v m_v (1 − m_v)). Unlike the entropy of the outcome (:func:`outcome_entropy`, kept in
 ProbeProposal.information), it weighs a split by how much the two groups' shapes differ, not
-only by how evenly it splits them. Ties go to the shorter path. ``goal``: goals only, nearest
-first (largest joint change); ``random``: a random order (the floor). All randomness comes from
-the numpy Generator passed in.
+only by how evenly it splits them. Ties go to the shorter path. ``goal``: goals only, by every
+route (the line and the lifted ones), as a planner that reaches a goal through the belief (the
+paper's roadmap, A.2): fewest scored particles predicting a contact along the route first, then
+the nearest goal (largest joint change), then the shorter path; so after a contact, which the
+updated particles explain, it no longer pushes into the same place again but goes round.
+``random``: a random order (the floor). All randomness comes from the numpy Generator passed in.
 """
 
 from __future__ import annotations
@@ -121,7 +124,7 @@ def propose_probes(
     grids, scored = belief_grids(estimator)
     with one_torch_thread():
         proposer = Proposer(robot, grids, config or ProposalConfig(), rng or np.random.default_rng(0))
-        candidates = proposer.goals(q, camera)
+        candidates = proposer.goals(q, camera, every_route=policy == "goal")
         if policy != "goal":
             candidates += proposer.surface_probes(q)
         chosen = proposer.clear(proposer.rank(candidates, policy, q), k)
@@ -215,24 +218,31 @@ class Proposer:
                 out.append(candidate)
         return out
 
-    def connect(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray | None:
-        """Safe samples (K, n) from q_a (inclusive) to q_b: a joint-space line, else via the gripper
-        lifted above the belief; None if both are blocked."""
+    def routes(self, q_a: np.ndarray, q_b: np.ndarray, above_ends=(True,)):
+        """The safe paths (K, n) from q_a (inclusive) to q_b, lazily: the joint-space line, then
+        each route via the gripper lifted above the belief (simulation.motions.lift_vias), for
+        each of its ``above_ends`` values in turn."""
         step = self.robot.step
         direct = np.concatenate([q_a[None], joint_line(q_a, q_b, step)])
         if self.safe(direct):
-            return direct
-        for vias in lift_vias(self.model, self.probing, q_a, q_b, self.top):
-            points = [q_a, *vias, q_b]
-            path = np.concatenate([q_a[None], *(joint_line(a, b, step) for a, b in zip(points[:-1], points[1:]))])
-            if self.safe(path):
-                return path
-        return None
+            yield direct
+        for above in above_ends:
+            for vias in lift_vias(self.model, self.probing, q_a, q_b, self.top, above):
+                points = [q_a, *vias, q_b]
+                path = np.concatenate([q_a[None], *(joint_line(a, b, step) for a, b in zip(points[:-1], points[1:]))])
+                if self.safe(path):
+                    yield path
+
+    def connect(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray | None:
+        """The first of :meth:`routes` (the line if it is safe); None if every route is blocked."""
+        return next(self.routes(q_a, q_b), None)
 
     # ---- candidates --------------------------------------------------------------------------
 
-    def goals(self, q: np.ndarray, camera: np.ndarray) -> list[ProbeProposal]:
-        """Paths to the placing particles' goals (module docstring), one per distinct goal (1 cm)."""
+    def goals(self, q: np.ndarray, camera: np.ndarray, every_route: bool = False) -> list[ProbeProposal]:
+        """Paths to the placing particles' goals (module docstring), per distinct goal (1 cm) the
+        first of :meth:`routes`, or with ``every_route`` all of them, lifted above the ends or
+        above the belief only (the goal policy's planner chooses among them)."""
         points, particles = [], []
         for p in range(self.placing):
             centres = [g.centres(torch.nonzero(g.occupied[p]).numpy()) for g in self.grids]
@@ -259,9 +269,10 @@ class Proposer:
                 end = q_goal[rows][row]
                 if np.abs(end - q).max() < self.config.min_motion or not self._free_config(end):
                     continue
-                path = self.connect(q, end)
-                if path is not None:
-                    out.append(ProbeProposal(path, 0.0, "", "goal", goal, None, p))
+                paths = list(self.routes(q, end, (True, False))) if every_route else [self.connect(q, end)]
+                paths = [path for path in paths if path is not None]
+                out += [ProbeProposal(path, 0.0, "", "goal", goal, None, p) for path in paths]
+                if paths:
                     break
         return out
 
@@ -389,7 +400,9 @@ class Proposer:
         if policy == "goal":
             for c in candidates:
                 c.score = -float(np.abs(c.q[-1] - q).max())
-            return sorted(candidates, key=lambda c: -c.score)
+                c.outcomes = self.outcomes(c.q)
+                c.collision = float(np.mean(c.outcomes >= 0))
+            return sorted(candidates, key=lambda c: (c.collision, -c.score, len(c.q)))
         if policy == "random":
             return [candidates[i] for i in self.rng.permutation(len(candidates))]
         # the particles' occupancy where they disagree: the only voxels a split can change

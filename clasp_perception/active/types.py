@@ -16,7 +16,8 @@ if TYPE_CHECKING:
 
 POLICIES = ("ig", "goal", "random")
 """ig: the candidate with the largest information gain; goal: towards the nearest goal behind the
-objects (paper A.2); random: a random safe candidate (the floor)."""
+objects (paper A.2) by the route fewest particles predict a contact on; random: a random safe
+candidate (the floor)."""
 
 
 @dataclass
@@ -70,7 +71,8 @@ class ProbeProposal:
     a point of a particle's surface the camera does not see). target: (3,) world m, the goal or
     the surface point. object_id, particle: the object and particle it aimed at (object_id None
     for goals). outcomes: (P,) int, per scored particle the bin of its first contact (-1: none);
-    None where the policy does not score.
+    None where the policy does not score. collision: goal, the fraction of scored particles that
+    predict a contact along q (its first sort key; None for the others).
     """
 
     q: np.ndarray
@@ -82,6 +84,7 @@ class ProbeProposal:
     particle: int
     outcomes: np.ndarray | None = None
     information: float | None = None
+    collision: float | None = None
 
     def summary(self) -> dict:
         """JSON-ready description (without the path's samples)."""
@@ -90,6 +93,7 @@ class ProbeProposal:
             "kind": self.kind,
             "score": float(self.score),
             "information": None if self.information is None else float(self.information),
+            "collision": None if self.collision is None else float(self.collision),
             "samples": int(len(self.q)),
             "target": np.round(self.target, 4).tolist(),
             "object_id": self.object_id,

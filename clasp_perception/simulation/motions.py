@@ -492,15 +492,21 @@ def by_distance(q: np.ndarray, ok: np.ndarray, start: np.ndarray) -> np.ndarray:
 
 
 def lift_vias(
-    model: RobotModel, config: ProbingConfig, q_a: np.ndarray, q_b: np.ndarray, top: float
+    model: RobotModel,
+    config: ProbingConfig,
+    q_a: np.ndarray,
+    q_b: np.ndarray,
+    top: float,
+    above_ends: bool = True,
 ) -> list[list[np.ndarray]]:
-    """Via-point lists from q_a to q_b: the gripper tip LIFT above the middle of both ends, and
-    LIFT above each end in turn, pointing down (IK, seeded at the ends), at least LIFT above
-    ``top`` (m, world z: the highest obstacle)."""
+    """Via-point lists from q_a to q_b: the gripper tip lifted above the middle of both ends, and
+    above each end in turn, pointing down (IK, seeded at the ends), LIFT above ``top`` (m, world
+    z: the highest obstacle) and, with ``above_ends``, LIFT above the higher end too (out of reach
+    when an end is already high, as the iiwa's home is)."""
     tip_point, down_axis = np.asarray(config.tip_point), np.asarray(config.down_axis)
     T = model.forward_kinematics(np.stack([q_a, q_b]))[config.probe_link].numpy()
     tips = T[:, :3, :3] @ tip_point + T[:, :3, 3]
-    height = max(tips[:, 2].max(), top) + LIFT
+    height = (max(tips[:, 2].max(), top) if above_ends else top) + LIFT
     targets = np.array([[*tips.mean(axis=0)[:2], height], [*tips[0, :2], height], [*tips[1, :2], height]])
     seeds = np.stack([0.5 * (q_a + q_b), q_a, q_b])
     down = np.tile([0.0, 0.0, -1.0], (3, 1))

@@ -141,6 +141,39 @@ def test_the_goal_lies_10_cm_behind_the_objects_mean_away_from_the_camera(robot)
     assert proposals[0].score == pytest.approx(-np.abs(proposals[0].q[-1] - robot.home).max())
 
 
+def test_goal_takes_the_route_the_particles_predict_no_contact_on(robot):
+    """The goal policy's planner: of the routes to a goal (the joint line and the lifted ones), the
+    first is the one fewest particles predict a contact along. Particles that all hold a wall
+    across the joint line only (as after a contact there) send it round, by a route that
+    voxelizes clear of the wall."""
+    occupied, _ = box_belief(1)
+    camera = np.array([0.0, 0.0, 0.43])
+    config = ProposalConfig(bin_samples=1)
+    routes = Proposer(robot, [grid(occupied, grid_frame())], config, np.random.default_rng(0)).goals(
+        robot.home, camera, every_route=True
+    )
+    assert len(routes) >= 2 and {r.kind for r in routes} == {"goal"}
+    line = min(routes, key=lambda r: len(r.q))
+    voxelizer = robot.voxelizer(VOXEL)
+    swept = [voxelizer.occupancy(r.q, (R,) * 3, grid_frame(), union=True) for r in routes]
+    wall = swept[routes.index(line)].clone()
+    for r, s in zip(routes, swept):
+        if r is not line:
+            wall &= ~s
+    assert wall.any(), "the joint line must cross voxels no other route crosses"
+    belief = wall[None].repeat(3, 1, 1, 1)
+    ranked = Proposer(robot, [grid(belief, grid_frame())], config, np.random.default_rng(0)).rank(
+        routes, "goal", robot.home
+    )
+    assert ranked[0] is not line and ranked[0].collision == 0.0 and line.collision == 1.0
+    assert not (voxelizer.occupancy(ranked[0].q, (R,) * 3, grid_frame(), union=True) & wall).any()
+    # with nothing in the way, the line (the shortest path to the nearest goal) comes first
+    ranked = Proposer(robot, [grid(occupied, grid_frame())], config, np.random.default_rng(0)).rank(
+        routes, "goal", robot.home
+    )
+    assert ranked[0].collision == min(r.collision for r in routes)
+
+
 def test_no_proposal_meets_a_known_occupied_voxel(robot):
     occupied, known = box_belief()
     estimator = fake_estimator(occupied, known)
