@@ -104,6 +104,12 @@ def command(
         0.0, "--keep-weight", help="Weight of L_keep, which keeps a particle's own voxels (0: the paper's loss)."
     ),
     max_steps: int = typer.Option(100, "--max-steps", help="The projection's step limit (the paper: 100)."),
+    localize_contacts: Optional[float] = typer.Option(
+        None,
+        "--localize-contacts",
+        help="Beyond the paper: cut each contact's CHS to the voxels where one force explains the joint torques "
+        "within this relative residual of the best voxel (e.g. 0.1); default: the paper's CHS.",
+    ),
     segmenter: Optional[str] = typer.Option(None, "--segmenter", help="Default: masks if the log has them."),
     out: Path = typer.Option(..., "--out", help="Output folder: metrics.csv, run.json, observation_<k>/."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
@@ -150,6 +156,7 @@ def command(
         contact_term=contact_term,
         keep_weight=keep_weight,
         max_steps=max_steps,
+        torque_tolerance=localize_contacts,
         bag=bag,
     )
     _run(log, settings, out, rrd, quiet, force)

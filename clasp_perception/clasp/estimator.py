@@ -33,7 +33,8 @@ class ShapeEstimator:
     observations: the front end's objects (perception.Perception.observations()); prior: a loaded
     ShapePrior; method: a name of clasp.methods.METHODS; robot: the robot model whose
     measurements will arrive; groundtruth: true objects, for metrics and the privileged
-    baselines. Same seed, same results on CPU.
+    baselines; restrict, torque_tolerance: how a contact's CHS is built (robot.sweep.GridSweeper;
+    torque_tolerance None: the paper's). Same seed, same results on CPU.
     """
 
     def __init__(
@@ -47,10 +48,11 @@ class ShapeEstimator:
         groundtruth: GroundTruth | None = None,
         projection: ProjectionConfig | None = None,
         restrict: bool = True,
+        torque_tolerance: float | None = None,
     ):
         if particles < 1:
             raise ClaspError(f"particles must be at least 1, got {particles}")
-        self.scene = Scene(observations, prior, groundtruth, robot, restrict)
+        self.scene = Scene(observations, prior, groundtruth, robot, restrict, torque_tolerance)
         self.method = make_method(method, prior, projection)
         if self.method.privileged and not self.scene.has_groundtruth:
             raise ClaspError(

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from clasp_perception import checks
 from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import METHODS, UpdateReport
@@ -60,7 +61,8 @@ def _default_perception() -> PerceptionConfig:
 class LiveConfig:
     """Settings of a live estimator.
 
-    method, particles, seed, projection, restrict: as ShapeEstimator takes them. perception: the
+    method, particles, seed, projection, restrict, torque_tolerance: as ShapeEstimator takes them
+    (torque_tolerance None: the paper's CHS). perception: the
     front end's settings (default: its defaults with points thinned to half a voxel).
     torque_threshold: N·m on any joint that signals contact (paper A.2: 2), unless
     contact.torque_threshold overrides it. max_pending_samples: the most joint samples held for
@@ -75,6 +77,7 @@ class LiveConfig:
     seed: int = 0
     projection: ProjectionConfig | None = None
     restrict: bool = True
+    torque_tolerance: float | None = None
     perception: PerceptionConfig = field(default_factory=_default_perception)
     contact: ContactConfig = field(default_factory=ContactConfig)
     torque_threshold: float = 2.0
@@ -90,6 +93,8 @@ class LiveConfig:
             raise ClaspError(f"particles must be at least 1, got {self.particles}")
         if not self.torque_threshold > 0:
             raise ClaspError(f"torque_threshold must be a positive number of N·m, got {self.torque_threshold}")
+        if self.torque_tolerance is not None:
+            checks.non_negative(self.torque_tolerance, "torque_tolerance")
         if self.refresh_fraction is not None and not 0 < self.refresh_fraction <= 1:
             raise ClaspError(f"refresh_fraction must lie in (0, 1], got {self.refresh_fraction}")
         if self.keep_reports < 1:
@@ -160,6 +165,7 @@ class LiveEstimator:
             self.groundtruth,
             cfg.projection,
             cfg.restrict,
+            cfg.torque_tolerance,
         )
         self._grown = {}
 

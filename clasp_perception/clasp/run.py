@@ -60,8 +60,9 @@ class RunSettings:
     cpu or cuda; bf16: decode under bfloat16 autocast; prior_term: "paper" or "hinge" (CLASP's
     L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun;
     contact_term: "log" or "paper" (CLASP's L_occ, clasp.projection); keep_weight: the weight of
-    L_keep (0: the paper's loss); max_steps: the projection's step limit; bag: how to read a ROS
-    bag (io.bag.BagOptions; None = its defaults)."""
+    L_keep (0: the paper's loss); max_steps: the projection's step limit; torque_tolerance: each
+    contact's CHS localized by its joint torques with this tolerance (robot.chs; None: the paper's
+    CHS); bag: how to read a ROS bag (io.bag.BagOptions; None = its defaults)."""
 
     prior: str = "pssnet"
     checkpoint: str | None = None
@@ -76,6 +77,7 @@ class RunSettings:
     contact_term: str = "log"
     keep_weight: float = 0.0
     max_steps: int = 100
+    torque_tolerance: float | None = None
     bag: BagOptions | None = None
 
     def check(self) -> None:
@@ -88,6 +90,8 @@ class RunSettings:
             raise ClaspError(f"--contact-term must be one of {', '.join(CONTACT_TERMS)}, got {self.contact_term!r}")
         checks.non_negative(self.keep_weight, "--keep-weight")
         checks.count(self.max_steps, "--max-steps")
+        if self.torque_tolerance is not None:
+            checks.non_negative(self.torque_tolerance, "--localize-contacts (torque tolerance)")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ClaspError(f"--device must be cpu or cuda, got {self.device!r}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
@@ -246,7 +250,15 @@ def run_log(
         notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
     projection = settings.projection()
     estimator = ShapeEstimator(
-        observations, prior, settings.method, settings.particles, settings.seed, model, groundtruth, projection
+        observations,
+        prior,
+        settings.method,
+        settings.particles,
+        settings.seed,
+        model,
+        groundtruth,
+        projection,
+        torque_tolerance=settings.torque_tolerance,
     )
     if estimator.method.privileged:
         notes.append(f"{settings.method} uses the true contact voxels from the log's ground truth (privileged)")

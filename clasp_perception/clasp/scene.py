@@ -123,7 +123,8 @@ class Scene:
     """The evidence of all objects; ``add_measurement`` takes one robot measurement.
 
     groundtruth (optional): the log's true objects, matched to observations by
-    clasp.groundtruth.match_objects. model: the robot (needed for measurements)."""
+    clasp.groundtruth.match_objects. model: the robot (needed for measurements). restrict,
+    torque_tolerance: how a contact's CHS is built (robot.sweep.GridSweeper)."""
 
     def __init__(
         self,
@@ -132,6 +133,7 @@ class Scene:
         groundtruth: GroundTruth | None = None,
         model: RobotModel | None = None,
         restrict: bool = True,
+        torque_tolerance: float | None = None,
     ):
         if not observations:
             raise ClaspError("no objects were perceived: nothing to complete")
@@ -145,7 +147,9 @@ class Scene:
         self.last_contact: ContactRecord | None = None  # the contact of the newest measurement
         self.notes: list[str] = []
         grids = {i: ((prior.resolution,) * 3, o.T_world_grid) for i, o in enumerate(self.objects)}
-        self._sweeper = GridSweeper(model, grids, prior.voxel_size, restrict) if model is not None else None
+        self._sweeper = (
+            GridSweeper(model, grids, prior.voxel_size, restrict, torque_tolerance) if model is not None else None
+        )
 
     def _view(self, obs: ObjectObservation) -> tuple[torch.Tensor, torch.Tensor]:
         """(R, R, R) bool known-occupied / known-free of an observation on the prior's grid, not placed."""

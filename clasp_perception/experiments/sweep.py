@@ -66,8 +66,9 @@ def split_method(label: str) -> tuple[str, str | None]:
 def label_terms(label: str) -> dict:
     """The projection settings a method label sets, by RunSettings field: "clasp:hinge" (or
     "clasp:prior=hinge") sets prior_term, "clasp:occ=paper" contact_term, "clasp:keep=50"
-    keep_weight and "clasp:steps=400" max_steps; several join, as "clasp:hinge:keep=50". ClaspError
-    naming the label and the valid values otherwise."""
+    keep_weight, "clasp:steps=400" max_steps and "clasp:localize=0.1" torque_tolerance (the CHS
+    localized by joint torques); several join, as "clasp:hinge:keep=50". ClaspError naming the
+    label and the valid values otherwise."""
     from clasp_perception.clasp.projection import CONTACT_TERMS, PRIOR_TERMS
 
     def among(valid):
@@ -88,6 +89,7 @@ def label_terms(label: str) -> dict:
         "occ": ("contact_term", "contact term", among(CONTACT_TERMS), ", ".join(CONTACT_TERMS)),
         "keep": ("keep_weight", "keep weight", number(float), "a number ≥ 0"),
         "steps": ("max_steps", "step limit", number(int), "a whole number ≥ 1"),
+        "localize": ("torque_tolerance", "torque tolerance", number(float), "a number ≥ 0"),
     }
     terms: dict = {}
     variant = split_method(label)[1]
@@ -97,7 +99,8 @@ def label_terms(label: str) -> dict:
             key, name = "prior", key
         if key not in kinds:
             raise ClaspError(
-                f"method {label!r}: unknown variant {part!r}; use a prior term, prior=NAME, occ=NAME, keep=W or steps=N"
+                f"method {label!r}: unknown variant {part!r}; use a prior term, prior=NAME, occ=NAME, keep=W, steps=N "
+                "or localize=TOL"
             )
         field_name, what, parse, valid = kinds[key]
         value = parse(name)
@@ -160,7 +163,8 @@ class EvalSettings:
 
     def job_settings(self, job: Job) -> dict:
         """The settings a job's record stores (and a resumed sweep compares): the sweep's, with
-        what the method label sets; keep_weight and max_steps default as in RunSettings."""
+        what the method label sets; keep_weight, max_steps and torque_tolerance default as in
+        RunSettings."""
         from clasp_perception.clasp.run import RunSettings
 
         terms = label_terms(job.method)
@@ -173,6 +177,7 @@ class EvalSettings:
             "contact_term": terms.get("contact_term", self.contact_term),
             "keep_weight": float(terms.get("keep_weight", RunSettings.keep_weight)),
             "max_steps": terms.get("max_steps", RunSettings.max_steps),
+            "torque_tolerance": terms.get("torque_tolerance", RunSettings.torque_tolerance),
             "device": self.device,
         }
 
@@ -294,6 +299,7 @@ def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[di
         contact_term=terms["contact_term"],
         keep_weight=terms["keep_weight"],
         max_steps=terms["max_steps"],
+        torque_tolerance=terms["torque_tolerance"],
     )
     result = run_log(log, run, run_dir)
     if not result.rows:

@@ -44,7 +44,7 @@ RESULT_COLUMNS = tuple(f.name for f in fields(ResultRow))
 
 JOB_STATUSES = ("done", "failed")
 
-LEGACY_JOB_SETTINGS = {"contact_term": "paper", "keep_weight": 0.0, "max_steps": 100}
+LEGACY_JOB_SETTINGS = {"contact_term": "paper", "keep_weight": 0.0, "max_steps": 100, "torque_tolerance": None}
 """Job settings that records written before they existed ran with."""
 
 
@@ -67,6 +67,7 @@ class JobRecord:
     contact_term: str
     keep_weight: float
     max_steps: int
+    torque_tolerance: float | None
     device: str
     status: str
     error: str | None
@@ -87,6 +88,8 @@ class JobRecord:
         checks.count(self.particles, "job particles")
         checks.non_negative(self.keep_weight, "job keep_weight")
         checks.count(self.max_steps, "job max_steps")
+        if self.torque_tolerance is not None:
+            checks.non_negative(self.torque_tolerance, "job torque_tolerance")
         expect("bf16", isinstance(self.bf16, bool), "true or false")
         kind = "text" if self.status == "failed" else "null"
         expect("error", isinstance(self.error, str) == (self.status == "failed"), f"{kind} for a {self.status} job")

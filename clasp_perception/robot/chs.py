@@ -5,6 +5,14 @@ robot's geometry touches at q_contact (exact, python-fcl: the robot stops on fir
 the object point it touched may lie in a voxel whose centre is outside the robot). As in the
 original implementation it can be restricted to the links that could have produced the torque
 signature: every link moved by the most distal joint that felt the contact.
+
+Beyond the paper, a CHS can also be localized by the torques themselves (:meth:`CollisionHypotheses.localize`):
+a single contact force f at a point p of a link gives tau_ext = J_p(q)^T f, with J_p the (3, n)
+positional Jacobian of p. Each CHS voxel is scored by how well one force at its centre explains
+the measured torques, r(p) = min_f ||J_p^T f - tau_ext|| / ||tau_ext||, and only the voxels
+within the tolerance of the best one are kept. The points that explain tau_ext exactly lie on
+the force's line of action, so what remains is the few voxels along that line (the contact
+particle filter's observation model, Manuelli and Tedrake, IROS 2016, without its friction cone).
 """
 
 from __future__ import annotations
@@ -67,6 +75,22 @@ class CollisionHypotheses:
         touched[tuple(torch.from_numpy(idx[hit]).T)] = True
         return touched
 
+    def torque_residuals(self, event: ContactEvent, chs: torch.Tensor, T_world_grid: np.ndarray, links: list[str]):
+        """(X, Y, Z) float64 r(p) of every voxel of chs (X, Y, Z) bool (module docstring; inf
+        elsewhere): per voxel the least over the links among ``links`` whose grown geometry
+        (the candidates' voxelizer) holds it, by torque_residuals_at."""
+        best = torch.full(tuple(chs.shape), float("inf"), dtype=torch.float64)
+        for link in links:
+            near = self.candidates.occupancy(event.q[None], tuple(chs.shape), T_world_grid, links=[link])[0]
+            idx = torch.nonzero(near.cpu() & chs).numpy()
+            if not len(idx):
+                continue
+            centres = (idx + 0.5) * self.voxel_size @ T_world_grid[:3, :3].T + T_world_grid[:3, 3]
+            r = torch.from_numpy(torque_residuals_at(self.model, event.q, event.tau_ext, link, centres))
+            cell = tuple(torch.from_numpy(idx).T)
+            best[cell] = torch.minimum(best[cell], r)
+        return best
+
     def build(
         self,
         event: ContactEvent,
@@ -85,3 +109,31 @@ class CollisionHypotheses:
         if not chs.any():
             warnings.warn(f"{name} at t={event.t:.3f} s: empty collision hypothesis set on this grid", stacklevel=2)
         return chs
+
+    def localize(
+        self, event: ContactEvent, chs: dict, grids: dict, tolerance: float, restrict: bool = True
+    ) -> dict[int, torch.Tensor]:
+        """The CHS of one contact on every object grid (object id → (X, Y, Z) bool, grids: id →
+        T_world_grid) cut to the voxels whose torque residual r is at most the least over all the
+        grids plus ``tolerance`` (module docstring): a grid that no force explains as well as
+        another loses its whole CHS. Unchanged when the event has no torques."""
+        if event.tau_ext is None or not np.abs(event.tau_ext).max() > 0 or not any(h.any() for h in chs.values()):
+            return chs
+        links = self.candidate_links(event, restrict)
+        r = {i: self.torque_residuals(event, h, grids[i], links) for i, h in chs.items()}
+        least = min(float(v.min()) for v in r.values())
+        return {i: h & (r[i] <= least + tolerance) for i, h in chs.items()}
+
+
+def torque_residuals_at(model, q: np.ndarray, tau: np.ndarray, link: str, centres: np.ndarray) -> np.ndarray:
+    """(M,) r(p) = min_f ||J_p^T f - tau|| / ||tau|| (module docstring) for world points centres
+    (M, 3) fixed on ``link`` at q (n,) rad, tau (n,) N·m not all zero: one least-squares fit of
+    the force f (3,) per point."""
+    T = model.forward_kinematics(q)[link][0].double().numpy()
+    local = (np.asarray(centres, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]  # link frame
+    Q = torch.as_tensor(np.repeat(np.asarray(q, dtype=np.float64)[None], len(local), axis=0))
+    A = model.jacobian(Q, link, torch.from_numpy(local))[:, :3, :].transpose(1, 2).double()  # (M, n, 3) = J_p^T
+    t = torch.as_tensor(np.asarray(tau, dtype=np.float64))
+    b = t.expand(len(local), -1)[..., None]  # (M, n, 1)
+    f = torch.linalg.lstsq(A, b).solution
+    return (torch.linalg.vector_norm((A @ f - b)[..., 0], dim=1) / torch.linalg.vector_norm(t)).numpy()

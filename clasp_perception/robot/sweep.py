@@ -107,9 +107,17 @@ class GridSweeper:
     """Robot evidence on fixed object grids, one measurement at a time (what a live CLASP update
     consumes). grids: object id → (shape (X, Y, Z), T_world_grid (4, 4)), all at voxel_size. A free
     motion sweeps with the geometry itself, its samples near a contact with NEAR_CONTACT_EROSION;
-    a CHS takes the robot grown (robot.chs)."""
+    a CHS takes the robot grown (robot.chs). torque_tolerance: None, the paper's CHS; else each
+    contact's CHS is localized by its torques with this tolerance (CollisionHypotheses.localize)."""
 
-    def __init__(self, model: RobotModel, grids: dict, voxel_size: float, restrict: bool = True):
+    def __init__(
+        self,
+        model: RobotModel,
+        grids: dict,
+        voxel_size: float,
+        restrict: bool = True,
+        torque_tolerance: float | None = None,
+    ):
         settings = RobotVoxelSettings(voxel_size=voxel_size)
         self.grids = {i: (tuple(shape), np.asarray(T)) for i, (shape, T) in grids.items()}
         self.voxelizer = RobotVoxelizer(model, settings)
@@ -117,7 +125,7 @@ class GridSweeper:
         self.left_contact: np.ndarray | None = None  # (n,) the contact configuration of the last measurement
         self.hypotheses: CollisionHypotheses | None = None  # built at the first contact
         self.model, self.settings = model, settings
-        self.restrict = restrict
+        self.restrict, self.torque_tolerance = restrict, torque_tolerance
         self.swept = {i: torch.zeros(shape, dtype=torch.bool) for i, (shape, _) in self.grids.items()}
 
     def add(
@@ -142,6 +150,9 @@ class GridSweeper:
                 free = self.swept[i] if known_free is None else self.swept[i] | known_free[i].cpu()
                 name = f"contact of measurement {m.index}, object {i}"
                 chs[i] = self.hypotheses.build(m.contact, shape, T, free, self.restrict, name)
+        if self.torque_tolerance is not None:
+            grids = {i: T for i, (_, T) in self.grids.items()}
+            chs = self.hypotheses.localize(m.contact, chs, grids, self.torque_tolerance, self.restrict)
         return dict(self.swept), chs, [str(w.message) for w in caught]
 
     def _pieces(self, m: Measurement) -> list[tuple[RobotVoxelizer, np.ndarray]]:
@@ -171,14 +182,16 @@ def sweep_objects(
     observations: list[ObjectObservation],
     restrict: bool = True,
     progress=lambda items: items,
+    torque_tolerance: float | None = None,
 ) -> tuple[dict[int, ObjectSweep], list[str]]:
     """Swept free space and CHS of every measurement on every object grid, and the warnings (one
-    per empty CHS). ``progress`` wraps the iteration over measurements, e.g. in a progress bar."""
+    per empty CHS). ``progress`` wraps the iteration over measurements, e.g. in a progress bar;
+    restrict, torque_tolerance: as GridSweeper takes them."""
     voxel_size = observations[0].voxel_size
     if any(not math.isclose(o.voxel_size, voxel_size) for o in observations):
         raise ClaspError(f"object grids have different voxel sizes {sorted({o.voxel_size for o in observations})}")
     grids = {obs.object_id: (obs.known_free.shape, obs.T_world_grid) for obs in observations}
-    sweeper = GridSweeper(model, grids, voxel_size, restrict)
+    sweeper = GridSweeper(model, grids, voxel_size, restrict, torque_tolerance)
     results = {obs.object_id: ObjectSweep(obs.object_id) for obs in observations}
     notes: list[str] = []
     for m in progress(measurements):
