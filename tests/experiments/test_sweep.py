@@ -270,6 +270,26 @@ def test_a_method_label_can_carry_the_keep_weight_and_step_limit(tmp_path, capfd
     assert sweep.finished(job) and (sweep.record(job).keep_weight, sweep.record(job).max_steps) == (0.0, 100)
 
 
+def test_a_method_label_can_localize_contacts_and_old_records_read_as_the_papers_chs(tmp_path, capfd):
+    s = settings(tmp_path, methods=("clasp", "no_disambiguation:localize=0.1"))
+    plain, localized = s.jobs()
+    assert s.job_settings(plain)["torque_tolerance"] is None
+    assert s.job_settings(localized) == {**s.job_settings(plain), "torque_tolerance": 0.1}
+    assert sw.split_method(localized.method) == ("no_disambiguation", "localize=0.1")
+    for label, message in [
+        ("clasp:localize=-0.1", "unknown torque tolerance '-0.1'; valid: a number ≥ 0"),
+        ("clasp:localize=0.1:localize=0.2", "the torque tolerance is given twice"),
+    ]:
+        code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", label], capfd)
+        assert code == 2 and f"method {label!r}: {message}" in err, err
+    sweep = sw.Sweep(settings(tmp_path, methods=("clasp",)), tmp_path / "old")
+    (job,) = sweep.jobs
+    record = old_record(sweep.settings, job)
+    del record["torque_tolerance"]
+    (tmp_path / "old" / "jobs" / f"{job.name}.json").write_text(json.dumps(record))
+    assert sweep.finished(job) and sweep.record(job).torque_tolerance is None
+
+
 def test_run_settings_choose_the_projection():
     from clasp_perception.clasp.run import RunSettings
 
@@ -279,6 +299,8 @@ def test_run_settings_choose_the_projection():
         RunSettings(keep_weight=-1.0).check()
     with pytest.raises(ClaspError, match="--max-steps must be at least 1"):
         RunSettings(max_steps=0).check()
+    with pytest.raises(ClaspError, match="--localize-contacts \\(torque tolerance\\) must be a number"):
+        RunSettings(torque_tolerance=-0.5).check()
 
 
 def test_job_records_written_before_the_dataclass_load_and_round_trip_unchanged(tmp_path):
