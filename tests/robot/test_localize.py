@@ -5,8 +5,8 @@ are the same anywhere along its line of action, and differ off it)."""
 from __future__ import annotations
 
 import numpy as np
-import torch
 import pytest
+import torch
 
 from clasp_perception.robot.chs import torque_residuals_at
 from clasp_perception.robot.model import RobotModel
