@@ -6,7 +6,9 @@ probes (active.policies, from the belief alone); the simulator executes the best
 TRUE meshes (:func:`execute_probe`: fcl at every sample, the torque model and sample rate of
 simulation.motions); its joint samples go through a MeasurementSplitter, and each measurement
 they complete updates the estimator (CLASP, or ExploreSettings.method). The robot starts the next
-round where the last one ended.
+round where the last one ended. When the policy has no safe probe left (policies.NoSafeProbe) the
+loop stops there with a note, and the output holds the rounds done (run.json's
+``explore.stopped_after``).
 
 Output folder: ``log/`` (the executed trajectory as an ordinary v1 log: the frame, joints.csv with
 torques and contact flags, ground truth; ``clasp run OUT/log`` with the same prior, method, particles
@@ -26,7 +28,7 @@ import numpy as np
 import torch
 
 from clasp_perception import checks
-from clasp_perception.active.policies import propose_probes
+from clasp_perception.active.policies import NoSafeProbe, propose_probes
 from clasp_perception.active.robot import ProbingRobot
 from clasp_perception.active.types import POLICIES, ProbeProposal, ProposalConfig
 from clasp_perception.clasp.estimator import ShapeEstimator
@@ -209,10 +211,16 @@ def explore(
     q, t0 = robot.home, 0.0
     rounds: list[ExploreRound] = []
     samples = []
+    stopped_after = None
     for _ in range(settings.probes) if progress is None else progress(range(settings.probes)):
         known = [o.known_occupied.clone() for o in estimator.scene.objects]
         k = settings.proposal.candidates if recorder is not None else 1
-        candidates = propose_probes(estimator, robot, q, camera, k, settings.policy, settings.proposal, propose_rng)
+        try:
+            candidates = propose_probes(estimator, robot, q, camera, k, settings.policy, settings.proposal, propose_rng)
+        except NoSafeProbe as exc:
+            stopped_after = len(rounds)
+            notes.append(f"round {len(rounds) + 1}: {exc}; the exploration stopped after {len(rounds)} probe(s)")
+            break
         motion = execute_probe(world, model, candidates[0].q, settings.probing, torque_rng, t0)
         done = ExploreRound(candidates, motion, known)
         rounds.append(done)
@@ -240,6 +248,7 @@ def explore(
         "explore": {
             "scene": scene_name,
             "settings": settings.to_dict(),
+            "stopped_after": stopped_after,
             "rounds": [
                 {
                     **r.chosen.summary(),

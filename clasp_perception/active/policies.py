@@ -83,6 +83,10 @@ class BeliefGrid:
         return local @ self.T_world_grid[:3, :3].T + self.T_world_grid[:3, 3]
 
 
+class NoSafeProbe(ClaspError):
+    """The belief leaves no safe probe from the robot's configuration (the policy has nothing to do)."""
+
+
 def belief_grids(estimator) -> tuple[list[BeliefGrid], np.ndarray]:
     """The estimator's objects as BeliefGrids and the indices (P,) of the scored particles (the
     accepted ones; all when none is)."""
@@ -110,8 +114,8 @@ def propose_probes(
     """Up to ``k`` ranked probes (best first) from configuration q (n,) (rad) for the belief of
     ``estimator`` (a clasp.estimator.ShapeEstimator), with the camera at camera_position (3,)
     world m (module docstring). rng: all randomness (default np.random.default_rng(0)).
-    ClaspError for an unknown policy, k < 1, a start configuration outside the limits or when no
-    candidate is safe."""
+    ClaspError for an unknown policy, k < 1 or a start configuration outside the limits;
+    NoSafeProbe (a ClaspError) when no candidate is safe."""
     if policy not in POLICIES:
         raise ClaspError(f"unknown probing policy {policy!r} (valid: {', '.join(POLICIES)})")
     if isinstance(k, bool) or not isinstance(k, int) or k < 1:
@@ -129,7 +133,7 @@ def propose_probes(
             candidates += proposer.surface_probes(q)
         chosen = proposer.clear(proposer.rank(candidates, policy, q), k)
     if not chosen:
-        raise ClaspError(
+        raise NoSafeProbe(
             f"no safe probe from the configuration {np.round(q, 3).tolist()} (policy {policy}): every candidate "
             "is unreachable or meets known-occupied voxels or an obstacle"
         )

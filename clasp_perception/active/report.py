@@ -82,14 +82,18 @@ def _metrics(path: Path) -> dict[int, tuple[int, list[float]]]:
 
 def read_run(folder: Path, probes: int) -> SeedCurve:
     """The curve of the explore run in ``folder`` (ClaspError naming the file when it is bad or
-    does not hold ``probes`` rounds)."""
+    does not hold ``probes`` rounds). A run that stopped early (no safe probe) keeps its last
+    belief for the probes it did not make: the robot did nothing more."""
     path = folder / "run.json"
     summary = read_json(path, None, dict)
     try:
         after = probe_observations(summary)
-    except (KeyError, TypeError, ValueError):
+        stopped = summary["explore"].get("stopped_after")
+    except (KeyError, TypeError, ValueError, AttributeError):
         raise ClaspError("not an explore run.json: no observations or explore rounds", path) from None
-    if len(after) != probes + 1:
+    if stopped is not None and stopped == len(after) - 1 <= probes:
+        after += [after[-1]] * (probes + 1 - len(after))
+    elif len(after) != probes + 1:
         raise ClaspError(f"holds {len(after) - 1} probes, the experiment {probes}", path)
     metrics = _metrics(folder / "metrics.csv")
     missing = [o for o in after if o not in metrics]
@@ -101,6 +105,7 @@ def read_run(folder: Path, probes: int) -> SeedCurve:
         mean_cm=[float(np.mean(c)) if c else None for c in chamfers],
         accepted=[len(c) for c in chamfers],
         particles=metrics[0][0],
+        stopped_after=stopped,
     )
 
 
@@ -333,6 +338,17 @@ def _job_blocks(data: ExperimentData) -> list[str]:
     if data.errors:
         rows = [[s, str(seed), p, e] for (s, p, seed), e in data.errors.items()]
         blocks += [heading("Failed jobs"), markdown_table(["scene", "seed", "policy", "error"], rows)]
+    stopped = [
+        [s, str(seed), p, str(c.stopped_after)]
+        for (s, p, seed), c in data.curves.items()
+        if c.stopped_after is not None
+    ]
+    if stopped:
+        blocks += [
+            heading("Runs that stopped early"),
+            "No safe probe was left (the run's notes say why); the belief after the last probe made stands for the rest.",
+            markdown_table(["scene", "seed", "policy", "probes made"], stopped),
+        ]
     keys = {j.name: (j.scene, j.method, j.seed) for j in jobs}
     missing = [name for name, key in keys.items() if key not in data.curves and key not in data.errors]
     if missing:

@@ -106,12 +106,14 @@ class SeedCurve:
     """One explore run, probe by probe (k = 0..K; 0: vision only, k: after the updates of the
     measurements the k-th probe completed): the observation of metrics.csv that is, the mean
     Chamfer distance of its accepted particles (cm; None: none accepted) and how many were
-    accepted, of ``particles``."""
+    accepted, of ``particles``. stopped_after: the probes made by a run that stopped early (no
+    safe probe; its later entries repeat the last), None for a run that made all K."""
 
     observations: list[int]
     mean_cm: list[float | None]
     accepted: list[int]
     particles: int
+    stopped_after: int | None = None
 
 
 @dataclass

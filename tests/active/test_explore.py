@@ -113,3 +113,33 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capfd, args, message):
     code, _, err = run_cli(["explore", *args, "--out", tmp_path / "out", "-q"], capfd)
     assert code == 2 and message in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_policy_left_without_a_safe_probe_stops_the_loop_and_keeps_what_it_did(tmp_path, monkeypatch):
+    """From the second round on every candidate is unsafe: the run writes its one probe, a note
+    and explore.stopped_after = 1, and the experiment's reader carries its belief to K probes."""
+    from clasp_perception.active import explore as explore_module
+    from clasp_perception.active.policies import NoSafeProbe
+    from clasp_perception.active.report import read_run
+
+    real, calls = explore_module.propose_probes, []
+
+    def only_once(*args, **kwargs):
+        calls.append(1)
+        if len(calls) > 1:
+            raise NoSafeProbe("no safe probe from here")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(explore_module, "propose_probes", only_once)
+    out = tmp_path / "stopped"
+    settings = ExploreSettings(policy="goal", particles=4, probes=3, proposal=ProposalConfig(behind=0.15))
+    result = explore("shallow_box", out, settings)
+    assert len(result.rounds) == 1 and len(calls) == 2
+    summary = json.loads((out / "run.json").read_text())
+    assert summary["explore"]["stopped_after"] == 1 and len(summary["explore"]["rounds"]) == 1
+    assert any(
+        "round 2: no safe probe from here; the exploration stopped after 1 probe(s)" in n for n in summary["notes"]
+    )
+    curve = read_run(out, 3)
+    assert curve.stopped_after == 1 and len(curve.mean_cm) == 4
+    assert curve.mean_cm[1] == curve.mean_cm[2] == curve.mean_cm[3] and curve.observations[1:] == [1, 1, 1]
