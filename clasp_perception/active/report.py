@@ -346,7 +346,7 @@ def _job_blocks(data: ExperimentData) -> list[str]:
     if stopped:
         blocks += [
             heading("Runs that stopped early"),
-            "No safe probe was left (the run's notes say why); the belief after the last probe made stands for the rest.",
+            "No safe probe was left (the run's notes say why); the belief after the last probe stands for the rest.",
             markdown_table(["scene", "seed", "policy", "probes made"], stopped),
         ]
     keys = {j.name: (j.scene, j.method, j.seed) for j in jobs}
