@@ -25,6 +25,9 @@ def command(
     checkpoint: Optional[str] = typer.Option(None, "--checkpoint", help="Shipped name or .safetensors path."),
     particles: int = typer.Option(30, "--particles"),
     method: str = MethodOption,
+    localize_contacts: Optional[float] = typer.Option(
+        None, "--localize-contacts", help="As clasp run's: each CHS cut by the joint torques (default: the paper's)."
+    ),
     no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
     mesh: Optional[Path] = typer.Option(None, "--mesh", help="Scene 'mesh': your object (obj/ply/stl, watertight)."),
     scale: str = typer.Option("1,1,1", "--scale", help="Scene 'mesh': scale per axis, sx,sy,sz."),
@@ -51,6 +54,7 @@ def command(
         checkpoint=checkpoint,
         method=method,
         noise_sigma=None if no_noise else 0.02,
+        torque_tolerance=localize_contacts,
     )
     settings.run_settings().check()
     mesh_file = None if mesh is None else str(mesh)

@@ -70,7 +70,9 @@ class ExploreSettings:
     proposals and the belief; particles, prior, checkpoint: the belief (as ``clasp run``);
     method: how the belief is updated, a name of clasp.methods.METHODS ("clasp", the paper's; or
     "clasp_resample", which redraws depleted particles); noise_sigma: m of depth noise along the
-    rays (None: none); proposal, probing: how probes are proposed and executed."""
+    rays (None: none); proposal, probing: how probes are proposed and executed; torque_tolerance:
+    contacts localized by their joint torques, as ``clasp run --localize-contacts`` (None: the
+    paper's CHS)."""
 
     policy: str = "ig"
     probes: int = 3
@@ -82,6 +84,7 @@ class ExploreSettings:
     noise_sigma: float | None = 0.02
     proposal: ProposalConfig = field(default_factory=ProposalConfig)
     probing: ProbingConfig = field(default_factory=ProbingConfig)
+    torque_tolerance: float | None = None
 
     def __post_init__(self):
         if self.policy not in POLICIES:
@@ -98,7 +101,12 @@ class ExploreSettings:
     def run_settings(self) -> RunSettings:
         """The settings of the ``clasp run`` that replays the output's log."""
         return RunSettings(
-            prior=self.prior, checkpoint=self.checkpoint, method=self.method, particles=self.particles, seed=self.seed
+            prior=self.prior,
+            checkpoint=self.checkpoint,
+            method=self.method,
+            particles=self.particles,
+            seed=self.seed,
+            torque_tolerance=self.torque_tolerance,
         )
 
     def to_dict(self) -> dict:
@@ -191,7 +199,15 @@ def explore(
     prior = run_prior(run_settings, len(observations))
     projection = run_settings.projection()
     estimator = ShapeEstimator(
-        observations, prior, settings.method, settings.particles, settings.seed, model, groundtruth, projection
+        observations,
+        prior,
+        settings.method,
+        settings.particles,
+        settings.seed,
+        model,
+        groundtruth,
+        projection,
+        torque_tolerance=settings.torque_tolerance,
     )
     initialised = time.perf_counter()
     collected = ObservationCollector(estimator, settings.method)
