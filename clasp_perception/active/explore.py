@@ -39,6 +39,7 @@ from clasp_perception.clasp.run import (
     RunSettings,
     apply_measurement,
     log_scene,
+    make_estimator,
     run_prior,
     run_summary,
     write_run,
@@ -198,17 +199,7 @@ def explore(
     perceived = time.perf_counter()
     prior = run_prior(run_settings, len(observations))
     projection = run_settings.projection()
-    estimator = ShapeEstimator(
-        observations,
-        prior,
-        settings.method,
-        settings.particles,
-        settings.seed,
-        model,
-        groundtruth,
-        projection,
-        torque_tolerance=settings.torque_tolerance,
-    )
+    estimator = make_estimator(run_settings, observations, prior, model, groundtruth)
     initialised = time.perf_counter()
     collected = ObservationCollector(estimator, settings.method)
     collected.add(None, 0.0)

@@ -108,6 +108,22 @@ class RunSettings:
         )
 
 
+def make_estimator(settings: RunSettings, observations, prior, model, groundtruth) -> ShapeEstimator:
+    """The ShapeEstimator that ``settings`` describe (method, particles, seed, projection, the CHS
+    rule) over the perceived objects, with the robot model (None: vision only) and ground truth."""
+    return ShapeEstimator(
+        observations,
+        prior,
+        settings.method,
+        settings.particles,
+        settings.seed,
+        model,
+        groundtruth,
+        settings.projection(),
+        torque_tolerance=settings.torque_tolerance,
+    )
+
+
 def _robot(reader, notes: list[str]):
     meta = reader.meta
     if meta is None or meta.robot is None or not meta.has_joints:
@@ -249,17 +265,7 @@ def run_log(
     if groundtruth is None:
         notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
     projection = settings.projection()
-    estimator = ShapeEstimator(
-        observations,
-        prior,
-        settings.method,
-        settings.particles,
-        settings.seed,
-        model,
-        groundtruth,
-        projection,
-        torque_tolerance=settings.torque_tolerance,
-    )
+    estimator = make_estimator(settings, observations, prior, model, groundtruth)
     if estimator.method.privileged:
         notes.append(f"{settings.method} uses the true contact voxels from the log's ground truth (privileged)")
     initialised = time.perf_counter()
@@ -355,9 +361,7 @@ def run_evidence(
     if groundtruth is None:
         notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
     projection = settings.projection()
-    estimator = ShapeEstimator(
-        observations, prior, settings.method, settings.particles, settings.seed, None, groundtruth, projection
-    )
+    estimator = make_estimator(settings, observations, prior, None, groundtruth)
     initialised = time.perf_counter()
     collected = ObservationCollector(estimator, settings.method)
     collected.add(None, 0.0)

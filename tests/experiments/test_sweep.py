@@ -229,6 +229,19 @@ def test_a_method_label_can_carry_its_prior_term(tmp_path, capfd):
     assert code == 2 and "--prior-term must be one of paper, hinge, none, got 'soft'" in err
 
 
+def record_without(tmp_path, method: str, *missing: str):
+    """The record of a finished ``method`` job written before the fields ``missing`` existed, as a
+    sweep reads it back (it must still count as finished)."""
+    sweep = sw.Sweep(settings(tmp_path, methods=(method,)), tmp_path / "old")
+    (job,) = sweep.jobs
+    record = old_record(sweep.settings, job)
+    for name in missing:
+        del record[name]
+    (tmp_path / "old" / "jobs" / f"{job.name}.json").write_text(json.dumps(record))
+    assert sweep.finished(job)
+    return sweep.record(job)
+
+
 def test_a_method_label_can_carry_its_contact_term_and_old_records_read_as_the_paper_term(tmp_path, capfd):
     s = settings(tmp_path, methods=("clasp", "clasp:occ=paper", "clasp:hinge:occ=paper"))
     plain, paper, both = s.jobs()
@@ -237,12 +250,7 @@ def test_a_method_label_can_carry_its_contact_term_and_old_records_read_as_the_p
     code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", "clasp:occ=soft"], capfd)
     assert code == 2 and "method 'clasp:occ=soft': unknown contact term 'soft'; valid: log, paper" in err
     # a record written before contact terms existed ran with the paper's
-    sweep = sw.Sweep(settings(tmp_path, methods=("clasp:occ=paper",)), tmp_path / "old")
-    (job,) = sweep.jobs
-    record = old_record(sweep.settings, job)
-    del record["contact_term"]
-    (tmp_path / "old" / "jobs" / f"{job.name}.json").write_text(json.dumps(record))
-    assert sweep.finished(job) and sweep.record(job).contact_term == "paper"
+    assert record_without(tmp_path, "clasp:occ=paper", "contact_term").contact_term == "paper"
 
 
 def test_a_method_label_can_carry_the_keep_weight_and_step_limit(tmp_path, capfd):
@@ -262,12 +270,8 @@ def test_a_method_label_can_carry_the_keep_weight_and_step_limit(tmp_path, capfd
         code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", label], capfd)
         assert code == 2 and f"method {label!r}: {message}" in err, err
     # records written before the keep term ran without one, at the paper's 100 steps
-    sweep = sw.Sweep(settings(tmp_path, methods=("clasp",)), tmp_path / "old")
-    (job,) = sweep.jobs
-    record = old_record(sweep.settings, job)
-    del record["keep_weight"], record["max_steps"]
-    (tmp_path / "old" / "jobs" / f"{job.name}.json").write_text(json.dumps(record))
-    assert sweep.finished(job) and (sweep.record(job).keep_weight, sweep.record(job).max_steps) == (0.0, 100)
+    record = record_without(tmp_path, "clasp", "keep_weight", "max_steps")
+    assert (record.keep_weight, record.max_steps) == (0.0, 100)
 
 
 def test_a_method_label_can_localize_contacts_and_old_records_read_as_the_papers_chs(tmp_path, capfd):
@@ -282,12 +286,7 @@ def test_a_method_label_can_localize_contacts_and_old_records_read_as_the_papers
     ]:
         code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", label], capfd)
         assert code == 2 and f"method {label!r}: {message}" in err, err
-    sweep = sw.Sweep(settings(tmp_path, methods=("clasp",)), tmp_path / "old")
-    (job,) = sweep.jobs
-    record = old_record(sweep.settings, job)
-    del record["torque_tolerance"]
-    (tmp_path / "old" / "jobs" / f"{job.name}.json").write_text(json.dumps(record))
-    assert sweep.finished(job) and sweep.record(job).torque_tolerance is None
+    assert record_without(tmp_path, "clasp", "torque_tolerance").torque_tolerance is None
 
 
 def test_run_settings_choose_the_projection():
