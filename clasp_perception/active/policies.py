@@ -39,6 +39,7 @@ updated particles explain, it no longer pushes into the same place again but goe
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import islice
 
 import numpy as np
 import torch
@@ -273,8 +274,8 @@ class Proposer:
                 end = q_goal[rows][row]
                 if np.abs(end - q).max() < self.config.min_motion or not self._free_config(end):
                     continue
-                paths = list(self.routes(q, end, (True, False))) if every_route else [self.connect(q, end)]
-                paths = [path for path in paths if path is not None]
+                routes = self.routes(q, end, (True, False) if every_route else (True,))
+                paths = list(routes) if every_route else list(islice(routes, 1))
                 out += [ProbeProposal(path, 0.0, "", "goal", goal, None, p) for path in paths]
                 if paths:
                     break

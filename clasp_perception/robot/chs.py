@@ -120,9 +120,9 @@ class CollisionHypotheses:
         if event.tau_ext is None or not np.abs(event.tau_ext).max() > 0 or not any(h.any() for h in chs.values()):
             return chs
         links = self.candidate_links(event, restrict)
-        r = {i: self.torque_residuals(event, h, grids[i], links) for i, h in chs.items()}
+        r = {i: self.torque_residuals(event, h, grids[i], links) for i, h in chs.items() if h.any()}
         least = min(float(v.min()) for v in r.values())
-        return {i: h & (r[i] <= least + tolerance) for i, h in chs.items()}
+        return {i: h & (r[i] <= least + tolerance) if i in r else h for i, h in chs.items()}
 
 
 def torque_residuals_at(model, q: np.ndarray, tau: np.ndarray, link: str, centres: np.ndarray) -> np.ndarray:

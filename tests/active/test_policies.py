@@ -167,11 +167,11 @@ def test_goal_takes_the_route_the_particles_predict_no_contact_on(robot):
     )
     assert ranked[0] is not line and ranked[0].collision == 0.0 and line.collision == 1.0
     assert not (voxelizer.occupancy(ranked[0].q, (R,) * 3, grid_frame(), union=True) & wall).any()
-    # with nothing in the way, the line (the shortest path to the nearest goal) comes first
+    # with nothing in the way (no particle predicts a contact on any route) the shortest, the line, comes first
     ranked = Proposer(robot, [grid(occupied, grid_frame())], config, np.random.default_rng(0)).rank(
         routes, "goal", robot.home
     )
-    assert ranked[0].collision == min(r.collision for r in routes)
+    assert [r.collision for r in ranked] == [0.0] * len(routes) and ranked[0] is line
 
 
 def test_no_proposal_meets_a_known_occupied_voxel(robot):
