@@ -14,6 +14,14 @@ QuietOption = typer.Option(False, "--quiet", "-q", help="No progress bars or sum
 ForceOption = typer.Option(
     False, "--force", help="Replace an existing --out folder even if it is not a previous clasp output."
 )
+LocalizeContactsOption = typer.Option(
+    None,
+    "--localize-contacts",
+    metavar="TOL|off",
+    help="Beyond the paper: cut each contact's CHS to the voxels where one force explains the joint torques "
+    "within TOL (relative residual) of the best voxel; default 0.1 (robot.chs.DEFAULT_TORQUE_TOLERANCE). "
+    "off: the paper's CHS.",
+)
 
 
 def check_recording(rrd, inputs, out=None) -> None:

@@ -8,7 +8,14 @@ from typing import Optional
 
 import typer
 
-from clasp_perception.cli.common import ForceOption, QuietOption, check_recording, parse_scale, progress
+from clasp_perception.cli.common import (
+    ForceOption,
+    LocalizeContactsOption,
+    QuietOption,
+    check_recording,
+    parse_scale,
+    progress,
+)
 
 MethodOption = typer.Option(
     "clasp", "--method", help="Belief update, as clasp run's: clasp (the paper's), clasp_resample (redraws depleted)."
@@ -25,9 +32,7 @@ def command(
     checkpoint: Optional[str] = typer.Option(None, "--checkpoint", help="Shipped name or .safetensors path."),
     particles: int = typer.Option(30, "--particles"),
     method: str = MethodOption,
-    localize_contacts: Optional[float] = typer.Option(
-        None, "--localize-contacts", help="As clasp run's: each CHS cut by the joint torques (default: the paper's)."
-    ),
+    localize_contacts: Optional[str] = LocalizeContactsOption,
     no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
     mesh: Optional[Path] = typer.Option(None, "--mesh", help="Scene 'mesh': your object (obj/ply/stl, watertight)."),
     scale: str = typer.Option("1,1,1", "--scale", help="Scene 'mesh': scale per axis, sx,sy,sz."),
@@ -44,6 +49,7 @@ def command(
     from clasp_perception.active.explore import ExploreSettings, explore
     from clasp_perception.priors.interface import checkpoint_file
     from clasp_perception.recording import Recorder
+    from clasp_perception.robot.chs import parse_torque_tolerance
 
     settings = ExploreSettings(
         policy=policy,
@@ -54,7 +60,7 @@ def command(
         checkpoint=checkpoint,
         method=method,
         noise_sigma=None if no_noise else 0.02,
-        torque_tolerance=localize_contacts,
+        torque_tolerance=parse_torque_tolerance(localize_contacts),
     )
     settings.run_settings().check()
     mesh_file = None if mesh is None else str(mesh)
@@ -94,6 +100,7 @@ def evaluate(
     checkpoint: Optional[str] = typer.Option(
         None, "--checkpoint", help="NAME for every scene, or SCENE=NAME,... (default: the scene's class prior)."
     ),
+    localize_contacts: Optional[str] = LocalizeContactsOption,
     no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
     workers: int = typer.Option(1, "--workers", help="Local worker processes (torch threads are split)."),
     report_only: bool = typer.Option(
@@ -113,6 +120,7 @@ def evaluate(
     from clasp_perception.experiments import sweep as sw
     from clasp_perception.io.atomic import check_output
     from clasp_perception.priors.interface import checkpoint_file
+    from clasp_perception.robot.chs import parse_torque_tolerance
     from clasp_perception.simulation.scenes import SCENES
 
     if report_only:
@@ -131,6 +139,7 @@ def evaluate(
         prior=prior,
         checkpoints=sw.parse_checkpoints(checkpoint, scene_list, prior),
         noise_sigma=None if no_noise else 0.02,
+        torque_tolerance=parse_torque_tolerance(localize_contacts),
     )
     own = out.is_dir() and all(entry.name in EXPERIMENT_ENTRIES for entry in out.iterdir())
     inputs = [checkpoint_file(c) for c in settings.checkpoints.values()]

@@ -10,7 +10,7 @@ from typing import List, Optional
 
 import typer
 
-from clasp_perception.cli.common import ForceOption, QuietOption, check_recording, progress
+from clasp_perception.cli.common import ForceOption, LocalizeContactsOption, QuietOption, check_recording, progress
 from clasp_perception.errors import ClaspError
 
 app = typer.Typer(
@@ -141,12 +141,7 @@ def sweep(
     no_restrict: bool = typer.Option(
         False, "--no-restrict", help="CHS from every link, not only those the most distal contact joint moves."
     ),
-    localize_contacts: Optional[float] = typer.Option(
-        None,
-        "--localize-contacts",
-        help="Beyond the paper: cut each CHS to the voxels where one force explains the joint torques within this "
-        "relative residual of the best voxel (e.g. 0.1); default: the paper's CHS.",
-    ),
+    localize_contacts: Optional[str] = LocalizeContactsOption,
     force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
@@ -154,13 +149,12 @@ def sweep(
     and the collision hypothesis set of each contact (eq. 2)."""
     import numpy as np
 
-    from clasp_perception import checks
     from clasp_perception.io.atomic import atomic_directory, check_output, write_json, write_npz
     from clasp_perception.io.log_v1 import LogReader
+    from clasp_perception.robot.chs import parse_torque_tolerance
     from clasp_perception.robot.sweep import load_log_robot, sweep_objects
 
-    if localize_contacts is not None:
-        checks.non_negative(localize_contacts, "--localize-contacts (torque tolerance)")
+    torque_tolerance = parse_torque_tolerance(localize_contacts)
     inputs = [log, objects]
     check_output(out, folder=True, inputs=inputs, force=force)
     check_recording(rrd, inputs, out)
@@ -174,7 +168,7 @@ def sweep(
         observations,
         restrict=not no_restrict,
         progress=lambda items: progress(items, "sweeping", total=len(items), quiet=quiet),
-        torque_tolerance=localize_contacts,
+        torque_tolerance=torque_tolerance,
     )
     events = [m for m in measurements if m.contact is not None]
 
@@ -208,7 +202,7 @@ def sweep(
                 "urdf": str(model.urdf_path),
                 "voxel_size": voxel_size,
                 "restrict": not no_restrict,
-                "torque_tolerance": localize_contacts,
+                "torque_tolerance": torque_tolerance,
                 "measurements": [_describe_measurement(m) for m in measurements],
                 "objects": summary_objects,
                 "warnings": notes,

@@ -15,6 +15,7 @@ from clasp_perception.cli.common import (
     ForceOption,
     GroundtruthOption,
     JointsTopicOption,
+    LocalizeContactsOption,
     MaskTopicOption,
     QuietOption,
     RgbTopicOption,
@@ -104,12 +105,7 @@ def command(
         0.0, "--keep-weight", help="Weight of L_keep, which keeps a particle's own voxels (0: the paper's loss)."
     ),
     max_steps: int = typer.Option(100, "--max-steps", help="The projection's step limit (the paper: 100)."),
-    localize_contacts: Optional[float] = typer.Option(
-        None,
-        "--localize-contacts",
-        help="Beyond the paper: cut each contact's CHS to the voxels where one force explains the joint torques "
-        "within this relative residual of the best voxel (e.g. 0.1); default: the paper's CHS.",
-    ),
+    localize_contacts: Optional[str] = LocalizeContactsOption,
     segmenter: Optional[str] = typer.Option(None, "--segmenter", help="Default: masks if the log has them."),
     out: Path = typer.Option(..., "--out", help="Output folder: metrics.csv, run.json, observation_<k>/."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Write a rerun recording to this .rrd file."),
@@ -130,6 +126,7 @@ def command(
     measurement with METHOD (clasp, ignore_prior, accept_failed, no_disambiguation, rejection,
     soft_rejection, direct_edit, ood, and beyond the paper clasp_resample, clasp_own_assignment)."""
     from clasp_perception.clasp.run import RunSettings
+    from clasp_perception.robot.chs import parse_torque_tolerance
 
     bag = bag_options(
         depth_topic,
@@ -156,7 +153,7 @@ def command(
         contact_term=contact_term,
         keep_weight=keep_weight,
         max_steps=max_steps,
-        torque_tolerance=localize_contacts,
+        torque_tolerance=parse_torque_tolerance(localize_contacts),
         bag=bag,
     )
     _run(log, settings, out, rrd, quiet, force)

@@ -34,6 +34,7 @@ from clasp_perception.experiments.statistics import read_json
 from clasp_perception.experiments.sweep import Job, check_names, parse_checkpoints, run_in_processes, utc_now
 from clasp_perception.experiments.types import JobRecord
 from clasp_perception.io.atomic import mark_output, write_json
+from clasp_perception.robot.chs import DEFAULT_TORQUE_TOLERANCE
 
 EXPERIMENT_ENTRIES = frozenset("runs jobs experiment.json report.md cd_vs_probes.png probes.csv".split())
 """The names the experiment writes directly in OUT: a folder holding only these is an experiment's."""
@@ -42,7 +43,7 @@ EXPERIMENT_ENTRIES = frozenset("runs jobs experiment.json report.md cd_vs_probes
 @dataclass
 class ExperimentSettings:
     """scenes: simulator scene names; policies: names of POLICIES; seeds; probes (K), particles,
-    method, prior, noise_sigma (m): each run's (ExploreSettings); checkpoints: scene → checkpoint
+    method, prior, noise_sigma (m), torque_tolerance: each run's (ExploreSettings); checkpoints: scene → checkpoint
     name or path (empty: each scene's class prior, experiments.sweep.parse_checkpoints)."""
 
     scenes: list[str]
@@ -54,6 +55,7 @@ class ExperimentSettings:
     prior: str = "pssnet"
     checkpoints: dict[str, str] = field(default_factory=dict)
     noise_sigma: float | None = 0.02
+    torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE
 
     def __post_init__(self):
         check_names(self.scenes, [self.method], {})
@@ -87,6 +89,7 @@ class ExperimentSettings:
             checkpoint=self.checkpoints[job.scene],
             method=self.method,
             noise_sigma=self.noise_sigma,
+            torque_tolerance=self.torque_tolerance,
         )
 
     def job_settings(self, job: Job) -> dict:

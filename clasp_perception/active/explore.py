@@ -49,6 +49,7 @@ from clasp_perception.io import open_log
 from clasp_perception.io.atomic import check_output
 from clasp_perception.perception.pipeline import perceive_log
 from clasp_perception.priors.interface import checkpoint_file
+from clasp_perception.robot.chs import DEFAULT_TORQUE_TOLERANCE
 from clasp_perception.robot.contact import Measurement, MeasurementSplitter
 from clasp_perception.robot.model import RobotModel
 from clasp_perception.simulation.mesh_scene import MeshScene
@@ -72,8 +73,8 @@ class ExploreSettings:
     method: how the belief is updated, a name of clasp.methods.METHODS ("clasp", the paper's; or
     "clasp_resample", which redraws depleted particles); noise_sigma: m of depth noise along the
     rays (None: none); proposal, probing: how probes are proposed and executed; torque_tolerance:
-    contacts localized by their joint torques, as ``clasp run --localize-contacts`` (None: the
-    paper's CHS)."""
+    contacts localized by their joint torques, as ``clasp run --localize-contacts`` (default
+    robot.chs.DEFAULT_TORQUE_TOLERANCE; None: the paper's CHS)."""
 
     policy: str = "ig"
     probes: int = 3
@@ -85,7 +86,7 @@ class ExploreSettings:
     noise_sigma: float | None = 0.02
     proposal: ProposalConfig = field(default_factory=ProposalConfig)
     probing: ProbingConfig = field(default_factory=ProbingConfig)
-    torque_tolerance: float | None = None
+    torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE
 
     def __post_init__(self):
         if self.policy not in POLICIES:

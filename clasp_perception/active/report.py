@@ -25,6 +25,7 @@ from clasp_perception.active.experiment import ExperimentSettings
 from clasp_perception.active.types import ExperimentData, SceneChecks, SeedCurve
 from clasp_perception.errors import ClaspError
 from clasp_perception.experiments.report import (
+    chs_text,
     code_block,
     heading,
     markdown_table,
@@ -110,13 +111,14 @@ def read_run(folder: Path, probes: int) -> SeedCurve:
 
 
 def experiment_settings(out: Path) -> ExperimentSettings:
-    """experiment.json's settings (ClaspError naming the file when it is missing or bad)."""
+    """experiment.json's settings (ClaspError naming the file when it is missing or bad). One
+    written before torque_tolerance was a setting ran with the paper's CHS."""
     path = out / "experiment.json"
     if not path.is_file():
         raise ClaspError("no experiment here (missing experiment.json): run clasp explore-eval first", path)
     info = read_json(path, {}, dict)
     try:
-        return ExperimentSettings(**info["settings"])
+        return ExperimentSettings(**{"torque_tolerance": None, **info["settings"]})
     except (KeyError, TypeError) as exc:
         raise ClaspError(f"bad settings ({exc})", path) from None
     except ClaspError as exc:
@@ -374,6 +376,7 @@ def report_markdown(data: ExperimentData) -> str:
         ["probes (K)", str(settings.probes)],
         ["particles", str(settings.particles)],
         ["method", settings.method],
+        ["contacts' CHS", chs_text(settings.torque_tolerance)],
         ["prior", f"{settings.prior}; " + setting_text(settings.checkpoints)],
         ["depth noise (m)", setting_text(settings.noise_sigma)],
         ["workers", setting_text(data.info.get("workers"))],

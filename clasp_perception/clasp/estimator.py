@@ -22,6 +22,7 @@ from clasp_perception.clasp.projection import ProjectionConfig, hinge_floor
 from clasp_perception.clasp.scene import Scene
 from clasp_perception.errors import ClaspError
 from clasp_perception.priors.interface import LatentDistribution, ShapePrior
+from clasp_perception.robot.chs import DEFAULT_TORQUE_TOLERANCE
 from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.model import RobotModel
 from clasp_perception.types import ObjectObservation, VoxelGrid
@@ -34,7 +35,7 @@ class ShapeEstimator:
     ShapePrior; method: a name of clasp.methods.METHODS; robot: the robot model whose
     measurements will arrive; groundtruth: true objects, for metrics and the privileged
     baselines; restrict, torque_tolerance: how a contact's CHS is built (robot.sweep.GridSweeper;
-    torque_tolerance None: the paper's). Same seed, same results on CPU.
+    torque_tolerance None: the paper's; default robot.chs.DEFAULT_TORQUE_TOLERANCE). Same seed, same results on CPU.
     """
 
     def __init__(
@@ -48,7 +49,7 @@ class ShapeEstimator:
         groundtruth: GroundTruth | None = None,
         projection: ProjectionConfig | None = None,
         restrict: bool = True,
-        torque_tolerance: float | None = None,
+        torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE,
     ):
         if particles < 1:
             raise ClaspError(f"particles must be at least 1, got {particles}")

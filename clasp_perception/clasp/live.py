@@ -47,6 +47,7 @@ from clasp_perception.perception.pipeline import Perception, PerceptionConfig
 from clasp_perception.perception.segmentation import Segmenter
 from clasp_perception.perception.voxelize import GridConfig
 from clasp_perception.priors.interface import ShapePrior
+from clasp_perception.robot.chs import DEFAULT_TORQUE_TOLERANCE
 from clasp_perception.robot.contact import ContactConfig, Measurement, MeasurementSplitter
 from clasp_perception.robot.model import RobotModel
 from clasp_perception.types import JointSample, RGBDFrame
@@ -62,7 +63,7 @@ class LiveConfig:
     """Settings of a live estimator.
 
     method, particles, seed, projection, restrict, torque_tolerance: as ShapeEstimator takes them
-    (torque_tolerance None: the paper's CHS). perception: the
+    (torque_tolerance None: the paper's CHS; default robot.chs.DEFAULT_TORQUE_TOLERANCE). perception: the
     front end's settings (default: its defaults with points thinned to half a voxel).
     torque_threshold: N·m on any joint that signals contact (paper A.2: 2), unless
     contact.torque_threshold overrides it. max_pending_samples: the most joint samples held for
@@ -77,7 +78,7 @@ class LiveConfig:
     seed: int = 0
     projection: ProjectionConfig | None = None
     restrict: bool = True
-    torque_tolerance: float | None = None
+    torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE
     perception: PerceptionConfig = field(default_factory=_default_perception)
     contact: ContactConfig = field(default_factory=ContactConfig)
     torque_threshold: float = 2.0

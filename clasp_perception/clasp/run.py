@@ -40,6 +40,7 @@ from clasp_perception.io.bag import BagOptions
 from clasp_perception.io.export import occupancy_mesh
 from clasp_perception.perception.pipeline import perceive_log
 from clasp_perception.priors.interface import checkpoint_file, load_prior
+from clasp_perception.robot.chs import DEFAULT_TORQUE_TOLERANCE
 from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.sweep import load_log_robot
 from clasp_perception.types import METRIC_COLUMNS, MetricRow, VoxelGrid
@@ -61,8 +62,8 @@ class RunSettings:
     L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun;
     contact_term: "log" or "paper" (CLASP's L_occ, clasp.projection); keep_weight: the weight of
     L_keep (0: the paper's loss); max_steps: the projection's step limit; torque_tolerance: each
-    contact's CHS localized by its joint torques with this tolerance (robot.chs; None: the paper's
-    CHS); bag: how to read a ROS bag (io.bag.BagOptions; None = its defaults)."""
+    contact's CHS localized by its joint torques with this tolerance (robot.chs, the default; None:
+    the paper's CHS); bag: how to read a ROS bag (io.bag.BagOptions; None = its defaults)."""
 
     prior: str = "pssnet"
     checkpoint: str | None = None
@@ -77,7 +78,7 @@ class RunSettings:
     contact_term: str = "log"
     keep_weight: float = 0.0
     max_steps: int = 100
-    torque_tolerance: float | None = None
+    torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE
     bag: BagOptions | None = None
 
     def check(self) -> None:

@@ -80,6 +80,13 @@ def setting_text(value) -> str:
     return str(value)
 
 
+def chs_text(torque_tolerance) -> str:
+    """How contacts' CHS were built, from a run's torque_tolerance (None: the paper's)."""
+    if torque_tolerance is None:
+        return "the paper's (eq. 2)"
+    return f"localized by the joint torques, tolerance {torque_tolerance:g} (robot.chs)"
+
+
 def wall_time(settings: dict) -> str:
     """Settings' "started" → "finished" (ISO stamps) as text, with the minutes between them."""
     started, finished = settings.get("started"), settings.get("finished")
@@ -91,7 +98,7 @@ def wall_time(settings: dict) -> str:
     return f"{text} ({seconds / 60:.1f} min)"
 
 
-def _settings_blocks(settings: dict) -> list[str]:
+def _settings_blocks(settings: dict, jobs: list[dict]) -> list[str]:
     keys = [
         "scenes",
         "methods",
@@ -106,6 +113,14 @@ def _settings_blocks(settings: dict) -> list[str]:
         "version",
     ]
     rows = [[key.replace("_", " "), setting_text(settings.get(key))] for key in keys]
+    by_tolerance: dict = {}
+    for job in jobs:
+        by_tolerance.setdefault(job.get("torque_tolerance"), set()).add(str(job.get("method")))
+    if len(by_tolerance) == 1:
+        chs = chs_text(next(iter(by_tolerance)))
+    else:  # methods differ in it: name which has which
+        chs = "; ".join(f"{chs_text(t)}: {', '.join(sorted(m))}" for t, m in by_tolerance.items()) or "n/a"
+    rows.append(["contacts' CHS", chs])
     rows.append(["wall time", wall_time(settings)])
     return [
         heading("Settings"),
@@ -297,7 +312,7 @@ def write_report(out_dir: Path) -> Path:
     blocks = [
         heading(TITLE, 1),
         code_block(setting_text(data.settings.get("command"))),
-        *_settings_blocks(data.settings),
+        *_settings_blocks(data.settings, data.jobs),
         *_failed_blocks(data.jobs),
         *(_table_blocks(summaries) if summaries else ["results.csv has no rows."]),
         *_timing_blocks(data),

@@ -66,21 +66,27 @@ def split_method(label: str) -> tuple[str, str | None]:
 def label_terms(label: str) -> dict:
     """The projection settings a method label sets, by RunSettings field: "clasp:hinge" (or
     "clasp:prior=hinge") sets prior_term, "clasp:occ=paper" contact_term, "clasp:keep=50"
-    keep_weight, "clasp:steps=400" max_steps and "clasp:localize=0.1" torque_tolerance (the CHS
-    localized by joint torques); several join, as "clasp:hinge:keep=50". ClaspError naming the
-    label and the valid values otherwise."""
+    keep_weight, "clasp:steps=400" max_steps and "clasp:localize=0.05" torque_tolerance (the CHS
+    localized by joint torques; "clasp:localize=off": the paper's CHS); several join, as
+    "clasp:hinge:keep=50". ClaspError naming the label and the valid values otherwise."""
     from clasp_perception.clasp.projection import CONTACT_TERMS, PRIOR_TERMS
 
     def among(valid):
-        return lambda name: name if name in valid else None
+        def parse(name):
+            if name not in valid:
+                raise ValueError(name)
+            return name
 
-    def number(kind):
+        return parse
+
+    def number(kind, off: bool = False):
         def parse(text):
-            try:
-                value = kind(text)
-            except ValueError:
+            if off and text == "off":
                 return None
-            return value if math.isfinite(value) and value >= (0 if kind is float else 1) else None
+            value = kind(text)
+            if not (math.isfinite(value) and value >= (0 if kind is float else 1)):
+                raise ValueError(text)
+            return value
 
         return parse
 
@@ -89,7 +95,7 @@ def label_terms(label: str) -> dict:
         "occ": ("contact_term", "contact term", among(CONTACT_TERMS), ", ".join(CONTACT_TERMS)),
         "keep": ("keep_weight", "keep weight", number(float), "a number ≥ 0"),
         "steps": ("max_steps", "step limit", number(int), "a whole number ≥ 1"),
-        "localize": ("torque_tolerance", "torque tolerance", number(float), "a number ≥ 0"),
+        "localize": ("torque_tolerance", "torque tolerance", number(float, off=True), "a number ≥ 0 or off"),
     }
     terms: dict = {}
     variant = split_method(label)[1]
@@ -100,12 +106,13 @@ def label_terms(label: str) -> dict:
         if key not in kinds:
             raise ClaspError(
                 f"method {label!r}: unknown variant {part!r}; use a prior term, prior=NAME, occ=NAME, keep=W, steps=N "
-                "or localize=TOL"
+                "or localize=TOL|off"
             )
         field_name, what, parse, valid = kinds[key]
-        value = parse(name)
-        if value is None:
-            raise ClaspError(f"method {label!r}: unknown {what} {name!r}; valid: {valid}")
+        try:
+            value = parse(name)
+        except ValueError:
+            raise ClaspError(f"method {label!r}: unknown {what} {name!r}; valid: {valid}") from None
         if field_name in terms:
             raise ClaspError(f"method {label!r}: the {what} is given twice")
         terms[field_name] = value

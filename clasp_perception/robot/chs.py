@@ -13,17 +13,21 @@ the measured torques, r(p) = min_f ||J_p^T f - tau_ext|| / ||tau_ext||, and only
 within the tolerance of the best one are kept. The points that explain tau_ext exactly lie on
 the force's line of action, so what remains is the few voxels along that line (the contact
 particle filter's observation model, Manuelli and Tedrake, IROS 2016, without its friction cone).
+This is the default of ``clasp run``, ``clasp eval`` and ``clasp explore`` (DEFAULT_TORQUE_TOLERANCE);
+``--localize-contacts off`` gives the paper's CHS.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 
 import fcl
 import numpy as np
 import torch
 
+from clasp_perception.errors import ClaspError
 from clasp_perception.robot.collision import RobotCollider
 from clasp_perception.robot.contact import ContactEvent
 from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
@@ -31,6 +35,28 @@ from clasp_perception.robot.voxelize import RobotVoxelizer, RobotVoxelSettings
 # Candidate voxels come from samples of the robot grown by 1.5 voxels: every voxel touching the
 # robot then has its centre at least 0.63 voxel deep inside, close enough to a lattice sample.
 CANDIDATE_GROWTH = 1.5
+
+DEFAULT_TORQUE_TOLERANCE = 0.1
+"""Relative torque residual above the best voxel's that a localized CHS keeps. The simulator's
+torque noise (0.1 N·m per joint) moves r by a few hundredths; near the wrist 1 cm off the line
+of action changes the torques by about 1 %. 0.05 gave the same results as 0.1 on every box scene
+of docs/results (session 10)."""
+
+
+def parse_torque_tolerance(text: str | None, name: str = "--localize-contacts") -> float | None:
+    """None (not given) → DEFAULT_TORQUE_TOLERANCE; "off" → None (the paper's CHS); a number ≥ 0
+    → that tolerance; ClaspError naming ``name`` otherwise."""
+    if text is None:
+        return DEFAULT_TORQUE_TOLERANCE
+    if text.strip().lower() == "off":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise ClaspError(f"{name} must be a number ≥ 0 or off, got {text!r}")
+    return value
 
 
 class CollisionHypotheses:

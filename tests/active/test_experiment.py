@@ -112,6 +112,15 @@ def test_the_report_tables_verdicts_csv_and_figure(synthetic, monkeypatch):
     assert report.write_report(synthetic).read_text() == text  # a pure function of the files
 
 
+def test_an_experiment_from_before_localization_reads_as_the_papers_chs(synthetic):
+    info = json.loads((synthetic / "experiment.json").read_text())
+    assert info["settings"]["torque_tolerance"] == 0.1  # the default
+    assert "localized by the joint torques, tolerance 0.1" in report.report_markdown(report.load(synthetic))
+    del info["settings"]["torque_tolerance"]
+    write_json(synthetic / "experiment.json", info)
+    assert report.experiment_settings(synthetic).torque_tolerance is None
+
+
 def test_a_bad_run_file_is_named(synthetic):
     (synthetic / "runs" / "deep_box_0_ig" / "metrics.csv").write_text("method,observation\n")
     with pytest.raises(ClaspError, match="deep_box_0_ig/metrics.csv: expected the columns"):

@@ -58,7 +58,9 @@ def write_results(path, tracks=TRACKS):
 
 
 def job(scene, method, seed, updates, seconds=1.0, status="done", error=None):
+    localized = {"torque_tolerance": 0.1} if method == "clasp" else {}  # the others: records from before it
     return {
+        **localized,
         "scene": scene,
         "seed": seed,
         "method": method,
@@ -171,6 +173,10 @@ def test_settings_failures_and_wall_times(sweep):
     assert "```\nclasp eval --scenes shallow_box mesh:cup --out sweep\n```" in report
     assert "| checkpoints | shallow_box: pssnet:pssnet_aab; mesh:cup: pssnet:pssnet_aab |" in report
     assert "| machine | n/a |" in report and "| bf16 | False |" in report
+    assert (
+        "| contacts' CHS | the paper's (eq. 2): direct_edit, ood, rejection; localized by the joint torques, "
+        "tolerance 0.1 (robot.chs): clasp |" in report
+    )
     assert "2024-05-01T10:00:00 → 2024-05-01T10:30:00 (30.0 min)" in report
     assert "| deep_box | 0 | clasp | <bad & 'x'> \\| pipe |" in report
     # clasp updates 1, 3, 2, 10 s: median 2.5, max 10; done jobs 10 and 20 s (the failed one is left out)
@@ -282,6 +288,7 @@ def test_results_alone_give_a_report_with_settings_not_available(tmp_path):
     write_results(tmp_path / "results.csv", {("deep_box", "clasp", 3): (["vision", "contact"], [[3, 3, 3], [2, 2, 2]])})
     report = write_report(tmp_path).read_text(encoding="utf-8")  # no eval.json, no jobs.json
     assert "```\nn/a\n```" in report and "| seeds | n/a |" in report and "| wall time | n/a → n/a |" in report
+    assert "| contacts' CHS | n/a |" in report
     assert "CLASP is best. CLASP's mean Chamfer distance falls after 1 of 1 contacts." in report
     assert "| deep_box | PASS | PASS (1/1) |" in report
     assert "| clasp | n/a | n/a | n/a | 0 |" in report

@@ -274,19 +274,29 @@ def test_a_method_label_can_carry_the_keep_weight_and_step_limit(tmp_path, capfd
     assert (record.keep_weight, record.max_steps) == (0.0, 100)
 
 
-def test_a_method_label_can_localize_contacts_and_old_records_read_as_the_papers_chs(tmp_path, capfd):
-    s = settings(tmp_path, methods=("clasp", "no_disambiguation:localize=0.1"))
-    plain, localized = s.jobs()
-    assert s.job_settings(plain)["torque_tolerance"] is None
-    assert s.job_settings(localized) == {**s.job_settings(plain), "torque_tolerance": 0.1}
-    assert sw.split_method(localized.method) == ("no_disambiguation", "localize=0.1")
+def test_contacts_are_localized_by_default_a_label_sets_the_tolerance_or_off_and_old_records_read_as_the_papers_chs(
+    tmp_path, capfd
+):
+    from clasp_perception.robot.chs import DEFAULT_TORQUE_TOLERANCE
+
+    s = settings(tmp_path, methods=("clasp", "no_disambiguation:localize=0.05", "clasp:localize=off"))
+    plain, localized, paper = s.jobs()
+    assert s.job_settings(plain)["torque_tolerance"] == DEFAULT_TORQUE_TOLERANCE == 0.1
+    assert s.job_settings(localized) == {**s.job_settings(plain), "torque_tolerance": 0.05}
+    assert s.job_settings(paper) == {**s.job_settings(plain), "torque_tolerance": None}
+    assert sw.split_method(localized.method) == ("no_disambiguation", "localize=0.05")
     for label, message in [
-        ("clasp:localize=-0.1", "unknown torque tolerance '-0.1'; valid: a number ≥ 0"),
+        ("clasp:localize=-0.1", "unknown torque tolerance '-0.1'; valid: a number ≥ 0 or off"),
+        ("clasp:localize=none", "unknown torque tolerance 'none'; valid: a number ≥ 0 or off"),
         ("clasp:localize=0.1:localize=0.2", "the torque tolerance is given twice"),
     ]:
         code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", label], capfd)
         assert code == 2 and f"method {label!r}: {message}" in err, err
-    assert record_without(tmp_path, "clasp", "torque_tolerance").torque_tolerance is None
+    # a record written before localization existed ran with the paper's CHS: it is that label's,
+    # and a sweep of the default label refuses to mix it in
+    assert record_without(tmp_path, "clasp:localize=off", "torque_tolerance").torque_tolerance is None
+    with pytest.raises(ClaspError, match="torque_tolerance None \\(now 0.1\\); use another --out"):
+        record_without(tmp_path / "default", "clasp", "torque_tolerance")
 
 
 def test_run_settings_choose_the_projection():

@@ -105,3 +105,17 @@ def test_localize_keeps_the_voxels_on_the_line_of_action_across_grids(model):
     # without torques (a contact flag alone) nothing is cut
     flagged = ContactEvent(0.0, q, None, None)
     assert all(torch.equal(a, b) for a, b in zip(hypotheses.localize(flagged, chs, grids, 0.05).values(), chs.values()))
+
+
+def test_the_tolerance_option_reads_a_number_or_off_and_defaults_to_the_documented_value():
+    from clasp_perception.cli.common import LocalizeContactsOption
+    from clasp_perception.errors import ClaspError
+    from clasp_perception.robot.chs import DEFAULT_TORQUE_TOLERANCE, parse_torque_tolerance
+
+    assert parse_torque_tolerance(None) == DEFAULT_TORQUE_TOLERANCE
+    assert f"default {DEFAULT_TORQUE_TOLERANCE:g} " in LocalizeContactsOption.help
+    assert parse_torque_tolerance("off") is None and parse_torque_tolerance(" OFF ") is None
+    assert parse_torque_tolerance("0.05") == 0.05 and parse_torque_tolerance("0") == 0.0
+    for bad in ("-0.1", "nan", "inf", "", "none"):
+        with pytest.raises(ClaspError, match=f"--localize-contacts must be a number ≥ 0 or off, got {bad!r}"):
+            parse_torque_tolerance(bad)

@@ -194,8 +194,14 @@ def test_chs_holds_the_true_contact_point(tmp_path, iiwa, capfd):
     occupied.values = torch.from_numpy(inside.reshape(n, n, n))
     free = VoxelGrid(torch.zeros((n, n, n), dtype=torch.bool), size, T_world_grid)
     write_object(tmp_path / "perceived" / "objects" / "obj_1.npz", ObjectObservation(1, occupied, free, p[None]))
+    # the contact's torques: J_p^T f of a force at p, 20 N into the palm's +y face and 40 N along
+    # it (2.8 N·m about joint 7)
+    J = iiwa.jacobian(torch.from_numpy(q_c[None]), "gripper_palm", torch.tensor([0.0, 0.07, 0.02]).to(torch.float64))
+    tau = J[0, :3].numpy().T @ (-20.0 * R[:, 1] + 40.0 * R[:, 0])
+    samples = samples_of(qs, set())
+    samples[-1] = JointSample(samples[-1].t, qs[-1], tau_ext=tau, contact=None)
     with LogWriter(tmp_path / "log", DEFAULT_CAMERA, np.eye(4), robot=IIWA) as log:
-        for sample in samples_of(qs, {len(qs) - 1}):
+        for sample in samples:
             log.add_joint_sample(sample)
 
     code, _, err = run_cli(
@@ -209,6 +215,18 @@ def test_chs_holds_the_true_contact_point(tmp_path, iiwa, capfd):
     assert swept.sum() > 100 and not np.any(chs & swept)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["measurements"][0]["distal_joint"] == "iiwa_joint_7" and summary["warnings"] == []
+    assert summary["torque_tolerance"] == 0.1  # localized by default
+    # --localize-contacts off: the paper's CHS, which holds the localized one
+    args = ["robot", "sweep", tmp_path / "log", "--out", tmp_path / "paper", "--objects", tmp_path / "perceived"]
+    code, _, err = run_cli([*args, "--localize-contacts", "off", "-q"], capfd)
+    assert code == 0, err
+    with np.load(tmp_path / "paper" / "obj_1.npz") as data:
+        paper = data["chs"][0]
+    assert json.loads((tmp_path / "paper" / "summary.json").read_text())["torque_tolerance"] is None
+    assert np.all(paper >= chs) and paper.sum() > chs.sum()
+    for bad in ("-1", "none"):
+        code, _, err = run_cli([*args, "--localize-contacts", bad, "-q"], capfd)
+        assert code == 2 and f"--localize-contacts must be a number ≥ 0 or off, got {bad!r}" in err, err
 
 
 # --------------------------------------------------------------------------------------------
