@@ -1,5 +1,6 @@
-"""Robot model from a URDF: kinematic tree, joint limits, batched forward kinematics
-(pytorch-kinematics) and per-link collision geometry.
+"""Robot model from a URDF: kinematic tree, joint limits, batched forward kinematics (numpy on
+CPU, robot.kinematics; pytorch-kinematics for autograd, other devices and as the reference) and
+per-link collision geometry.
 
 Frames: ``world`` is the robot's base link (the root of the URDF tree). A link pose ``T_world_link``
 is a (4, 4) transform, ``p_world = T_world_link @ p_link``. Collision shapes carry ``T_link_shape``
@@ -22,6 +23,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.robot.kinematics import TreeKinematics
 from clasp_perception.types import make_transform
 
 if TYPE_CHECKING:
@@ -180,6 +182,7 @@ class RobotModel:
         self._serial_chains = {}  # (link, dtype, device) → (SerialChain, its joints' columns in q)
         self.joint_names: list[str] = list(chain.get_joint_parameter_names())
         self.link_names: list[str] = [chain.idx_to_frame[i] for i in range(len(chain.idx_to_frame))]
+        self._kinematics = TreeKinematics(joints, self.link_names, self.joint_names)
         self.base_link = self.link_names[0]
         self.lower = np.array([joints[j].lower for j in self.joint_names])
         self.upper = np.array([joints[j].upper for j in self.joint_names])
@@ -272,8 +275,17 @@ class RobotModel:
 
         q: (B, n) or (n,) torch tensor or numpy array in ``joint_names`` order ((n,) is B = 1).
         Returns link name → (B, 4, 4) tensor on q's device, float64 if q is float64, else float32.
-        Differentiable in q.
+        Differentiable in q. On CPU without autograd: robot.kinematics (computed in float64), else
+        :meth:`forward_kinematics_reference`.
         """
+        q = self._configurations(q)
+        if not _numpy_path(q):
+            return self.forward_kinematics_reference(q)
+        T = torch.from_numpy(self._kinematics.poses(q.detach().double().numpy())).to(q.dtype)
+        return dict(zip(self.link_names, T.unbind(0)))
+
+    def forward_kinematics_reference(self, q) -> dict[str, torch.Tensor]:
+        """:meth:`forward_kinematics` by pytorch-kinematics (any device, autograd)."""
         q = self._configurations(q)
         T = self._chain(q.dtype, q.device).forward_kinematics_tensor(q)  # (links, B, 4, 4)
         return dict(zip(self.link_names, T.unbind(0)))
@@ -288,17 +300,34 @@ class RobotModel:
         joint_names order, zero for joints that do not move ``link``. with_pose: (J, T) with T
         (B, 4, 4) the link's world pose moved to the points (``T[:, :3, 3]`` their world positions),
         from the same forward kinematics. ClaspError for points of another shape or an unknown link.
+        On CPU without autograd: robot.kinematics, else :meth:`jacobian_reference`.
         """
-        q = self._configurations(q)
-        self._check_link(link)
-        points = torch.as_tensor(points, dtype=q.dtype, device=q.device)
-        if points.shape not in ((3,), (len(q), 3)):
-            raise ClaspError(f"Jacobian points must have shape (3,) or ({len(q)}, 3), got {tuple(points.shape)}")
+        q, points = self._jacobian_inputs(q, link, points)
+        if not _numpy_path(q, points):
+            return self.jacobian_reference(q, link, points, with_pose)
+        index = self.link_names.index(link)
+        J, T = self._kinematics.jacobian(q.detach().double().numpy(), index, points.detach().double().numpy())
+        J, T = torch.from_numpy(J).to(q.dtype), torch.from_numpy(T).to(q.dtype)
+        return (J, T) if with_pose else J
+
+    def jacobian_reference(self, q, link: str, points, with_pose: bool = False):
+        """:meth:`jacobian` by pytorch-kinematics (any device, autograd)."""
+        q, points = self._jacobian_inputs(q, link, points)
         serial, columns = self._serial_chain(link, q.dtype, q.device)
         J_serial, T = serial.jacobian(q[:, columns], locations=points, ret_eef_pose=True)
         J = q.new_zeros(len(q), 6, self.n_joints)
         J[:, :, columns] = J_serial
         return (J, T) if with_pose else J
+
+    def _jacobian_inputs(self, q, link: str, points) -> tuple[torch.Tensor, torch.Tensor]:
+        """q (B, n) and points as tensors of q's dtype; ClaspError for an unknown link or points of
+        another shape than (3,) or (B, 3)."""
+        q = self._configurations(q)
+        self._check_link(link)
+        points = torch.as_tensor(points, dtype=q.dtype, device=q.device)
+        if points.shape not in ((3,), (len(q), 3)):
+            raise ClaspError(f"Jacobian points must have shape (3,) or ({len(q)}, 3), got {tuple(points.shape)}")
+        return q, points
 
     def _configurations(self, q) -> torch.Tensor:
         """q as a (B, n) float64 (if float64) or float32 tensor; ClaspError for another shape."""
@@ -387,6 +416,13 @@ class RobotModel:
 # --------------------------------------------------------------------------------------------
 # URDF parsing
 # --------------------------------------------------------------------------------------------
+
+
+def _numpy_path(*tensors: torch.Tensor) -> bool:
+    """Whether kinematics of these inputs may go through robot.kinematics: on CPU, none of them
+    recording autograd."""
+    recording = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    return all(t.device.type == "cpu" for t in tensors) and not recording
 
 
 def _build_chain(joints: dict[str, JointSpec]):

@@ -67,9 +67,10 @@ def test_the_line_of_action_explains_a_contact_and_points_off_it_do_not(model):
 
 
 def grid_at(centre: np.ndarray, size: int, voxel: float) -> np.ndarray:
-    """T_world_grid of a size³ grid of voxel m centred on centre (3,) world."""
+    """T_world_grid of a size³ grid of voxel m with centre (3,) world at the centre of its voxel
+    (size // 2,)*3 (not on a corner, where rounding would pick the voxel)."""
     T = np.eye(4)
-    T[:3, 3] = centre - 0.5 * size * voxel
+    T[:3, 3] = centre - (size // 2 + 0.5) * voxel
     return T
 
 
