@@ -13,7 +13,6 @@ import math
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-import torch
 
 if TYPE_CHECKING:
     from clasp_perception.robot.model import RobotModel
@@ -39,40 +38,38 @@ def solve_ik(
     (B, 3) world and turn each link axis a ((3,), unit, link frame) onto its world direction (B, 3).
     Returns q (B, n) float64 within the limits and converged (B,) bool (within POSITION_TOL and
     ANGLE_TOL)."""
-    f64 = torch.float64
-    lower, upper = torch.from_numpy(model.lower), torch.from_numpy(model.upper)
-    q = torch.clamp(torch.as_tensor(seeds, dtype=f64), lower, upper)
-    point = torch.as_tensor(point, dtype=f64)
-    targets = torch.as_tensor(targets, dtype=f64)
-    axes = [(torch.as_tensor(a, dtype=f64), torch.as_tensor(w, dtype=f64)) for a, w in axes]
-    done = torch.zeros(len(q), dtype=torch.bool)
-    active = torch.arange(len(q))  # rows still iterating
-    with torch.no_grad():
-        for iteration in range(ITERATIONS + 1):
-            J, T = model.jacobian(q[active], link, point, with_pose=True)
-            R = T[:, :3, :3]
-            error = [targets[active] - T[:, :3, 3]]
-            distance = torch.linalg.vector_norm(error[0], dim=1)
-            angle = torch.zeros(len(active), dtype=f64)
-            turn = torch.zeros_like(error[0])
-            for a_link, a_world in axes:
-                a, a_target = R @ a_link, a_world[active]
-                turn += torch.linalg.cross(a, a_target)
-                angle = torch.maximum(angle, torch.arccos(torch.clamp((a * a_target).sum(dim=1), -1.0, 1.0)))
-            converged = (distance < POSITION_TOL) & (angle < ANGLE_TOL)
-            done[active[converged]] = True
-            going = ~converged & ((distance < STALL_DISTANCE) | (iteration < STALL_ITERATION))
-            if iteration == ITERATIONS or not going.any():
-                break
-            active, J = active[going], J[going]
-            if axes:
-                error.append(ROTATION_WEIGHT * turn)
-                J[:, 3:] *= ROTATION_WEIGHT
-            else:
-                J = J[:, :3]
-            e = torch.cat(error, dim=1)[going]
-            JJt = J @ J.transpose(1, 2) + DAMPING**2 * torch.eye(J.shape[1], dtype=f64)
-            dq = (J.transpose(1, 2) @ torch.linalg.solve(JJt, e[..., None]))[..., 0]
-            dq *= torch.clamp(MAX_STEP / torch.clamp(dq.abs().amax(dim=1, keepdim=True), min=1e-12), max=1.0)
-            q[active] = torch.clamp(q[active] + dq, lower, upper)
-    return q.numpy(), done.numpy()
+    lower, upper = model.lower, model.upper
+    q = np.clip(np.array(seeds, dtype=np.float64), lower, upper)
+    point = np.asarray(point, dtype=np.float64)
+    targets = np.asarray(targets, dtype=np.float64)
+    axes = [(np.asarray(a, dtype=np.float64), np.asarray(w, dtype=np.float64)) for a, w in axes]
+    done = np.zeros(len(q), dtype=bool)
+    active = np.arange(len(q))  # rows still iterating
+    for iteration in range(ITERATIONS + 1):
+        J, T = (x.numpy() for x in model.jacobian(q[active], link, point, with_pose=True))
+        R = T[:, :3, :3]
+        error = [targets[active] - T[:, :3, 3]]
+        distance = np.linalg.norm(error[0], axis=1)
+        angle = np.zeros(len(active))
+        turn = np.zeros_like(error[0])
+        for a_link, a_world in axes:
+            a, a_target = R @ a_link, a_world[active]
+            turn += np.cross(a, a_target)
+            angle = np.maximum(angle, np.arccos(np.clip((a * a_target).sum(axis=1), -1.0, 1.0)))
+        converged = (distance < POSITION_TOL) & (angle < ANGLE_TOL)
+        done[active[converged]] = True
+        going = ~converged & ((distance < STALL_DISTANCE) | (iteration < STALL_ITERATION))
+        if iteration == ITERATIONS or not going.any():
+            break
+        active, J = active[going], J[going]
+        if axes:
+            error.append(ROTATION_WEIGHT * turn)
+            J[:, 3:] *= ROTATION_WEIGHT
+        else:
+            J = J[:, :3]
+        e = np.concatenate(error, axis=1)[going]
+        JJt = J @ J.transpose(0, 2, 1) + DAMPING**2 * np.eye(J.shape[1])
+        dq = (J.transpose(0, 2, 1) @ np.linalg.solve(JJt, e[..., None]))[..., 0]
+        dq *= np.minimum(MAX_STEP / np.maximum(np.abs(dq).max(axis=1, keepdims=True), 1e-12), 1.0)
+        q[active] = np.clip(q[active] + dq, lower, upper)
+    return q, done
