@@ -168,17 +168,6 @@ def _require_groundtruth(method: Method, scene: Scene) -> None:
         )
 
 
-def contact_evidence(belief: Belief, scene: Scene, c: int, alive: torch.Tensor, objects: list[int]) -> torch.Tensor:
-    """(len(objects),) float: per object j, 1 + the number of particles ``alive`` whose current
-    shape of j has a voxel of contact c's CHS on j at p ≥ 0.5 (explains it without projection)."""
-    counts = []
-    for j in objects:
-        idx = scene.objects[j].hypotheses(c).reshape(-1)
-        explains = belief.occupancy[alive, j][:, idx].amax(-1) >= 0.5 if idx.any() else torch.zeros(len(alive), dtype=torch.bool)
-        counts.append(1.0 + float(explains.sum()))
-    return torch.tensor(counts)
-
-
 def violations(occupancy: torch.Tensor, scene: Scene) -> tuple[torch.Tensor, torch.Tensor]:
     """For occupancy (P, J, N): (P,) bool valid as rejection sampling judges it (Σ swept-free · p
     < 1 on every object and every contact has an object with a CHS voxel p ≥ 0.5), and (P,) long
@@ -210,8 +199,8 @@ class Clasp(Method):
     accept_failed = False
     assignment = "uniform"
     """How a particle's new contact is assigned among the feasible objects (those some particle's
-    projection explains): "uniform" (the paper), "every" (all of them), "own" (among those its own
-    projection explains) or "evidence" (by the share of particles already explaining it)."""
+    projection explains): "uniform" (the paper), "every" (all of them) or "own" (among those its
+    own projection explains)."""
 
     def initialise(self, scene, particles, generator):
         belief = super().initialise(scene, particles, generator)
@@ -274,11 +263,6 @@ class Clasp(Method):
                     own = allowed & satisfied
                     allowed = torch.where(own.any(dim=1, keepdim=True), own, allowed)
                     pick = torch.multinomial(allowed.float(), 1, generator=generator)[:, 0]
-                    choose[torch.arange(len(alive)), pick] = True
-                elif self.assignment == "evidence":
-                    weights = torch.zeros(len(record.candidates))
-                    weights[columns] = contact_evidence(belief, scene, c, alive, feasible)
-                    pick = torch.multinomial(weights, len(alive), replacement=True, generator=generator)
                     choose[torch.arange(len(alive)), pick] = True
                 elif self.assignment == "uniform":
                     pick = torch.randint(len(feasible), (len(alive),), generator=generator)
@@ -378,19 +362,6 @@ class ClaspOwnAssignment(Clasp):
     assignment = "own"
 
 
-class ClaspEvidenceAssignment(Clasp):
-    """Beyond the paper: each particle's new contact is assigned to one of the feasible objects
-    drawn with probability (n_j + 1) / Σ (n_k + 1), n_j the particles whose shape of object j
-    explained the contact before any projection (:func:`contact_evidence`): the Laplace estimate
-    of how likely each object's belief makes the contact. The paper draws uniformly, so an object
-    whose particles must be stretched to reach a contact is as likely to take it as one whose
-    particles already reach it."""
-
-    name = "clasp_evidence_assignment"
-    summary = "beyond the paper: CLASP assigning each contact by the share of each object's particles explaining it"
-    assignment = "evidence"
-
-
 class ClaspNoDisambiguation(Clasp):
     name = "no_disambiguation"
     summary = "ablation: each contact assigned to every object that can explain it"
@@ -475,7 +446,6 @@ METHODS: dict[str, type[Method]] = {
         ClaspNoDisambiguation,
         ClaspResample,
         ClaspOwnAssignment,
-        ClaspEvidenceAssignment,
     )
 }
 

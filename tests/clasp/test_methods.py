@@ -153,33 +153,6 @@ def test_own_assignment_keeps_every_particle_that_explains_the_contact_on_some_o
     assert paper.accepted.sum() < own.accepted.sum()
 
 
-def test_evidence_assignment_sends_a_contact_to_the_object_whose_particles_already_explain_it():
-    """Both objects can explain the contact, but every box of object 1 (i 2..~7) already holds its
-    CHS voxel (i = 4), while object 2's CHS (i = 9) lies beyond all but at most two of its boxes.
-    The evidence (n_j + 1) is (P + 1, ≤ 3), so clasp_evidence_assignment gives object 1 nearly
-    every particle, where the paper's uniform draw splits them."""
-    from clasp_perception.clasp.methods import contact_evidence
-
-    P = 24
-    chs = [voxel(4, 6, 2), voxel(9, 6, 2)]
-
-    def update(name):
-        s, prior = scene(objects=2)
-        method, belief, gen = start(name, s, prior, particles=P)
-        s.add_evidence([swept_from(12), swept_from(12)], chs, 0)
-        evidence = contact_evidence(belief, s, 0, torch.arange(P), [0, 1])
-        report = method.update(belief, s, gen)
-        assert report.candidates == [1, 2] and report.excluded == [] and belief.accepted.all()
-        assert (belief.assigned[:, 0].sum(-1) == 1).all()
-        return evidence, belief.assigned[:, 0, 0].sum()
-
-    evidence, to_first = update("clasp_evidence_assignment")
-    assert evidence[0] == P + 1 and 1 <= evidence[1] <= 3
-    assert to_first >= P - 4  # expected at least P · 25/28
-    _, uniform = update("clasp")
-    assert 6 <= uniform <= P - 6
-
-
 def test_a_contact_no_object_can_explain_is_reported_and_the_free_space_update_goes_on():
     s, prior = scene(objects=2, depth_guess=5.0)
     method, belief, gen = start("clasp", s, prior)
@@ -250,7 +223,6 @@ def test_same_seed_same_belief_and_every_method_is_listed():
         "clasp",
         "clasp_resample",
         "clasp_own_assignment",
-        "clasp_evidence_assignment",
         "ignore_prior",
         "accept_failed",
         "no_disambiguation",
