@@ -116,10 +116,10 @@ def _settings_blocks(settings: dict, jobs: list[dict]) -> list[str]:
     by_tolerance: dict = {}
     for job in jobs:
         by_tolerance.setdefault(job.get("torque_tolerance"), set()).add(str(job.get("method")))
-    if len(by_tolerance) == 1:
-        chs = chs_text(next(iter(by_tolerance)))
-    else:  # methods differ in it: name which has which
-        chs = "; ".join(f"{chs_text(t)}: {', '.join(sorted(m))}" for t, m in by_tolerance.items()) or "n/a"
+    if len(by_tolerance) > 1:  # methods differ in it: name which has which
+        chs = "; ".join(f"{chs_text(t)}: {', '.join(sorted(m))}" for t, m in by_tolerance.items())
+    else:
+        chs = chs_text(next(iter(by_tolerance))) if by_tolerance else "n/a"
     rows.append(["contacts' CHS", chs])
     rows.append(["wall time", wall_time(settings)])
     return [

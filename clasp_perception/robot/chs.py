@@ -13,7 +13,7 @@ the measured torques, r(p) = min_f ||J_p^T f - tau_ext|| / ||tau_ext||, and only
 within the tolerance of the best one are kept. The points that explain tau_ext exactly lie on
 the force's line of action, so what remains is the few voxels along that line (the contact
 particle filter's observation model, Manuelli and Tedrake, IROS 2016, without its friction cone).
-This is the default of ``clasp run``, ``clasp eval`` and ``clasp explore`` (DEFAULT_TORQUE_TOLERANCE);
+This is the default of the CLASP stage and of ``clasp robot sweep`` (DEFAULT_TORQUE_TOLERANCE);
 ``--localize-contacts off`` gives the paper's CHS.
 """
 
