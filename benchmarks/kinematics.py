@@ -32,7 +32,9 @@ def main() -> None:
     args = parser.parse_args()
     model = RobotModel.load("iiwa14")
     rng = np.random.default_rng(0)
-    print(f"iiwa14, {torch.get_num_threads()} torch threads; µs per call, median of {args.repeats} × {args.calls} calls")
+    print(
+        f"iiwa14, {torch.get_num_threads()} torch threads; µs per call, median of {args.repeats} × {args.calls} calls"
+    )
     print(f"{'call':22s} {'batch':>5s} {'kernel':>9s} {'reference':>10s} {'ratio':>6s}")
     for name, fast, reference in (
         ("forward kinematics", model.forward_kinematics, model.forward_kinematics_reference),

@@ -199,7 +199,6 @@ def explore(
         groundtruth = GroundTruth.from_log(reader)
     perceived = time.perf_counter()
     prior = run_prior(run_settings, len(observations))
-    projection = run_settings.projection()
     estimator = make_estimator(run_settings, observations, prior, model, groundtruth)
     initialised = time.perf_counter()
     collected = ObservationCollector(estimator, settings.method)
@@ -269,9 +268,7 @@ def explore(
             ],
         },
     }
-    summary = run_summary(
-        source, run_settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
-    )
+    summary = run_summary(source, run_settings, prior, estimator, collected, (started, perceived, initialised), notes)
 
     def write_log(folder: Path) -> None:
         write_simulated_log(folder / "log", scene, T_world_camera, frame, samples, model.joint_names)

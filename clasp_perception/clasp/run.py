@@ -221,7 +221,7 @@ def unexplained_note(measurement: int, t: float, report) -> str:
     )
 
 
-def run_summary(source: dict, settings: RunSettings, prior, projection, estimator, collected, times, notes) -> dict:
+def run_summary(source: dict, settings: RunSettings, prior, estimator, collected, times, notes) -> dict:
     """run.json's content: ``source`` (what was read), the settings, prior, projection, objects,
     per-observation summaries, timings from ``times`` = (started, perceived, initialised)
     perf_counter stamps, and the notes with the scene's."""
@@ -230,7 +230,7 @@ def run_summary(source: dict, settings: RunSettings, prior, projection, estimato
         **source,
         "settings": asdict(settings),
         "prior": {"name": prior.name, "resolution": prior.resolution, "voxel_size": prior.voxel_size},
-        "projection": projection.to_dict(),
+        "projection": settings.projection().to_dict(),
         "objects": [{"id": o.object_id, "has_groundtruth": o.groundtruth is not None} for o in estimator.scene.objects],
         "observations": collected.summaries,
         "timings_s": {
@@ -265,7 +265,6 @@ def run_log(
     groundtruth = GroundTruth.from_log(reader)
     if groundtruth is None:
         notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
-    projection = settings.projection()
     estimator = make_estimator(settings, observations, prior, model, groundtruth)
     if estimator.method.privileged:
         notes.append(f"{settings.method} uses the true contact voxels from the log's ground truth (privileged)")
@@ -277,9 +276,7 @@ def run_log(
     for m in measurements if progress is None else progress(measurements):
         apply_measurement(estimator, m, collected, notes, settings, recorder, model)
     source = {"log": str(log), "segmenter": segmenter}
-    summary = run_summary(
-        source, settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
-    )
+    summary = run_summary(source, settings, prior, estimator, collected, (started, perceived, initialised), notes)
     write_run(out, collected, summary, inputs, force)
     return RunResult(summary, collected.rows)
 
@@ -361,7 +358,6 @@ def run_evidence(
     groundtruth = GroundTruth(evidence.groundtruth) if evidence.groundtruth else None
     if groundtruth is None:
         notes.append("no ground truth (groundtruth/objects.json): no metrics.csv")
-    projection = settings.projection()
     estimator = make_estimator(settings, observations, prior, None, groundtruth)
     initialised = time.perf_counter()
     collected = ObservationCollector(estimator, settings.method)
@@ -379,8 +375,6 @@ def run_evidence(
         if recorder is not None:
             log_scene(recorder, estimator, settings, m.t, collected.means[-1])
     source = {"log": str(folder), "input": "evidence", "segmenter": None, "grid": evidence.grid.to_dict()}
-    summary = run_summary(
-        source, settings, prior, projection, estimator, collected, (started, perceived, initialised), notes
-    )
+    summary = run_summary(source, settings, prior, estimator, collected, (started, perceived, initialised), notes)
     write_run(out, collected, summary, inputs, force)
     return RunResult(summary, collected.rows)
