@@ -30,11 +30,12 @@ class PSSNetConfig(VoxelVAEConfig):
     """PSSNet shape; the defaults are the original (64³ at 7 mm, 64–512 channels, 200-D latent
     with a 24-D box, 8 couplings of [512, 512]).
 
-    ``posterior_encoder``: train as a conditional VAE. A second encoder sees the complete shape
-    during training; its Gaussian q(ψ | shape) feeds the decoder and the view encoder's Gaussian
-    p(ψ | view) is trained towards it by KL(q ‖ p), so p spreads over every complete shape that
-    fits the view (a hidden handle anywhere behind the body) instead of being pulled to N(0, I)
-    around one blurred mean. In use only the view encoder runs."""
+    ``posterior_encoder``: train as a conditional VAE. A second encoder sees the view and the
+    complete shape during training (3 channels: known occupied, known free, target); its Gaussian
+    q(ψ | view, shape) feeds the decoder and the view encoder's Gaussian p(ψ | view) is trained
+    towards it by KL(q ‖ p), so p spreads over every complete shape that fits the view (a hidden
+    handle anywhere behind the body) instead of being pulled to N(0, I) around one blurred mean.
+    In use only the view encoder runs."""
 
     box_dims: int = 24
     flow_couplings: int = 8
@@ -77,7 +78,7 @@ class PSSNet(VoxelVAE):
         self.encoder = VoxelEncoder(config)
         self.decoder = VoxelDecoder(config)
         if config.posterior_encoder:
-            self.posterior = VoxelEncoder(config)
+            self.posterior = VoxelEncoder(config, in_channels=3)
         # grid units → about [-2, 2] before the couplings
         self.flow = RealNVP(
             config.box_dims,
@@ -118,8 +119,8 @@ class PSSNet(VoxelVAE):
         mean, log_var = dist.mean[:, :-k], dist.log_var[:, :-k]
         if self.config.posterior_encoder:  # sample the posterior; the view's Gaussian is its prior
             prior_mean, prior_log_var = mean, log_var
-            complete = torch.stack([target, 1 - target], dim=1).to(self.decoder.dense.weight.dtype)
-            mean, log_var = self.posterior(complete).chunk(2, dim=-1)
+            seen = torch.stack([known_occupied, known_free, target], dim=1).to(self.decoder.dense.weight.dtype)
+            mean, log_var = self.posterior(seen).chunk(2, dim=-1)
             mean, log_var = mean[:, :-k], log_var[:, :-k]
         noise = torch.randn((samples_per_view, *mean.shape), dtype=mean.dtype, device=mean.device)
         shape = (mean + torch.exp(0.5 * log_var) * noise).flatten(0, 1)  # (K · B, D − box_dims), K-major
@@ -142,8 +143,9 @@ class PSSNet(VoxelVAE):
 
     def start_from(self, start: PSSNet) -> None:
         """Take ``start``'s weights (``clasp train --init``). A posterior encoder that ``start``
-        lacks begins as a copy of its view encoder, which reads a complete shape as a view with
-        nothing unknown; ClaspError if the configs differ otherwise."""
+        lacks begins as a copy of its view encoder with zero weights on the complete-shape
+        channel, so that q = p at the start and training adds what the shape tells beyond the
+        view; ClaspError if the configs differ otherwise."""
         mine, theirs = self.config.to_dict(), start.config.to_dict()
         if differing := [k for k in mine if k != "posterior_encoder" and mine[k] != theirs[k]]:
             raise ClaspError(f"another model config ({', '.join(differing)})")
@@ -151,7 +153,10 @@ class PSSNet(VoxelVAE):
             raise ClaspError("it has a posterior encoder and this config has none")
         state = start.state_dict()
         if self.config.posterior_encoder and not start.config.posterior_encoder:
-            state |= {f"posterior.{k}": v for k, v in start.encoder.state_dict().items()}
+            copied = {f"posterior.{k}": v.clone() for k, v in start.encoder.state_dict().items()}
+            first = "posterior.convs.1.weight"  # (C, 2, 2, 2, 2) after the padding: add the shape channel
+            copied[first] = torch.cat([copied[first], torch.zeros_like(copied[first][:, :1])], dim=1)
+            state |= copied
         self.load_state_dict(state)
 
     def configure_optimizers(self, lr: float = 1e-3) -> list[torch.optim.Optimizer]:

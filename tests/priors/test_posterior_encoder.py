@@ -1,6 +1,6 @@
 """PSSNet as a conditional VAE (config posterior_encoder): the KL between two Gaussians, the loss
-against a hand-written one, starting from a checkpoint without the second encoder, and configs
-written before the key existed."""
+against a hand-written one, starting from a checkpoint without the second encoder (q = p at the
+start), and configs written before the key existed."""
 
 from __future__ import annotations
 
@@ -41,11 +41,11 @@ def test_loss_samples_the_complete_shape_encoder_and_pulls_the_view_gaussian_to_
     k = prior.config.box_dims
     torch.manual_seed(3)
     got = prior.loss(occ, free, target, corners)
-    # by hand: q from the complete shape (occupied = target, free = its complement), p from the view
+    # by hand: q from the view and the complete shape (3 channels), p from the view alone
     torch.manual_seed(3)
     view = prior.encode(occ, free)
     code, log_det = prior.flow.to_code(corners.reshape(-1, 24))
-    q_mean, q_log_var = prior.posterior(torch.stack([target, 1 - target], 1)).chunk(2, -1)
+    q_mean, q_log_var = prior.posterior(torch.stack([occ, free, target], 1)).chunk(2, -1)
     q_mean, q_log_var = q_mean[:, :-k], q_log_var[:, :-k]
     shape = q_mean + torch.exp(0.5 * q_log_var) * torch.randn_like(q_mean)
     bce = prior.bce(torch.cat([shape, code], -1), target)
@@ -69,8 +69,21 @@ def test_init_without_a_posterior_encoder_copies_the_view_encoder(tmp_path):
     _start_from(prior, config.init)
     start = PSSNet.load(tmp_path / "plain" / "last.safetensors")
     for name, value in start.encoder.state_dict().items():
-        assert torch.equal(prior.posterior.state_dict()[name], value), name
         assert torch.equal(prior.encoder.state_dict()[name], value), name
+        copied = prior.posterior.state_dict()[name]
+        if name == "convs.1.weight":  # the first conv: the view's two channels, then a zero shape channel
+            assert torch.equal(copied[:, :2], value) and not copied[:, 2].any()
+        else:
+            assert torch.equal(copied, value), name
+    # so q(ψ | view, shape) is p(ψ | view) at the start, whatever the shape
+    batch = make_batch(config.data, range(2), "train")
+    occ, free, target = batch["known_occupied"], batch["known_free"], batch["target"]
+    with torch.no_grad():
+        q = prior.posterior(torch.stack([occ, free, target], 1))
+        q_empty = prior.posterior(torch.stack([occ, free, torch.zeros_like(target)], 1))
+        p = prior.encoder(torch.stack([occ, free], 1))
+    torch.testing.assert_close(q, p)
+    torch.testing.assert_close(q_empty, p)
     for name, value in start.decoder.state_dict().items():
         assert torch.equal(prior.decoder.state_dict()[name], value), name
     # trained on, written and read back with its second encoder
