@@ -37,6 +37,9 @@ def command(
     hidden_weight: float = typer.Option(
         1.0, "--hidden-weight", help="BCE weight of target voxels the view leaves unknown (1: unweighted)."
     ),
+    thin_weight: float = typer.Option(
+        1.0, "--thin-weight", help="BCE weight of target voxels on thin parts, e.g. a handle (1: unweighted)."
+    ),
     force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
@@ -90,6 +93,7 @@ def command(
         init=init,
         samples_per_view=samples_per_view,
         hidden_weight=hidden_weight,
+        thin_weight=thin_weight,
     )
     if quiet:
         figures = train(settings, out, resume)

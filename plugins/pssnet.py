@@ -22,6 +22,7 @@ from clasp_perception.plugins.voxel_vae import (
     gaussian_nll,
     kl_between,
     kl_to_standard,
+    thin_voxels,
 )
 
 
@@ -100,6 +101,7 @@ class PSSNet(VoxelVAE):
         box_corners: torch.Tensor,
         samples_per_view: int = 1,
         hidden_weight: float = 1.0,
+        thin_weight: float = 1.0,
     ) -> dict[str, torch.Tensor]:
         """Batch-mean loss terms: "bce" (summed over voxels, decoder fed the true box's flow code),
         "kl" (non-box dims vs N(0, I), or with a posterior encoder its Gaussian vs the view's),
@@ -110,7 +112,9 @@ class PSSNet(VoxelVAE):
         Best of many: with ``samples_per_view`` K > 1, K posterior samples are decoded per view and
         "bce" takes the least of their K BCEs per item, so samples may differ where the view is
         ambiguous. ``hidden_weight`` scales the BCE of target-occupied voxels the view leaves
-        unknown (neither known-occupied nor known-free). K = 1, weight 1: the plain VAE loss."""
+        unknown (neither known-occupied nor known-free), ``thin_weight`` that of target voxels on
+        thin parts (voxel_vae.thin_voxels: a handle, not a wall); the two multiply where both
+        hold. K = 1, weights 1: the plain VAE loss."""
         k = self.config.box_dims
         dist = self.encode(known_occupied, known_free)
         code, log_det = self.flow.to_code(box_corners.reshape(-1, 8 * 3).to(dist.mean.dtype))
@@ -127,9 +131,11 @@ class PSSNet(VoxelVAE):
         latent = torch.cat([shape, code.repeat(samples_per_view, 1)], dim=-1)
         target = target.to(dist.mean.dtype)
         weight = None
-        if hidden_weight != 1.0:
+        if (hidden_weight, thin_weight) != (1.0, 1.0):
             hidden = target * (1 - known_occupied.to(target.dtype)) * (1 - known_free.to(target.dtype))
-            weight = (1 + (hidden_weight - 1) * hidden).repeat(samples_per_view, 1, 1, 1)
+            thin = thin_voxels(target).to(target.dtype)
+            weight = (1 + (hidden_weight - 1) * hidden) * (1 + (thin_weight - 1) * thin)
+            weight = weight.repeat(samples_per_view, 1, 1, 1)
         bce = self.bce(latent, target.repeat(samples_per_view, 1, 1, 1), weight)
         bce = bce.view(samples_per_view, -1).amin(0)
         if self.config.posterior_encoder:
@@ -169,8 +175,9 @@ class PSSNet(VoxelVAE):
         optimizers: list[torch.optim.Optimizer],
         samples_per_view: int = 1,
         hidden_weight: float = 1.0,
+        thin_weight: float = 1.0,
     ) -> dict[str, float]:
-        """One Adam step on ``loss`` (best of ``samples_per_view``, hidden voxels weighted)."""
+        """One Adam step on ``loss`` (best of ``samples_per_view``, hidden and thin voxels weighted)."""
         self.train()
         (optimizer,) = optimizers
         optimizer.zero_grad(set_to_none=True)
@@ -181,6 +188,7 @@ class PSSNet(VoxelVAE):
             batch["box_corners"],
             samples_per_view=samples_per_view,
             hidden_weight=hidden_weight,
+            thin_weight=thin_weight,
         )
         terms["loss"].backward()
         optimizer.step()

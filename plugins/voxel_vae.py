@@ -16,8 +16,9 @@ Training interface (priors.interface.TrainablePrior, implemented by ``VoxelVAE``
 forward, backward and steps on a batch with keys "known_occupied", "known_free", "target"
 (B, R, R, R) float and "box_corners" (B, 8, 3); a prior with the best-of-many objective (PSSNet)
 also takes ``samples_per_view`` (K posterior samples decoded per view, the reconstruction term of
-the best) and ``hidden_weight`` (the weight of target-occupied voxels the view leaves unknown),
-whose defaults 1 and 1.0 give the plain loss; ``validation_metrics(batch, n_samples)`` gives IoU
+the best), ``hidden_weight`` (the weight of target-occupied voxels the view leaves unknown) and
+``thin_weight`` (the weight of target voxels on thin parts, :func:`thin_voxels`), whose defaults
+1, 1.0 and 1.0 give the plain loss; ``validation_metrics(batch, n_samples)`` gives IoU
 of the mean-latent decode and best-of-n IoU; ``save(path, extra)`` writes a checkpoint.
 
 Checkpoints: NAME.safetensors (the state dict) + NAME.json ({"plugin", "config", ...extra}) beside
@@ -300,6 +301,20 @@ def iou(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     inter = (p & t).flatten(1).sum(-1).float()
     union = (p | t).flatten(1).sum(-1).float()
     return torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(union))
+
+
+THIN_NEIGHBOURS = 6
+"""An occupied voxel with at most this many of its 26 neighbours occupied lies on a thin part: a
+rod or a handle one voxel thick has 2–6, a wall one voxel thick about 8, a solid 26."""
+
+
+def thin_voxels(target: torch.Tensor, max_neighbours: int = THIN_NEIGHBOURS) -> torch.Tensor:
+    """(B, R, R, R) bool: the occupied voxels (target > 0.5) of target (B, R, R, R) with at most
+    ``max_neighbours`` occupied voxels among their 26 neighbours (outside the grid is empty)."""
+    occupied = (target > 0.5).to(torch.float32)[:, None]
+    ones = torch.ones(1, 1, 3, 3, 3, dtype=occupied.dtype, device=occupied.device)
+    neighbours = nn.functional.conv3d(occupied, ones, padding=1)[:, 0] - occupied[:, 0]
+    return (occupied[:, 0] > 0) & (neighbours <= max_neighbours)
 
 
 def gaussian_nll(x: torch.Tensor, mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:

@@ -41,9 +41,10 @@ class TrainConfig:
     held-out samples; val_samples: N of the best-of-N IoU. bf16: train under bfloat16 autocast
     (about 2x faster on CPUs with AMX). init: a checkpoint (path or shipped name) of the same
     plugin and model config to start from instead of the seed's weights. samples_per_view,
-    hidden_weight: the best-of-many objective of priors that have one (PSSNet): K posterior samples
-    decoded per view, the best one's reconstruction trained, and the weight of target-occupied
-    voxels the view leaves unknown; 1 and 1.0: the plain loss."""
+    hidden_weight, thin_weight: the best-of-many objective of priors that have one (PSSNet): K
+    posterior samples decoded per view, the best one's reconstruction trained, the weight of
+    target-occupied voxels the view leaves unknown, and that of target voxels on thin parts (a
+    handle; plugins.voxel_vae.thin_voxels); 1, 1.0 and 1.0: the plain loss."""
 
     plugin: str = "pssnet"
     data: DataConfig = field(default_factory=DataConfig)
@@ -61,25 +62,32 @@ class TrainConfig:
     init: str | None = None
     samples_per_view: int = 1
     hidden_weight: float = 1.0
+    thin_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if isinstance(self.samples_per_view, bool) or not isinstance(self.samples_per_view, int):
             raise ClaspError(f"samples_per_view must be an integer, got {self.samples_per_view!r}")
         if self.samples_per_view < 1:
             raise ClaspError(f"samples_per_view must be at least 1, got {self.samples_per_view}")
-        weight = self.hidden_weight
-        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) or weight <= 0:
-            raise ClaspError(f"hidden_weight must be a positive number, got {weight!r}")
-        self.hidden_weight = float(weight)
+        for name in ("hidden_weight", "thin_weight"):
+            weight = getattr(self, name)
+            number = isinstance(weight, (int, float)) and not isinstance(weight, bool)
+            if not number or not math.isfinite(weight) or weight <= 0:
+                raise ClaspError(f"{name} must be a positive number, got {weight!r}")
+            setattr(self, name, float(weight))
         if self.init is not None:
             self.init = str(self.init)
 
     def objective(self) -> dict:
         """The keyword arguments of ``training_step`` for the best-of-many objective ({} for the
         plain loss, which every trainable prior has)."""
-        if (self.samples_per_view, self.hidden_weight) == (1, 1.0):
-            return {}
-        return {"samples_per_view": self.samples_per_view, "hidden_weight": self.hidden_weight}
+        objective = {
+            "samples_per_view": self.samples_per_view,
+            "hidden_weight": self.hidden_weight,
+            "thin_weight": self.thin_weight,
+        }
+        plain = {"samples_per_view": 1, "hidden_weight": 1.0, "thin_weight": 1.0}
+        return {k: v for k, v in objective.items() if v != plain[k]}
 
     def to_dict(self) -> dict:
         settings = asdict(self)
@@ -249,11 +257,11 @@ def _resume(prior, optimizers, out: Path, config: TrainConfig) -> int:
     meta = json.loads(meta_path.read_text())
     saved = json.loads((out / "train.json").read_text()) if (out / "train.json").is_file() else {}
     mine = json.loads(json.dumps(config.to_dict()))  # as written to train.json (tuples become lists)
-    differing = [
-        k
-        for k in ("plugin", "data", "model", "batch_size", "lr", "seed", "samples_per_view", "hidden_weight")
-        if k in saved and saved[k] != mine[k]
-    ]
+    if saved:
+        saved.setdefault("thin_weight", 1.0)  # a train.json written before the option
+    compared = ("plugin", "data", "model", "batch_size", "lr", "seed")
+    compared += ("samples_per_view", "hidden_weight", "thin_weight")
+    differing = [k for k in compared if k in saved and saved[k] != mine[k]]
     if differing:
         raise ClaspError(f"cannot resume with different settings: {', '.join(differing)}", out / "train.json")
     loaded = type(prior).load(out / "last.safetensors", prior_device(prior))

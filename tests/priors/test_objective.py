@@ -1,5 +1,6 @@
 """The best-of-many training objective (K posterior samples per view, the best one's BCE, hidden
-voxels weighted), starting from a checkpoint (--init), and the turned hidden-handle figures."""
+and thin voxels weighted), starting from a checkpoint (--init), and the turned hidden-handle
+figures."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from clitools import run_cli
 from test_train import tiny_config
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.plugins.voxel_vae import gaussian_nll, kl_to_standard
+from clasp_perception.plugins.voxel_vae import gaussian_nll, kl_to_standard, thin_voxels
 from clasp_perception.priors.data import make_batch
 from clasp_perception.priors.train import build_prior, train
 
@@ -90,6 +91,49 @@ def test_best_of_many_takes_the_least_bce_of_the_k_decodes():
     assert torch.allclose(got["kl"], kl_to_standard(mean, log_var).mean())
 
 
+def test_thin_voxels_agree_with_counting_neighbours_one_by_one():
+    rng = np.random.default_rng(0)
+    target = torch.from_numpy(rng.random((2, 6, 7, 5)) < 0.3).float()
+    got = thin_voxels(target, max_neighbours=4)
+    occupied = target.numpy() > 0.5
+    for b, i, j, k in np.argwhere(np.ones_like(occupied)):
+        block = occupied[b, max(i - 1, 0) : i + 2, max(j - 1, 0) : j + 2, max(k - 1, 0) : k + 2]
+        neighbours = int(block.sum()) - int(occupied[b, i, j, k])
+        assert bool(got[b, i, j, k]) == (occupied[b, i, j, k] and neighbours <= 4), (b, i, j, k)
+    # a rod one voxel thick is thin, the middle of a wall one voxel thick is not
+    shapes = torch.zeros(2, 9, 9, 9)
+    shapes[0, 4, 4, 1:8] = 1
+    shapes[1, 4, 1:8, 1:8] = 1
+    thin = thin_voxels(shapes)
+    assert thin[0, 4, 4, 1:8].all() and not thin[1, 4, 2:7, 2:7].any()
+
+
+def test_thin_and_hidden_weights_multiply():
+    prior, batch = tiny_prior_and_batch()
+    occ, free, target, corners = views(batch)
+    target, r = target.clone(), target.shape[-1]
+    for b in range(len(target)):  # two rods one voxel thick: one behind the seen surface, one in front
+        seen = occ[b].any(dim=0)  # (R, R) columns (j, k) with a seen voxel
+        j, k = (int(v) for v in torch.nonzero(seen)[0])
+        target[b, r - 1, j, k : k + 3] = 1
+        target[b, 0, r - 1, :] = 1
+    hidden = (target > 0.5) & (occ < 0.5) & (free < 0.5)
+    thin = thin_voxels(target)
+    assert (thin & hidden).any() and (thin & ~hidden).any() and (hidden & ~thin).any()
+    torch.manual_seed(3)
+    got = prior.loss(occ, free, target, corners, hidden_weight=3.0, thin_weight=5.0)
+    torch.manual_seed(3)
+    k = prior.config.box_dims
+    dist = prior.encode(occ, free)
+    code = prior.flow.to_code(corners.reshape(-1, 24))[0]
+    mean, log_var = dist.mean[:, :-k], dist.log_var[:, :-k]
+    latent = torch.cat([mean + torch.exp(0.5 * log_var) * torch.randn((1, *mean.shape))[0], code], dim=-1)
+    per_voxel = torch.where(hidden, 3.0, 1.0) * torch.where(thin, 5.0, 1.0)
+    p = torch.sigmoid(prior.decode_logits(latent)).clamp(1e-12, 1 - 1e-12)
+    bce = (-(target * torch.log(p) + (1 - target) * torch.log(1 - p)) * per_voxel).flatten(1).sum(-1)
+    assert torch.allclose(got["bce"], bce.mean(), rtol=1e-5)
+
+
 def test_best_of_many_steps_and_is_recorded(tmp_path):
     config = tiny_config("pssnet", 2, samples_per_view=3, hidden_weight=2.0)
     figures = train(config, tmp_path / "run")
@@ -103,6 +147,9 @@ def test_objective_settings_are_validated():
         tiny_config("pssnet", 1, samples_per_view=0)
     with pytest.raises(ClaspError, match="hidden_weight must be a positive number"):
         tiny_config("pssnet", 1, hidden_weight=0.0)
+    with pytest.raises(ClaspError, match="thin_weight must be a positive number"):
+        tiny_config("pssnet", 1, thin_weight=float("nan"))
+    assert tiny_config("pssnet", 1, thin_weight=4).objective() == {"thin_weight": 4.0}
     with pytest.raises(ClaspError, match="no best-of-many objective"):
         build_prior(tiny_config("vae_gan", 1, samples_per_view=2))
 
@@ -112,6 +159,16 @@ def test_resume_refuses_another_samples_per_view(tmp_path):
     with pytest.raises(ClaspError, match="different settings: samples_per_view"):
         train(tiny_config("pssnet", 4, samples_per_view=3), tmp_path / "run", resume=True)
     train(tiny_config("pssnet", 4, samples_per_view=2), tmp_path / "run", resume=True)
+
+
+def test_resume_reads_a_run_from_before_the_thin_weight_as_unweighted(tmp_path):
+    train(tiny_config("pssnet", 2), tmp_path / "run")
+    settings = json.loads((tmp_path / "run" / "train.json").read_text())
+    del settings["thin_weight"]
+    (tmp_path / "run" / "train.json").write_text(json.dumps(settings))
+    with pytest.raises(ClaspError, match="different settings: thin_weight"):
+        train(tiny_config("pssnet", 3, thin_weight=2.0), tmp_path / "run", resume=True)
+    train(tiny_config("pssnet", 3), tmp_path / "run", resume=True)
 
 
 def test_init_starts_from_the_checkpoints_weights(tmp_path):
