@@ -40,6 +40,9 @@ def command(
     thin_weight: float = typer.Option(
         1.0, "--thin-weight", help="BCE weight of target voxels on thin parts, e.g. a handle (1: unweighted)."
     ),
+    data_workers: int = typer.Option(
+        0, "--data-workers", help="Processes making training batches ahead of the steps (0: none); same weights."
+    ),
     force: bool = ForceOption,
     quiet: bool = QuietOption,
 ) -> None:
@@ -94,6 +97,7 @@ def command(
         samples_per_view=samples_per_view,
         hidden_weight=hidden_weight,
         thin_weight=thin_weight,
+        data_workers=data_workers,
     )
     if quiet:
         figures = train(settings, out, resume)

@@ -44,7 +44,9 @@ class TrainConfig:
     hidden_weight, thin_weight: the best-of-many objective of priors that have one (PSSNet): K
     posterior samples decoded per view, the best one's reconstruction trained, the weight of
     target-occupied voxels the view leaves unknown, and that of target voxels on thin parts (a
-    handle; plugins.voxel_vae.thin_voxels); 1, 1.0 and 1.0: the plain loss."""
+    handle; plugins.voxel_vae.thin_voxels); 1, 1.0 and 1.0: the plain loss. data_workers: processes
+    that make the training batches ahead of the steps (0: the training process makes each one
+    itself); the batches, and so the weights, are the same for any number."""
 
     plugin: str = "pssnet"
     data: DataConfig = field(default_factory=DataConfig)
@@ -63,8 +65,11 @@ class TrainConfig:
     samples_per_view: int = 1
     hidden_weight: float = 1.0
     thin_weight: float = 1.0
+    data_workers: int = 0
 
     def __post_init__(self) -> None:
+        if isinstance(self.data_workers, bool) or not isinstance(self.data_workers, int) or self.data_workers < 0:
+            raise ClaspError(f"data_workers must be a whole number >= 0, got {self.data_workers!r}")
         if isinstance(self.samples_per_view, bool) or not isinstance(self.samples_per_view, int):
             raise ClaspError(f"samples_per_view must be an integer, got {self.samples_per_view!r}")
         if self.samples_per_view < 1:
@@ -111,6 +116,41 @@ class _AveragedGradients:
 
     def __getattr__(self, name):
         return getattr(self.optimizer, name)
+
+
+class StepBatches(torch.utils.data.Dataset):
+    """Item i: the training batch of step ``start`` + i for process ``rank`` of ``world_size``,
+    samples (step · world_size + rank) · batch_size onwards of the train split (priors.data
+    makes each sample from its own seed, so a batch is the same wherever it is made)."""
+
+    def __init__(self, config: TrainConfig, start: int, world_size: int, rank: int):
+        self.data, self.batch_size = config.data, config.batch_size
+        self.start, self.steps, self.world_size, self.rank = start, config.steps, world_size, rank
+
+    def __len__(self) -> int:
+        return max(0, self.steps - self.start)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        first = ((self.start + i) * self.world_size + self.rank) * self.batch_size
+        return make_batch(self.data, range(first, first + self.batch_size), "train")
+
+
+def training_batches(config: TrainConfig, start: int, world_size: int = 1, rank: int = 0, pin: bool = False):
+    """An iterator over the batches of steps ``start``..config.steps − 1 (:class:`StepBatches`),
+    made by ``config.data_workers`` processes ahead of use (spawned: open3d's ray casting does
+    not survive a fork), or in this process when 0."""
+    batches = StepBatches(config, start, world_size, rank)
+    if config.data_workers == 0:
+        return (batches[i] for i in range(len(batches)))
+    loader = torch.utils.data.DataLoader(
+        batches,
+        batch_size=None,
+        num_workers=config.data_workers,
+        prefetch_factor=4,
+        pin_memory=pin,
+        multiprocessing_context="spawn",
+    )
+    return iter(loader)
 
 
 def build_prior(config: TrainConfig):
@@ -196,9 +236,9 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
     figures: dict = {}
     best = _best_iou(out) if resume else -1.0
     started = time.perf_counter()
-    for step in range(start, config.steps):
-        first = (step * world_size + rank) * config.batch_size
-        batch = _to(make_batch(config.data, range(first, first + config.batch_size), "train"), device)
+    batches = training_batches(config, start, world_size, rank, pin=device.type == "cuda")
+    for step, batch in enumerate(batches, start):  # to the end, where a loader shuts its workers down
+        batch = _to(batch, device)
         prior.train()
         # the step's own seed (latent sampling in the step uses the global generator): a resumed
         # run continues exactly as an uninterrupted one

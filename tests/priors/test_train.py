@@ -81,6 +81,19 @@ def test_resume_matches_an_uninterrupted_run(tmp_path):
         assert torch.allclose(whole[key], parts[key], atol=1e-6), key
 
 
+def test_data_workers_give_the_same_weights_and_resume_too(tmp_path):
+    train(tiny_config("pssnet", 4), tmp_path / "inline")
+    train(tiny_config("pssnet", 2, data_workers=2), tmp_path / "workers")
+    train(tiny_config("pssnet", 4, data_workers=1), tmp_path / "workers", resume=True)
+    inline = weights(tmp_path / "inline" / "last.safetensors")
+    workers = weights(tmp_path / "workers" / "last.safetensors")
+    assert inline.keys() == workers.keys()
+    for key in inline:
+        assert torch.equal(inline[key], workers[key]), key
+    with pytest.raises(ClaspError, match="data_workers must be a whole number"):
+        tiny_config("pssnet", 1, data_workers=-1)
+
+
 def test_resume_refuses_other_settings(tmp_path):
     from clasp_perception.errors import ClaspError
 
