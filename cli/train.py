@@ -40,6 +40,11 @@ def command(
     thin_weight: float = typer.Option(
         1.0, "--thin-weight", help="BCE weight of target voxels on thin parts, e.g. a handle (1: unweighted)."
     ),
+    shape_blocks: Optional[Path] = typer.Option(
+        None,
+        "--shape-blocks",
+        help="Training shapes voxelized beforehand (python -m clasp_perception.priors.blocks): no open3d needed.",
+    ),
     data_workers: int = typer.Option(
         0, "--data-workers", help="Processes making training batches ahead of the steps (0: none); same weights."
     ),
@@ -70,7 +75,12 @@ def command(
     check_output(
         out,
         folder=True,
-        inputs=[mesh_folder, Path(config) if config not in ("cpu", "original") else None, checkpoint_file(init)],
+        inputs=[
+            mesh_folder,
+            Path(config) if config not in ("cpu", "original") else None,
+            checkpoint_file(init),
+            shape_blocks,
+        ],
         force=force or (out / "train.json").is_file(),
     )
     data = DataConfig(
@@ -98,6 +108,7 @@ def command(
         hidden_weight=hidden_weight,
         thin_weight=thin_weight,
         data_workers=data_workers,
+        shape_blocks=shape_blocks,
     )
     if quiet:
         figures = train(settings, out, resume)

@@ -12,6 +12,8 @@ same index always gives the same tensors and the train and validation splits nev
 Mug and pitcher shapes are drawn from a pool of ``config.shapes`` per split (split-specific shape
 seeds, so validation shapes are never trained on); every shape is voxelized once per rotation and
 kept in an in-memory cache, and a sample only pastes the cached block at an integer offset.
+Where open3d is missing (a GPU host), a file of the blocks made beforehand (priors.blocks) serves
+instead: this module imports open3d and the shape library only to voxelize.
 
 The view (:func:`observe`): per (j, k) column the first occupied voxel along +x is known-occupied,
 the voxels in front of it known-free, nothing behind it known; columns that see nothing are free
@@ -29,14 +31,19 @@ import itertools
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import open3d as o3d
 import torch
 import torch.nn.functional as F
 
 from clasp_perception.errors import ClaspError
-from clasp_perception.simulation import shapes
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+    from clasp_perception.priors.blocks import ShapeBlocks
+    from clasp_perception.simulation.shapes import Shape
 
 DATASETS = ("aab", "mugs", "pitchers", "meshes")
 SPLITS = ("train", "val")
@@ -143,6 +150,8 @@ class MeshVoxelizer:
     """
 
     def __init__(self, mesh: o3d.geometry.TriangleMesh):
+        import open3d as o3d
+
         self.vertices = np.asarray(mesh.vertices).copy()
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
@@ -155,6 +164,8 @@ class MeshVoxelizer:
         centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         if rotation is not None:
             centres = centres @ np.asarray(rotation)  # R^T p, row-wise
+        import open3d as o3d
+
         query = o3d.core.Tensor(centres.astype(np.float32))
         inside = self.scene.compute_occupancy(query, nsamples=3).numpy() > 0
         near = self.scene.compute_distance(query).numpy() < SURFACE_BAND * voxel_size
@@ -255,9 +266,11 @@ def _cached(cache: OrderedDict, key, make, size: int):
     return value
 
 
-def load_meshes(folder, scale: float = 1.0) -> list[shapes.Shape]:
+def load_meshes(folder, scale: float = 1.0) -> list[Shape]:
     """Every readable watertight .obj/.ply/.stl under ``folder`` (recursively, sorted by path),
     scaled by ``scale``; ClaspError naming the folder if it is missing or none can be read."""
+    from clasp_perception.simulation.shapes import mesh_file
+
     folder = Path(folder)
     if not folder.is_dir():
         raise ClaspError("mesh folder not found", folder)
@@ -265,7 +278,7 @@ def load_meshes(folder, scale: float = 1.0) -> list[shapes.Shape]:
     loaded, reasons = [], []
     for path in files:
         try:
-            loaded.append(shapes.mesh_file(path, (scale,) * 3))
+            loaded.append(mesh_file(path, (scale,) * 3))
         except ClaspError as error:
             reasons.append(str(error))
     if not loaded:
@@ -282,9 +295,17 @@ class ShapeDataset(torch.utils.data.Dataset):
     axis-aligned bounding box in grid index units (see :func:`box_corners`, CORNER_ORDER).
     Voxelized shapes are cached bit-packed per (shape, rotation) (``cache_size`` blocks, least
     recently used out; 256 mugs × 72 yaws at 64³ take about 15 MB, pitchers about 150 MB).
+    ``blocks``: a priors.blocks file made for this config, read instead of voxelizing.
     """
 
-    def __init__(self, config: DataConfig, split: str = "train", length: int = 10_000, cache_size: int = 100_000):
+    def __init__(
+        self,
+        config: DataConfig,
+        split: str = "train",
+        length: int = 10_000,
+        cache_size: int = 100_000,
+        blocks: ShapeBlocks | None = None,
+    ):
         if split not in SPLITS:
             raise ClaspError(f"unknown split {split!r}: use one of {', '.join(SPLITS)}")
         self.config = config
@@ -296,6 +317,9 @@ class ShapeDataset(torch.utils.data.Dataset):
         self._meshes = load_meshes(config.mesh_folder, config.mesh_scale) if config.dataset == "meshes" else None
         self._blocks: OrderedDict = OrderedDict()
         self._voxelizers: dict[int, tuple[str, MeshVoxelizer]] = {}
+        self._shape_blocks = blocks
+        if blocks is not None:
+            blocks.check(config)
 
     def __len__(self) -> int:
         return self.length
@@ -334,18 +358,26 @@ class ShapeDataset(torch.utils.data.Dataset):
             return box_block(rng.integers(lo, hi + 1, size=3))
         count = cfg.shapes if self._meshes is None else len(self._meshes)
         shape_id, rot_id = int(rng.integers(count)), int(rng.integers(len(self._rotations)))
-
-        def make() -> tuple[np.ndarray, tuple]:
-            name, voxelizer = self._voxelizer(shape_id)
-            block = voxelizer.block(cfg.voxel, self._rotations[rot_id])
-            if max(block.shape) > R:
-                raise ClaspError(
-                    f"{name}: the shape ({block.shape} voxels) does not fit a {R}³ grid of {cfg.voxel} m voxels"
-                )
-            return np.packbits(block), block.shape
-
-        bits, dims = _cached(self._blocks, (shape_id, rot_id), make, self.cache_size)
+        if self._shape_blocks is not None:
+            bits, dims = self._shape_blocks.get(self._split_id, shape_id, rot_id)
+        else:
+            bits, dims = _cached(
+                self._blocks, (shape_id, rot_id), lambda: self.packed_block(shape_id, rot_id), self.cache_size
+            )
         return np.unpackbits(bits, count=int(np.prod(dims))).reshape(dims).astype(bool)
+
+    def packed_block(self, shape_id: int, rot_id: int) -> tuple[np.ndarray, tuple[int, int, int]]:
+        """Shape ``shape_id`` of the split at rotation ``rot_id``, voxelized on a tight lattice
+        resting on k = 0: np.packbits of the (nx, ny, nz) bool block, and its dims; ClaspError if
+        it does not fit the grid."""
+        cfg, r = self.config, self.config.resolution
+        name, voxelizer = self._voxelizer(shape_id)
+        block = voxelizer.block(cfg.voxel, self._rotations[rot_id])
+        if max(block.shape) > r:
+            raise ClaspError(
+                f"{name}: the shape ({block.shape} voxels) does not fit a {r}³ grid of {cfg.voxel} m voxels"
+            )
+        return np.packbits(block), block.shape
 
     def _voxelizer(self, shape_id: int) -> tuple[str, MeshVoxelizer]:
         """The shape's name (its file for meshes) and voxelizer, kept for every shape."""
@@ -354,6 +386,8 @@ class ShapeDataset(torch.utils.data.Dataset):
                 shape = self._meshes[shape_id]
                 name = shape.params["path"]
             else:
+                from clasp_perception.simulation import shapes
+
                 factory = shapes.mug if self.config.dataset == "mugs" else shapes.pitcher
                 shape = factory(np.random.default_rng([self.config.seed, self._split_id, 1, shape_id]))
                 name = f"{shape.name} {shape_id}"
@@ -384,9 +418,16 @@ def front_end_offset(block: np.ndarray, resolution: int, voxel_size: float) -> n
 _DATASETS: OrderedDict = OrderedDict()
 
 
-def make_batch(config: DataConfig, indices, split: str = "train") -> dict[str, torch.Tensor]:
+def make_batch(config: DataConfig, indices, split: str = "train", blocks=None) -> dict[str, torch.Tensor]:
     """Samples ``indices`` of ``config``'s split stacked: "known_occupied", "known_free", "target"
-    (B, R, R, R) and "box_corners" (B, 8, 3) float32. Datasets (and their shape caches) are kept
-    per (config, split) between calls."""
-    dataset = _cached(_DATASETS, (repr(config), split), lambda: ShapeDataset(config, split), 4)
-    return dataset.batch(indices)
+    (B, R, R, R) and "box_corners" (B, 8, 3) float32; ``blocks``: the path of a priors.blocks file
+    to read the shapes from (None: voxelize them). Datasets (and their shape caches) are kept per
+    (config, split, blocks) between calls."""
+
+    def make() -> ShapeDataset:
+        from clasp_perception.priors.blocks import ShapeBlocks
+
+        return ShapeDataset(config, split, blocks=ShapeBlocks(blocks) if blocks is not None else None)
+
+    key = (repr(config), split, None if blocks is None else str(blocks))
+    return _cached(_DATASETS, key, make, 4).batch(indices)

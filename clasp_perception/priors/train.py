@@ -46,7 +46,9 @@ class TrainConfig:
     target-occupied voxels the view leaves unknown, and that of target voxels on thin parts (a
     handle; plugins.voxel_vae.thin_voxels); 1, 1.0 and 1.0: the plain loss. data_workers: processes
     that make the training batches ahead of the steps (0: the training process makes each one
-    itself); the batches, and so the weights, are the same for any number."""
+    itself); the batches, and so the weights, are the same for any number. shape_blocks: a
+    priors.blocks file of the training shapes, read instead of voxelizing (for hosts without open3d;
+    the same samples)."""
 
     plugin: str = "pssnet"
     data: DataConfig = field(default_factory=DataConfig)
@@ -66,8 +68,11 @@ class TrainConfig:
     hidden_weight: float = 1.0
     thin_weight: float = 1.0
     data_workers: int = 0
+    shape_blocks: str | None = None
 
     def __post_init__(self) -> None:
+        if self.shape_blocks is not None:
+            self.shape_blocks = str(self.shape_blocks)
         if isinstance(self.data_workers, bool) or not isinstance(self.data_workers, int) or self.data_workers < 0:
             raise ClaspError(f"data_workers must be a whole number >= 0, got {self.data_workers!r}")
         if isinstance(self.samples_per_view, bool) or not isinstance(self.samples_per_view, int):
@@ -124,7 +129,7 @@ class StepBatches(torch.utils.data.Dataset):
     makes each sample from its own seed, so a batch is the same wherever it is made)."""
 
     def __init__(self, config: TrainConfig, start: int, world_size: int, rank: int):
-        self.data, self.batch_size = config.data, config.batch_size
+        self.data, self.batch_size, self.blocks = config.data, config.batch_size, config.shape_blocks
         self.start, self.steps, self.world_size, self.rank = start, config.steps, world_size, rank
 
     def __len__(self) -> int:
@@ -132,7 +137,7 @@ class StepBatches(torch.utils.data.Dataset):
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         first = ((self.start + i) * self.world_size + self.rank) * self.batch_size
-        return make_batch(self.data, range(first, first + self.batch_size), "train")
+        return make_batch(self.data, range(first, first + self.batch_size), "train", self.blocks)
 
 
 def training_batches(config: TrainConfig, start: int, world_size: int = 1, rank: int = 0, pin: bool = False):
@@ -218,6 +223,10 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
         torch.cuda.set_device(device)
 
+    if config.shape_blocks is not None:  # a wrong file fails before anything is written
+        from clasp_perception.priors.blocks import ShapeBlocks
+
+        ShapeBlocks(config.shape_blocks).check(config.data)
     prior = build_prior(config)
     if config.init is not None and not resume:
         _start_from(prior, config.init)
@@ -232,7 +241,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
         out.mkdir(parents=True, exist_ok=True)
         mark_output(out)
         write_json(out / "train.json", {**config.to_dict(), "world_size": world_size})
-    val_batch = _to(make_batch(config.data, range(config.val_size), "val"), device)
+    val_batch = _to(make_batch(config.data, range(config.val_size), "val", config.shape_blocks), device)
     figures: dict = {}
     best = _best_iou(out) if resume else -1.0
     started = time.perf_counter()
