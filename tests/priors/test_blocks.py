@@ -8,9 +8,11 @@ import json
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
+from clitools import run_cli
 from test_train import tiny_config, weights
 
 from clasp_perception.errors import ClaspError
@@ -87,3 +89,11 @@ def test_training_from_the_file_runs_without_open3d(blocks_file, tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads((tmp_path / "run" / "last.json").read_text())["step"] == 2
+
+
+def test_clasp_train_refuses_blocks_of_other_settings_by_name(blocks_file, tmp_path, capfd):
+    config = Path(__file__).resolve().parents[2] / "plugins" / "configs" / "pssnet_cpu32.json"
+    args = ["train", "pssnet", "--dataset", "mugs", "--config", config, "--shape-blocks", blocks_file]
+    code, _, err = run_cli([*args, "--steps", "1", "--out", tmp_path / "run"], capfd)
+    assert code == 2 and "mugs.npz: shape blocks made with other settings" in err, err
+    assert not (tmp_path / "run").exists()
