@@ -10,6 +10,14 @@
 #   echo /.device/ >> .git/info/exclude
 #   python -m clasp_perception.priors.blocks --dataset mugs --resolution 64 --seed 0 \
 #       --out .device/mugs64_seed0.npz        # 36,864 blocks: 3.7 min on one core, 1.5 MB
+#   (pitchers at 64³: about 53 min on one core and 22 MB, from a run over 8 of the 256 shapes per split)
+#
+# The tool sends at most 64 MiB of working tree, and the tracked files are about 97 MB, 73 MB of
+# them shipped weights (session 12). The run needs none of them unless --init names one, so move
+# them out of the checkout for the call and back after it (untested: how the tool treats a
+# tracked file missing from the tree):
+#
+#   mkdir -p /tmp/weights && mv plugins/weights/*.safetensors /tmp/weights/   # and after: mv back
 #
 # then, through the device tool's run (carry [".device"], timeout_s above SECONDS + 90):
 #
