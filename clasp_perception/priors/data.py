@@ -153,6 +153,7 @@ class MeshVoxelizer:
         import open3d as o3d
 
         self.vertices = np.asarray(mesh.vertices).copy()
+        self._points = o3d.core.Tensor  # query points for the scene
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
 
@@ -164,9 +165,7 @@ class MeshVoxelizer:
         centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         if rotation is not None:
             centres = centres @ np.asarray(rotation)  # R^T p, row-wise
-        import open3d as o3d
-
-        query = o3d.core.Tensor(centres.astype(np.float32))
+        query = self._points(centres.astype(np.float32))
         inside = self.scene.compute_occupancy(query, nsamples=3).numpy() > 0
         near = self.scene.compute_distance(query).numpy() < SURFACE_BAND * voxel_size
         return (inside | near).reshape(tuple(dims))

@@ -142,8 +142,9 @@ class StepBatches(torch.utils.data.Dataset):
 
 def training_batches(config: TrainConfig, start: int, world_size: int = 1, rank: int = 0, pin: bool = False):
     """An iterator over the batches of steps ``start``..config.steps − 1 (:class:`StepBatches`),
-    made by ``config.data_workers`` processes ahead of use (spawned: open3d's ray casting does
-    not survive a fork), or in this process when 0."""
+    made by ``config.data_workers`` processes ahead of use, or in this process when 0. Workers
+    are spawned rather than forked, so each starts clean instead of inheriting this process's
+    open3d scenes and thread pools."""
     batches = StepBatches(config, start, world_size, rank)
     if config.data_workers == 0:
         return (batches[i] for i in range(len(batches)))
