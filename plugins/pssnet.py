@@ -133,8 +133,9 @@ class PSSNet(VoxelVAE):
         weight = None
         if (hidden_weight, thin_weight) != (1.0, 1.0):
             hidden = target * (1 - known_occupied.to(target.dtype)) * (1 - known_free.to(target.dtype))
-            thin = thin_voxels(target).to(target.dtype)
-            weight = (1 + (hidden_weight - 1) * hidden) * (1 + (thin_weight - 1) * thin)
+            weight = 1 + (hidden_weight - 1) * hidden
+            if thin_weight != 1.0:
+                weight = weight * (1 + (thin_weight - 1) * thin_voxels(target).to(target.dtype))
             weight = weight.repeat(samples_per_view, 1, 1, 1)
         bce = self.bce(latent, target.repeat(samples_per_view, 1, 1, 1), weight)
         bce = bce.view(samples_per_view, -1).amin(0)

@@ -15,6 +15,7 @@ with offsets (N + 1,).
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import time
@@ -73,6 +74,13 @@ class ShapeBlocks:
                 f"no block for split {SPLITS[split_id]} shape {shape_id} rotation {rotation_id}", self.path
             )
         return self._bits[self._offsets[i] : self._offsets[i + 1]], tuple(int(d) for d in self._dims[i])
+
+
+@functools.lru_cache(maxsize=4)
+def open_blocks(path: str) -> ShapeBlocks:
+    """The ShapeBlocks of ``path``, read once per process (training checks it, then its train and
+    validation sets read it)."""
+    return ShapeBlocks(path)
 
 
 def write_blocks(config: DataConfig, out: str | Path, progress=None) -> Path:

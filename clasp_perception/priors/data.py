@@ -424,9 +424,9 @@ def make_batch(config: DataConfig, indices, split: str = "train", blocks=None) -
     (config, split, blocks) between calls."""
 
     def make() -> ShapeDataset:
-        from clasp_perception.priors.blocks import ShapeBlocks
+        from clasp_perception.priors.blocks import open_blocks
 
-        return ShapeDataset(config, split, blocks=ShapeBlocks(blocks) if blocks is not None else None)
+        return ShapeDataset(config, split, blocks=open_blocks(str(blocks)) if blocks is not None else None)
 
     key = (repr(config), split, None if blocks is None else str(blocks))
     return _cached(_DATASETS, key, make, 4).batch(indices)

@@ -225,9 +225,9 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
         torch.cuda.set_device(device)
 
     if config.shape_blocks is not None:  # a wrong file fails before anything is written
-        from clasp_perception.priors.blocks import ShapeBlocks
+        from clasp_perception.priors.blocks import open_blocks
 
-        ShapeBlocks(config.shape_blocks).check(config.data)
+        open_blocks(config.shape_blocks).check(config.data)
     prior = build_prior(config)
     if config.init is not None and not resume:
         _start_from(prior, config.init)

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 from clitools import run_cli
-from test_train import tiny_config, weights
+from test_train import TRAIN_SCRIPT, tiny_config, weights
 
 from clasp_perception.errors import ClaspError
 from clasp_perception.priors.blocks import ShapeBlocks, write_blocks
@@ -71,16 +71,7 @@ def test_training_from_the_file_gives_the_same_weights(blocks_file, tmp_path):
 def test_training_from_the_file_runs_without_open3d(blocks_file, tmp_path):
     settings = _mug_config(2, shape_blocks=str(blocks_file)).to_dict()
     (tmp_path / "settings.json").write_text(json.dumps(settings))
-    script = (
-        "import json, sys\n"
-        "sys.modules['open3d'] = None  # import open3d now raises ImportError\n"
-        "from clasp_perception.priors.data import DataConfig\n"
-        "from clasp_perception.priors.train import TrainConfig, train\n"
-        "settings = json.load(open(sys.argv[1]))\n"
-        "settings['data'] = DataConfig(**settings['data'])\n"
-        "train(TrainConfig(**settings), sys.argv[2])\n"
-        "assert 'open3d' not in sys.modules or sys.modules['open3d'] is None\n"
-    )
+    script = "import sys\nsys.modules['open3d'] = None  # import open3d now raises ImportError\n" + TRAIN_SCRIPT
     proc = subprocess.run(
         [sys.executable, "-c", script, str(tmp_path / "settings.json"), str(tmp_path / "run")],
         capture_output=True,

@@ -81,10 +81,31 @@ def test_resume_matches_an_uninterrupted_run(tmp_path):
         assert torch.allclose(whole[key], parts[key], atol=1e-6), key
 
 
+TRAIN_SCRIPT = (
+    "import json, sys\n"
+    "from clasp_perception.priors.data import DataConfig\n"
+    "from clasp_perception.priors.train import TrainConfig, train\n"
+    "settings = json.load(open(sys.argv[1]))\n"
+    "settings['data'] = DataConfig(**settings['data'])\n"
+    "train(TrainConfig(**settings), sys.argv[2], resume=sys.argv[3:] == ['resume'])\n"
+)
+"""train(TrainConfig from the JSON file argv[1], out argv[2], resume when argv[3] is "resume")."""
+
+
+def _train_in_subprocess(config: TrainConfig, out: Path, resume: bool = False) -> None:
+    """train() in a fresh interpreter. After a loader with spawned workers has run in a process, a
+    torchrun launched later from that process aborted in about 1 of 6 runs of this folder's tests
+    (test_torchrun_with_two_gloo_processes; cause not found), so the worker runs keep out of pytest's."""
+    (out.parent / f"{out.name}.json").write_text(json.dumps(config.to_dict()))
+    args = [sys.executable, "-c", TRAIN_SCRIPT, out.parent / f"{out.name}.json", out, "resume" if resume else "new"]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+
 def test_data_workers_give_the_same_weights_and_resume_too(tmp_path):
     train(tiny_config("pssnet", 4), tmp_path / "inline")
-    train(tiny_config("pssnet", 2, data_workers=2), tmp_path / "workers")
-    train(tiny_config("pssnet", 4, data_workers=1), tmp_path / "workers", resume=True)
+    _train_in_subprocess(tiny_config("pssnet", 2, data_workers=2), tmp_path / "workers")
+    _train_in_subprocess(tiny_config("pssnet", 4, data_workers=1), tmp_path / "workers", resume=True)
     inline = weights(tmp_path / "inline" / "last.safetensors")
     workers = weights(tmp_path / "workers" / "last.safetensors")
     assert inline.keys() == workers.keys()
@@ -105,14 +126,7 @@ def test_resume_refuses_other_settings(tmp_path):
 def test_torchrun_with_two_gloo_processes(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps(tiny_config("pssnet", 2).to_dict()))
     script = tmp_path / "run.py"
-    script.write_text(
-        "import json, sys\n"
-        "from clasp_perception.priors.data import DataConfig\n"
-        "from clasp_perception.priors.train import TrainConfig, train\n"
-        "settings = json.load(open(sys.argv[1]))\n"
-        "settings['data'] = DataConfig(**settings['data'])\n"
-        "train(TrainConfig(**settings), sys.argv[2])\n"
-    )
+    script.write_text(TRAIN_SCRIPT)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
         [BIN / "torchrun", "--nproc_per_node=2", "--standalone", script, tmp_path / "config.json", tmp_path / "ddp"],
