@@ -103,7 +103,7 @@ def _train_in_subprocess(config: TrainConfig, out: Path, resume: bool = False) -
 
 
 def test_data_workers_give_the_same_weights_and_resume_too(tmp_path):
-    train(tiny_config("pssnet", 4), tmp_path / "inline")
+    _train_in_subprocess(tiny_config("pssnet", 4), tmp_path / "inline")  # the same torch threads as the others
     _train_in_subprocess(tiny_config("pssnet", 2, data_workers=2), tmp_path / "workers")
     _train_in_subprocess(tiny_config("pssnet", 4, data_workers=1), tmp_path / "workers", resume=True)
     inline = weights(tmp_path / "inline" / "last.safetensors")
