@@ -18,7 +18,10 @@ from clasp_perception.cli.common import (
 )
 
 MethodOption = typer.Option(
-    "clasp", "--method", help="Belief update, as clasp run's: clasp (the paper's), clasp_resample (redraws depleted)."
+    "clasp",
+    "--method",
+    help="Belief update, as clasp run's: clasp (the paper's), clasp_resample (redraws depleted), "
+    "clasp_jitter (its copies jittered).",
 )
 
 

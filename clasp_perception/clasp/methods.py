@@ -46,7 +46,8 @@ class Belief:
 class UpdateReport:
     """What one update did: projections attempted and how they ended, the contact's candidate
     and excluded objects, whether no object could explain it, the particles resampled and
-    redrawn (clasp_resample), and its wall time (s)."""
+    redrawn (clasp_resample), the resampled copies moved by jitter (clasp_jitter), and its wall
+    time (s)."""
 
     measurement: int
     contact: bool
@@ -60,6 +61,7 @@ class UpdateReport:
     accepted: int = 0
     resampled: int = 0
     redrawn: int = 0
+    jittered: int = 0
     seconds: float = 0.0
 
     def count(self, outcome: torch.Tensor, steps: torch.Tensor) -> None:
@@ -335,6 +337,36 @@ class ClaspResample(Clasp):
                 values[rejected] = values[source]
             belief.accepted[rejected] = True
             report.resampled = len(rejected)
+            self._spread(belief, scene, rejected, generator, report)
+
+    def _spread(self, belief, scene, copies, generator, report):
+        """What to do with the copies (K,) just resampled: nothing here (clasp_jitter moves them)."""
+
+
+class ClaspJitter(ClaspResample):
+    """Beyond the paper: clasp_resample whose copies are moved apart in latent space (a
+    regularized particle filter's jitter). Each copy's latents get Gaussian noise of ``jitter``
+    times the encoder's σ per dimension and are projected onto every constraint so far; an
+    object whose moved latent fails keeps the copy's latent, which satisfied them. Identical
+    copies predict the same outcome of every probe, so without this an information-gain policy
+    sees no disagreement once the particles descend from a few survivors."""
+
+    name = "clasp_jitter"
+    summary = "beyond the paper: clasp_resample with the copies jittered in latent space and re-projected"
+    jitter = 0.3
+
+    def _spread(self, belief, scene, copies, generator, report):
+        J = len(scene.objects)
+        pairs = torch.cartesian_prod(copies, torch.arange(J))
+        sigma = torch.exp(0.5 * self.distribution.log_var).cpu()[pairs[:, 1]]  # (K·J, D)
+        noise = torch.randn(sigma.shape, generator=generator) * sigma * self.jitter
+        kept = belief.latents[pairs[:, 0], pairs[:, 1]].clone()
+        belief.latents[pairs[:, 0], pairs[:, 1]] = kept + noise
+        result = self._project(belief, scene, pairs, belief.assigned[pairs[:, 0], :, pairs[:, 1]], report)
+        moved = result.satisfied.cpu()
+        belief.latents[pairs[:, 0], pairs[:, 1]] = torch.where(moved[:, None], result.latents.cpu(), kept)
+        belief.occupancy[pairs[moved, 0], pairs[moved, 1]] = result.occupancy[moved.to(result.occupancy.device)].cpu()
+        report.jittered = int(moved.sum())
 
 
 class ClaspIgnorePrior(Clasp):
@@ -445,6 +477,7 @@ METHODS: dict[str, type[Method]] = {
         ClaspAcceptFailed,
         ClaspNoDisambiguation,
         ClaspResample,
+        ClaspJitter,
         ClaspOwnAssignment,
     )
 }

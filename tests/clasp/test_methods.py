@@ -222,6 +222,7 @@ def test_same_seed_same_belief_and_every_method_is_listed():
     assert set(METHODS) == {
         "clasp",
         "clasp_resample",
+        "clasp_jitter",
         "clasp_own_assignment",
         "ignore_prior",
         "accept_failed",
@@ -260,6 +261,23 @@ def test_clasp_resample_replaces_rejected_particles_by_accepted_ones():
     accepted_latents = clasp.latents[clasp.accepted]
     for latent in resampled.latents:
         assert (latent[None] == accepted_latents).all(-1).all(-1).any()
+
+
+def test_clasp_jitter_moves_the_copies_apart_and_keeps_them_valid():
+    """As above, but clasp_jitter moves the copies off their sources in latent space and
+    re-projects them: every particle still explains the contact and keeps out of swept space (the
+    projection's thresholds, on shapes decoded afresh), and the moved copies are new latents."""
+    config = ProjectionConfig(lr=0.05, max_steps=20)
+    s, prior = scene(depth_guess=5.0)
+    method, belief, gen = start("clasp_jitter", s, prior, particles=16, config=config)
+    s.add_evidence([swept_from(12)], [voxel(9, 6, 2)], 0)
+    report = method.update(belief, s, gen)
+    assert belief.accepted.all() and 0 < report.jittered <= report.resampled < 16
+    decoded = prior.decode(belief.latents[:, 0]).reshape(16, R, R, R)
+    assert torch.allclose(belief.occupancy[:, 0], decoded.reshape(16, -1), atol=1e-5)
+    assert (decoded[:, 12:].amax((1, 2, 3)) <= config.delta).all() and (decoded[:, 9, 6, 2] >= config.occupied).all()
+    distinct = torch.unique(belief.latents[:, 0], dim=0)
+    assert len(distinct) >= 16 - report.resampled + report.jittered
 
 
 def test_clasp_resample_redraws_when_no_particle_is_left():
