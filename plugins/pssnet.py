@@ -152,9 +152,12 @@ class PSSNet(VoxelVAE):
         """Take ``start``'s weights (``clasp train --init``). A posterior encoder that ``start``
         lacks begins as a copy of its view encoder with zero weights on the complete-shape
         channel, so that q = p at the start and training adds what the shape tells beyond the
-        view; ClaspError if the configs differ otherwise."""
+        view. ``start`` may have another voxel size (the layers are the same), so that a finer
+        grid of the same resolution starts from a coarser one's weights. ClaspError if the
+        configs differ otherwise."""
         mine, theirs = self.config.to_dict(), start.config.to_dict()
-        if differing := [k for k in mine if k != "posterior_encoder" and mine[k] != theirs[k]]:
+        free = ("posterior_encoder", "voxel_size")
+        if differing := [k for k in mine if k not in free and mine[k] != theirs[k]]:
             raise ClaspError(f"another model config ({', '.join(differing)})")
         if start.config.posterior_encoder and not self.config.posterior_encoder:
             raise ClaspError("it has a posterior encoder and this config has none")

@@ -1,10 +1,11 @@
 """PSSNet as a conditional VAE (config posterior_encoder): the KL between two Gaussians, the loss
 against a hand-written one, starting from a checkpoint without the second encoder (q = p at the
-start), and configs written before the key existed."""
+start) or at another voxel size, and configs written before the key existed."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 import torch
@@ -90,6 +91,24 @@ def test_init_without_a_posterior_encoder_copies_the_view_encoder(tmp_path):
     train(cvae_config(steps=2, init=config.init), tmp_path / "cvae")
     loaded = PSSNet.load(tmp_path / "cvae" / "last.safetensors")
     assert loaded.config.posterior_encoder and hasattr(loaded, "posterior")
+
+
+def test_init_from_another_voxel_size_takes_every_weight_and_other_layers_are_refused(tmp_path):
+    coarse = tiny_config("pssnet", 2)
+    train(coarse, tmp_path / "coarse")
+    start = str(tmp_path / "coarse" / "last.safetensors")
+    fine = tiny_config("pssnet", 1, init=start)
+    fine.data = replace(fine.data, voxel_size=fine.data.voxel_size / 2)
+    fine.model["voxel_size"] = fine.data.voxel_size
+    prior = build_prior(fine)
+    _start_from(prior, start)
+    assert prior.voxel_size == pytest.approx(0.014)
+    for name, value in PSSNet.load(start).state_dict().items():
+        assert torch.equal(prior.state_dict()[name], value), name
+    wider = tiny_config("pssnet", 1)
+    wider.model["flow_couplings"] += 1
+    with pytest.raises(ClaspError, match=r"another model config \(flow_couplings\)"):
+        _start_from(build_prior(wider), start)
 
 
 def test_a_posterior_encoder_cannot_start_a_plain_prior(tmp_path):
