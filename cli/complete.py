@@ -21,8 +21,9 @@ def command(
     quiet: bool = QuietOption,
 ) -> None:
     """Encode OBJ's view with the prior, sample latents, decode them into occupancy probabilities on
-    the prior's grid: OBJ's grid resampled to the prior's voxels if it differs, and moved by whole
-    voxels to where the prior expects the object (the output's T_world_grid is that grid's frame)."""
+    the prior's grid: OBJ's grid (a window of it where the prior's grid spans less) resampled to the
+    prior's voxels if they differ, and moved by whole voxels to where the prior expects the object
+    (the output's T_world_grid is that grid's frame)."""
     import numpy as np
     import torch
 
@@ -31,13 +32,13 @@ def command(
     from clasp_perception.io.objects import read_object
     from clasp_perception.priors.interface import checkpoint_file, load_prior
     from clasp_perception.priors.placement import placed_view
-    from clasp_perception.priors.resample import orthographic_view, view_to_prior
+    from clasp_perception.priors.resample import orthographic_view, prior_window, view_to_prior
 
     checks.count(samples, "--samples")
     checks.seed(seed)
     check_output(out, folder=False, inputs=[obj, checkpoint_file(checkpoint)], suffix=".npz")
-    observation = read_object(obj)
     model = load_prior(prior, checkpoint, device).eval()
+    observation = prior_window(read_object(obj), model.resolution, model.voxel_size)
     # float32 occupancies, written out, plus the decoder's widest layer (about 8 grids a sample)
     checks.memory(36 * samples * model.resolution**3, f"--samples {samples} ({model.resolution}³)")
     occ, _ = view_to_prior(

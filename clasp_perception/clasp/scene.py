@@ -1,7 +1,8 @@
 """What a belief is conditioned on: per object, vision and robot evidence on the prior's grid.
 
-Each object's grid is perception's, moved onto the prior's resolution and voxel size
-(priors.resample) and translated by whole voxels to where the prior expects the object
+Each object's grid is perception's (a window of it where the prior's grid spans less), moved onto
+the prior's resolution and voxel size (priors.resample) and translated by whole voxels to where
+the prior expects the object
 (priors.placement), so decoded shapes, constraints and ground truth share one grid per object;
 its T_world_grid is that grid's frame. Robot measurements arrive one at a time (paper eq. 1, 2): each adds
 to the swept free space of every object and, if it ended in contact, adds one contact event with
@@ -22,7 +23,7 @@ from clasp_perception.errors import ClaspError
 from clasp_perception.perception.voxelize import known_occupied_from_points
 from clasp_perception.priors.interface import ShapePrior
 from clasp_perception.priors.placement import Placement, placed_view
-from clasp_perception.priors.resample import hide_columns, orthographic_view, view_to_prior
+from clasp_perception.priors.resample import hide_columns, orthographic_view, prior_window, view_to_prior, window_offset
 from clasp_perception.robot.contact import Measurement
 from clasp_perception.robot.model import RobotModel
 from clasp_perception.robot.sweep import GridSweeper
@@ -41,7 +42,8 @@ class ObjectEvidence:
     and vision free space; empty if this grid cannot explain it); groundtruth: its true voxels
     where the log has them; true_contacts: per contact event the true voxels the robot touched
     (privileged information for the baselines that may use it); placement: the shift that moved
-    perception's grid onto this one (priors.placement).
+    perception's grid onto this one (priors.placement); window: the perception voxel where the
+    window of it that the prior reads starts (priors.resample.prior_window; (0, 0, 0): all of it).
     """
 
     object_id: int
@@ -56,6 +58,7 @@ class ObjectEvidence:
     groundtruth: torch.Tensor | None = None
     true_contacts: list[torch.Tensor] = field(default_factory=list)
     placement: Placement = Placement((0, 0, 0))
+    window: tuple[int, int, int] = (0, 0, 0)
 
     def hypotheses(self, c: int) -> torch.Tensor:
         """(R, R, R) bool: CHS c less the free space swept since (eq. 2 against the current W_free)."""
@@ -164,6 +167,8 @@ class Scene:
     def _evidence(self, obs: ObjectObservation, matches: dict[int, int]) -> ObjectEvidence:
         """An observation's evidence on the prior's grid, placed where the prior expects it."""
         prior, R = self.prior, self.prior.resolution
+        window = window_offset(obs, R, prior.voxel_size)
+        obs = prior_window(obs, R, prior.voxel_size, window)
         check_prior_holds(obs, prior)
         occ, free = self._view(obs)
         placement, view_occ, view_free = placed_view(prior, *orthographic_view(occ))
@@ -179,6 +184,7 @@ class Scene:
             view_free,
             torch.zeros((R,) * 3, dtype=torch.bool),
             placement=placement,
+            window=window,
         )
         if obs.object_id in matches:
             gt_id = matches[obs.object_id]
@@ -211,7 +217,8 @@ class Scene:
         encoder's views stay as they were until :meth:`refresh_views`. Points that later frames
         place outside the grid are left out, not refused."""
         o = self.objects[j]
-        occ, free = (o.placement.apply(g) for g in self._view(obs))
+        window = prior_window(obs, self.prior.resolution, self.prior.voxel_size, o.window)
+        occ, free = (o.placement.apply(g) for g in self._view(window))
         known = o.known_occupied | o.vision_free
         occupied = o.known_occupied | occ
         new_free = free & ~o.vision_free & ~occupied

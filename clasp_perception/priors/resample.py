@@ -5,16 +5,24 @@ object grid is k times finer (R_obj = k R_prior, voxel_obj = voxel_prior / k) vi
 exactly: a prior voxel is known-occupied if any of its k³ voxels is, known-free only if all are.
 Otherwise each prior voxel takes the object voxel holding its centre (nearest), which loses
 detail; DESIGN.md quantifies the cost.
+
+A prior whose grid spans less than the object grid (a 32³ grid of 7 mm is 22.4 cm; the front
+end's 64³ of 7 mm is 44.8 cm) reads a window of it (:func:`prior_window`): the object grid cut,
+by whole voxels, to the prior's extent around the visible points. A prior whose grid spans as
+much or more reads the object grid whole, as before.
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.priors.data import FRONT_MARGIN
+from clasp_perception.types import ObjectObservation, VoxelGrid
 
 
 def _cubic_side(grid: torch.Tensor, name: str) -> int:
@@ -89,3 +97,58 @@ def hide_columns(view_occupied: torch.Tensor, view_free: torch.Tensor, hidden: t
     (:func:`orthographic_view`), as a slit of training's views leaves them (priors.data.observe)."""
     unknown = hidden & ~view_occupied.any(0)
     return view_free & ~unknown[None]
+
+
+def _window_side(n: int, voxel: float, extent: float) -> int:
+    """Object-grid voxels along a window's side: those that span ``extent`` m, at most n."""
+    return min(n, math.ceil(extent / voxel - 1e-6))
+
+
+def window_offset(observation: ObjectObservation, resolution: int, prior_voxel_size: float) -> tuple[int, int, int]:
+    """(3,) int: the object-grid voxel where the window of a prior's R³ grid of ``prior_voxel_size``
+    starts (module note). (0, 0, 0) when the object grid spans no more than the prior's, or has no
+    known-occupied voxel. Otherwise, by the known-occupied voxels: FRONT_MARGIN prior voxels in
+    front of the nearest along x (the camera's side, where training places views), centred on
+    them along y, and on the floor along z (every front end puts the floor on the supporting
+    surface)."""
+    voxel = observation.voxel_size
+    occupied = observation.known_occupied.values
+    extent = resolution * prior_voxel_size
+    if occupied.shape[0] * voxel <= extent * (1 + 1e-9) or not occupied.any():
+        return (0, 0, 0)
+    index = occupied.nonzero()
+    low, high = index.amin(0).tolist(), index.amax(0).tolist()
+    margin = math.ceil(FRONT_MARGIN * prior_voxel_size / voxel - 1e-9)
+    side = _window_side(occupied.shape[0], voxel, extent)
+    return (low[0] - margin, (low[1] + high[1] + 1 - side) // 2, 0)
+
+
+def prior_window(observation: ObjectObservation, resolution: int, prior_voxel_size: float, offset=None):
+    """``observation`` cut to the window of a prior's grid (module note) that starts at object-grid
+    voxel ``offset`` (default :func:`window_offset`): the same voxel size, as many voxels as span
+    the prior's extent, its frame moved to the window's corner; voxels beyond the object grid are
+    unknown. The observation itself where the offset is (0, 0, 0) and the grid already fits."""
+    offset = window_offset(observation, resolution, prior_voxel_size) if offset is None else tuple(offset)
+    voxel = observation.voxel_size
+    n = observation.known_occupied.shape[0]
+    side = _window_side(n, voxel, resolution * prior_voxel_size)
+    if offset == (0, 0, 0) and side == n:
+        return observation
+    T = np.eye(4)
+    T[:3, 3] = np.asarray(offset, dtype=np.float64) * voxel
+    T_world_window = np.asarray(observation.T_world_grid, dtype=np.float64) @ T
+
+    def cut(grid: torch.Tensor) -> torch.Tensor:
+        out = torch.zeros((side,) * 3, dtype=grid.dtype, device=grid.device)
+        src = tuple(slice(max(o, 0), min(o + side, n)) for o in offset)
+        dst = tuple(slice(s.start - o, s.stop - o) for s, o in zip(src, offset))
+        if all(s.stop > s.start for s in src):
+            out[dst] = grid[src]
+        return out
+
+    return ObjectObservation(
+        observation.object_id,
+        VoxelGrid(cut(observation.known_occupied.values), voxel, T_world_window),
+        VoxelGrid(cut(observation.known_free.values), voxel, T_world_window),
+        observation.points_world,
+    )

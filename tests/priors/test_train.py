@@ -195,6 +195,46 @@ def test_complete_writes_samples_on_the_prior_grid(tmp_path, capfd):
         assert np.allclose(data["T_world_grid"], placed)
 
 
+def test_complete_reads_a_window_of_a_grid_wider_than_the_prior(tmp_path, capfd):
+    """A 16³ prior of 14 mm (22.4 cm) on a 32³ object grid of 14 mm (44.8 cm): the samples lie on
+    a window of the object grid, FRONT_MARGIN voxels in front of the face and centred on it, then
+    placed as training places views."""
+    from clasp_perception.io.objects import write_object
+    from clasp_perception.types import ObjectObservation, VoxelGrid
+
+    config = tiny_config("pssnet", 2)
+    config.data = replace(config.data, voxel_size=0.014)
+    config.model["voxel_size"] = 0.014
+    train(config, tmp_path / "run")
+    occ = torch.zeros((32, 32, 32), dtype=torch.bool)
+    occ[28, 12:20, 0:8] = True
+    free = torch.zeros_like(occ)
+    free[:28] = True
+    T = np.eye(4)
+    T[:3, 3] = [0.5, -0.2, 0.25]
+    write_object(
+        tmp_path / "obj_1.npz",
+        ObjectObservation(1, VoxelGrid(occ, 0.014, T), VoxelGrid(free, 0.014, T), np.zeros((0, 3), np.float32)),
+    )
+    args = [
+        "complete",
+        tmp_path / "obj_1.npz",
+        "--prior",
+        "pssnet",
+        "--checkpoint",
+        tmp_path / "run" / "last.safetensors",
+    ]
+    code, _, err = run_cli([*args, "--samples", 2, "--out", tmp_path / "c.npz", "-q"], capfd)
+    assert code == 0, err
+    with np.load(tmp_path / "c.npz") as data:
+        assert data["occupancy"].shape == (2, 16, 16, 16)
+        # the window starts at voxel (28 - 2, (12 + 20 - 16) // 2, 0) = (26, 8, 0), which puts the
+        # face at x = 2 of 16; training puts it 16 - 11 (0.15 m) - 1 = 4 voxels in: 2 more
+        placed = T.copy()
+        placed[:3, 3] = [0.5 + (26 - 2) * 0.014, -0.2 + 8 * 0.014, 0.25]
+        assert np.allclose(data["T_world_grid"], placed)
+
+
 def test_evaluation_figures_of_a_checkpoint(tmp_path):
     from clasp_perception.priors.evaluate import _iou, face_on_spread, held_out_iou
     from clasp_perception.priors.interface import load_prior
