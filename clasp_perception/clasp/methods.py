@@ -44,10 +44,10 @@ class Belief:
 
 @dataclass
 class UpdateReport:
-    """What one update did: projections attempted and how they ended, the contact's candidate
-    and excluded objects, whether no object could explain it, the particles resampled and
-    redrawn (clasp_resample), the resampled copies moved by jitter (clasp_jitter), and its wall
-    time (s)."""
+    """What one update did: projections attempted and how they ended (clasp_jitter's projections
+    of its moved copies included), the contact's candidate and excluded objects, whether no
+    object could explain it, the particles resampled and redrawn (clasp_resample), the
+    particle/object pairs of the copies that the jitter moved (clasp_jitter), and its wall time (s)."""
 
     measurement: int
     contact: bool
