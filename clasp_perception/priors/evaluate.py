@@ -105,6 +105,17 @@ def face_on_spread(prior, resolution: int, boxes: int = 8, samples: int = 100, s
     }
 
 
+HANDLE_MARGIN = 0.014
+"""m: how far outside a cup's body occupancy must lie to count as a handle, at least one voxel:
+one voxel of the 14 mm grids, two of a 7 mm one, where a body completed one voxel too wide would
+otherwise count as a handle behind it."""
+
+
+def _margin(voxel_size: float) -> int:
+    """Voxels of HANDLE_MARGIN on a grid of ``voxel_size``, at least 1."""
+    return max(1, round(HANDLE_MARGIN / voxel_size))
+
+
 def _spread(values: np.ndarray) -> float:
     return float(np.percentile(values, 90) - np.percentile(values, 10))
 
@@ -114,8 +125,8 @@ def hidden_handle_spread(prior, shapes: str = "mugs", count: int = 8, samples: i
     """Sampled completions of ``count`` mugs or pitchers (``shapes``; drawn afresh from the shape
     library, not the training pool) turned so that the handle (shape frame +y) points along +x,
     away from the orthographic view, and seen noise-free. Along the rows through the body's axis at
-    the handle's height (a 3 × 3 bundle): the fraction of samples with occupancy more than one
-    voxel behind the body's back wall (the true shape has its handle there), the 10th–90th
+    the handle's height (a 3 × 3 bundle): the fraction of samples with occupancy more than
+    HANDLE_MARGIN behind the body's back wall (the true shape has its handle there), the 10th–90th
     percentile spread of the sampled back end, and the 90th percentile of how far the sampled front
     moves (voxels)."""
     rng = np.random.default_rng(seed)
@@ -137,10 +148,11 @@ def hidden_handle_spread(prior, shapes: str = "mugs", count: int = 8, samples: i
         wall = offset[0] + int(np.ceil(body / voxel)) - 1  # the body's last voxel at the handle's height
         rows = sampled[:, :, y - 1 : y + 2, z - 1 : z + 2].any(axis=(2, 3))  # (samples, x)
         truth = target[:, y - 1 : y + 2, z - 1 : z + 2].any(axis=(1, 2))
-        if not truth[wall + 2 :].any():
-            continue  # this mug's handle does not reach two voxels behind the wall at this resolution
+        beyond = wall + 1 + _margin(voxel)
+        if not truth[beyond:].any():
+            continue  # this mug's handle does not reach past the margin behind the wall at this resolution
         filled = rows.any(axis=1)
-        with_handle.append(float(rows[:, wall + 2 :].any(axis=1).mean()))
+        with_handle.append(float(rows[:, beyond:].any(axis=1).mean()))
         if filled.any():
             back = r - 1 - np.argmax(rows[filled][:, ::-1], axis=1)
             front = np.argmax(rows[filled], axis=1)
@@ -158,7 +170,7 @@ def handle_regions(params: dict, axis, resolution: int, voxel_size: float) -> tu
     """For a cup of the shape library (``params``, m) whose body axis crosses the grid floor at
     ``axis`` (2,) (grid x, y in voxel units, voxel centres at index + 0.5): ``behind`` (R, R, R)
     bool, the voxels beyond the axis along the view (+x) at the handle's height range whose centre
-    is more than one voxel outside the body's radius at its height; ``hidden``, those of them
+    is more than HANDLE_MARGIN (at least a voxel) outside the body's radius at its height; ``hidden``, those of them
     behind the body's silhouette (within half a voxel of its radius in y); and ``angle`` (R, R)
     degrees, each column's direction about the axis (0 along +x, +90 along +y)."""
     r, v = resolution, voxel_size
@@ -168,7 +180,7 @@ def handle_regions(params: dict, axis, resolution: int, voxel_size: float) -> tu
     radius = (params["radius"] + (params["top_radius"] - params["radius"]) * z / params["height"]) / v  # (R,)
     reach = params["handle_radius"] + params["handle_thickness"] / 2
     level = np.abs(z - params["handle_z"]) <= reach + v / 2
-    behind = (np.hypot(dx, dy)[:, :, None] > radius + 1) & (dx[:, :, None] > 0) & level
+    behind = (np.hypot(dx, dy)[:, :, None] > radius + _margin(v)) & (dx[:, :, None] > 0) & level
     hidden = behind & (np.abs(dy)[:, :, None] <= radius + 0.5)
     return behind, hidden, np.degrees(np.arctan2(dy, dx))
 

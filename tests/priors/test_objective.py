@@ -225,6 +225,26 @@ def test_handle_angles_of_blobs_about_the_axis():
     assert (sampled & hidden).any(axis=(1, 2, 3)).tolist() == [True, True, False, False]  # 80°: beside the body
 
 
+def test_a_body_one_voxel_too_wide_is_no_handle_on_a_fine_grid():
+    """At 7 mm, occupancy must lie HANDLE_MARGIN (2 voxels) outside the body to count: a ring one
+    voxel wider than the body, straight behind it, is not a handle; a blob 3 voxels out is."""
+    from clasp_perception.priors.evaluate import handle_regions
+
+    params = {"radius": 0.042, "top_radius": 0.042, "height": 0.1, "handle_z": 0.05}
+    params.update(handle_radius=0.028, handle_thickness=0.01)
+    axis = np.array([14.0, 16.0])
+    behind, hidden, _ = handle_regions(params, axis, 32, 0.007)  # body radius 6 voxels
+    radius = 0.042 / 0.007
+    i, j, k = np.meshgrid(np.arange(32) + 0.5, np.arange(32) + 0.5, np.arange(32), indexing="ij")
+    distance = np.hypot(i - axis[0], j - axis[1])
+    wide_body = (distance <= radius + 1.5) & (k >= 4) & (k <= 10)
+    assert not (wide_body & behind).any()
+    blob = np.zeros_like(wide_body)
+    blob[int(axis[0] + radius + 3), int(axis[1]), 7] = True
+    assert (blob & hidden).any()
+    assert handle_regions(params, axis, 32, 0.014)[0].sum() > 0  # at 14 mm the margin stays one voxel
+
+
 def test_turned_hidden_handle_figures_of_an_oracle(monkeypatch):
     """A stand-in prior whose samples are the true shape (latent dim 0 > 0) or empty: half the
     samples have the hidden handle, and the full ones all put it at the same angle."""
