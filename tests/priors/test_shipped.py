@@ -43,6 +43,7 @@ def test_something_is_shipped_for_mugs():
         ("pssnet_aab_slit", "aab"),
         ("pssnet_mugs", "mugs"),
         ("pssnet_mugs_bom", "mugs"),
+        ("pssnet_mugs_7mm", "mugs"),
         ("pssnet_pitchers", "pitchers"),
     ],
 )
