@@ -37,8 +37,9 @@ def command(
     checks.count(samples, "--samples")
     checks.seed(seed)
     check_output(out, folder=False, inputs=[obj, checkpoint_file(checkpoint)], suffix=".npz")
+    observation = read_object(obj)
     model = load_prior(prior, checkpoint, device).eval()
-    observation = prior_window(read_object(obj), model.resolution, model.voxel_size)
+    observation = prior_window(observation, model.resolution, model.voxel_size)
     # float32 occupancies, written out, plus the decoder's widest layer (about 8 grids a sample)
     checks.memory(36 * samples * model.resolution**3, f"--samples {samples} ({model.resolution}³)")
     occ, _ = view_to_prior(

@@ -8,8 +8,8 @@ detail; DESIGN.md quantifies the cost.
 
 A prior whose grid spans less than the object grid (a 32³ grid of 7 mm is 22.4 cm; the front
 end's 64³ of 7 mm is 44.8 cm) reads a window of it (:func:`prior_window`): the object grid cut,
-by whole voxels, to the prior's extent around the visible points. A prior whose grid spans as
-much or more reads the object grid whole, as before.
+by whole voxels, to the prior's extent around its known-occupied voxels. A prior whose grid spans
+as much or more reads the object grid whole, as before.
 """
 
 from __future__ import annotations
