@@ -151,88 +151,57 @@ def test_pooling_a_finer_view_onto_the_prior_grid():
     assert not pooled_free[1, 1, 2] and not pooled_free[3, 3, 3] and pooled_free.sum() == 64 - 2
 
 
-def test_complete_writes_samples_on_the_prior_grid(tmp_path, capfd):
+FACE_T = np.array([[1.0, 0, 0, 0.5], [0, 1.0, 0, -0.2], [0, 0, 1.0, 0.25], [0, 0, 0, 1.0]])
+
+
+def complete_face(tmp_path, capfd, checkpoint, samples: int) -> dict:
+    """`clasp complete` of a face at i = 28 (j 12..19, k 0..7) on a 32³ object grid of 14 mm at
+    FACE_T, free in front of it; the output's arrays."""
     from clasp_perception.io.objects import write_object
     from clasp_perception.types import ObjectObservation, VoxelGrid
 
-    train(tiny_config("pssnet", 2), tmp_path / "run")
     occ = torch.zeros((32, 32, 32), dtype=torch.bool)
     occ[28, 12:20, 0:8] = True
     free = torch.zeros_like(occ)
     free[:28] = True
-    T = np.eye(4)
-    T[:3, 3] = [0.5, -0.2, 0.25]
-    write_object(
-        tmp_path / "obj_1.npz",
-        ObjectObservation(1, VoxelGrid(occ, 0.014, T), VoxelGrid(free, 0.014, T), np.zeros((0, 3), np.float32)),
-    )
-    code, _, err = run_cli(
-        [
-            "complete",
-            tmp_path / "obj_1.npz",
-            "--prior",
-            "pssnet",
-            "--checkpoint",
-            tmp_path / "run" / "last.safetensors",
-            "--samples",
-            5,
-            "--out",
-            tmp_path / "c.npz",
-            "-q",
-        ],
-        capfd,
-    )
+    grids = VoxelGrid(occ, 0.014, FACE_T), VoxelGrid(free, 0.014, FACE_T)
+    write_object(tmp_path / "obj_1.npz", ObjectObservation(1, *grids, np.zeros((0, 3), np.float32)))
+    args = ["complete", tmp_path / "obj_1.npz", "--prior", "pssnet", "--checkpoint", checkpoint]
+    code, _, err = run_cli([*args, "--samples", samples, "--out", tmp_path / "c.npz", "-q"], capfd)
     assert code == 0, err
     with np.load(tmp_path / "c.npz") as data:
-        assert data["occupancy"].shape == (5, 16, 16, 16) and data["occupancy"].dtype == np.float32
-        assert 0 <= data["occupancy"].min() and data["occupancy"].max() <= 1
-        assert float(data["voxel_size"]) == pytest.approx(0.028)
-        # pooled to 16³ the visible face is at x = 14; training puts it 5 voxels (0.15 m) + 1 in
-        # front of the back, at x = 10, and centres it in y (it is already): the grid moves 4
-        # voxels towards the camera
-        placed = T.copy()
-        placed[:3, 3] = [0.5 + 4 * 0.028, -0.2, 0.25]
-        assert np.allclose(data["T_world_grid"], placed)
+        return dict(data)
+
+
+def test_complete_writes_samples_on_the_prior_grid(tmp_path, capfd):
+    train(tiny_config("pssnet", 2), tmp_path / "run")
+    data = complete_face(tmp_path, capfd, tmp_path / "run" / "last.safetensors", 5)
+    assert data["occupancy"].shape == (5, 16, 16, 16) and data["occupancy"].dtype == np.float32
+    assert 0 <= data["occupancy"].min() and data["occupancy"].max() <= 1
+    assert float(data["voxel_size"]) == pytest.approx(0.028)
+    # pooled to 16³ the visible face is at x = 14; training puts it 5 voxels (0.15 m) + 1 in
+    # front of the back, at x = 10, and centres it in y (it is already): the grid moves 4
+    # voxels towards the camera
+    placed = FACE_T.copy()
+    placed[:3, 3] = [0.5 + 4 * 0.028, -0.2, 0.25]
+    assert np.allclose(data["T_world_grid"], placed)
 
 
 def test_complete_reads_a_window_of_a_grid_wider_than_the_prior(tmp_path, capfd):
-    """A 16³ prior of 14 mm (22.4 cm) on a 32³ object grid of 14 mm (44.8 cm): the samples lie on
+    """A 16³ prior of 14 mm (22.4 cm) on the 32³ object grid of 14 mm (44.8 cm): the samples lie on
     a window of the object grid, FRONT_MARGIN voxels in front of the face and centred on it, then
     placed as training places views."""
-    from clasp_perception.io.objects import write_object
-    from clasp_perception.types import ObjectObservation, VoxelGrid
-
     config = tiny_config("pssnet", 2)
     config.data = replace(config.data, voxel_size=0.014)
     config.model["voxel_size"] = 0.014
     train(config, tmp_path / "run")
-    occ = torch.zeros((32, 32, 32), dtype=torch.bool)
-    occ[28, 12:20, 0:8] = True
-    free = torch.zeros_like(occ)
-    free[:28] = True
-    T = np.eye(4)
-    T[:3, 3] = [0.5, -0.2, 0.25]
-    write_object(
-        tmp_path / "obj_1.npz",
-        ObjectObservation(1, VoxelGrid(occ, 0.014, T), VoxelGrid(free, 0.014, T), np.zeros((0, 3), np.float32)),
-    )
-    args = [
-        "complete",
-        tmp_path / "obj_1.npz",
-        "--prior",
-        "pssnet",
-        "--checkpoint",
-        tmp_path / "run" / "last.safetensors",
-    ]
-    code, _, err = run_cli([*args, "--samples", 2, "--out", tmp_path / "c.npz", "-q"], capfd)
-    assert code == 0, err
-    with np.load(tmp_path / "c.npz") as data:
-        assert data["occupancy"].shape == (2, 16, 16, 16)
-        # the window starts at voxel (28 - 2, (12 + 20 - 16) // 2, 0) = (26, 8, 0), which puts the
-        # face at x = 2 of 16; training puts it 16 - 11 (0.15 m) - 1 = 4 voxels in: 2 more
-        placed = T.copy()
-        placed[:3, 3] = [0.5 + (26 - 2) * 0.014, -0.2 + 8 * 0.014, 0.25]
-        assert np.allclose(data["T_world_grid"], placed)
+    data = complete_face(tmp_path, capfd, tmp_path / "run" / "last.safetensors", 2)
+    assert data["occupancy"].shape == (2, 16, 16, 16)
+    # the window starts at voxel (28 - 2, (12 + 20 - 16) // 2, 0) = (26, 8, 0), which puts the
+    # face at x = 2 of 16; training puts it 16 - 11 (0.15 m) - 1 = 4 voxels in: 2 more
+    placed = FACE_T.copy()
+    placed[:3, 3] = [0.5 + (26 - 2) * 0.014, -0.2 + 8 * 0.014, 0.25]
+    assert np.allclose(data["T_world_grid"], placed)
 
 
 def test_evaluation_figures_of_a_checkpoint(tmp_path):
