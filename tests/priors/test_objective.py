@@ -203,7 +203,7 @@ def test_init_refuses_another_config(tmp_path, capfd):
         capfd,
     )
     assert code != 0
-    assert "another model config (resolution, voxel_size, channels)" in err
+    assert "another model config (resolution, channels)" in err  # a voxel size alone may differ (start_from)
     assert not (tmp_path / "run" / "last.json").exists()
 
 
