@@ -57,7 +57,7 @@ def command(
     from clasp_perception.io.atomic import check_output
     from clasp_perception.priors.data import DataConfig
     from clasp_perception.priors.interface import checkpoint_file
-    from clasp_perception.priors.train import TrainConfig, train
+    from clasp_perception.priors.train import TrainConfig, end_worker, train
 
     cls = registry.load("shape_priors", plugin)
     if config in ("cpu", "original"):
@@ -133,3 +133,4 @@ def command(
                 ),
             )
         typer.echo(f"validation after {steps} steps: {figures} -> {out}")
+    end_worker()  # under torchrun: leave before the interpreter's teardown (priors.train.end_worker)

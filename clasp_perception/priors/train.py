@@ -19,6 +19,7 @@ import inspect
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -280,6 +281,20 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress=N
     if world_size > 1:
         dist.barrier()
     return figures
+
+
+def end_worker() -> None:
+    """End a torchrun worker once :func:`train` has returned (``clasp train`` does): the process
+    group destroyed, output flushed, and the process left by ``os._exit(0)``, before the
+    interpreter's teardown. Left to that teardown, a gloo rank aborted after every output was
+    written (SIGABRT, "terminate called without an active exception") in about 1 of 10 runs,
+    with or without destroy_process_group. Does nothing outside a process group."""
+    if not dist.is_initialized():
+        return
+    dist.destroy_process_group()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _to(batch: dict, device: torch.device) -> dict:

@@ -84,12 +84,14 @@ def test_resume_matches_an_uninterrupted_run(tmp_path):
 TRAIN_SCRIPT = (
     "import json, sys\n"
     "from clasp_perception.priors.data import DataConfig\n"
-    "from clasp_perception.priors.train import TrainConfig, train\n"
+    "from clasp_perception.priors.train import TrainConfig, end_worker, train\n"
     "settings = json.load(open(sys.argv[1]))\n"
     "settings['data'] = DataConfig(**settings['data'])\n"
     "train(TrainConfig(**settings), sys.argv[2], resume=sys.argv[3:] == ['resume'])\n"
+    "end_worker()\n"
 )
-"""train(TrainConfig from the JSON file argv[1], out argv[2], resume when argv[3] is "resume")."""
+"""train(TrainConfig from the JSON file argv[1], out argv[2], resume when argv[3] is "resume"), then
+end_worker() as `clasp train` does."""
 
 
 def _train_in_subprocess(config: TrainConfig, out: Path, resume: bool = False) -> None:
