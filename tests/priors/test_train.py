@@ -95,9 +95,9 @@ end_worker() as `clasp train` does."""
 
 
 def _train_in_subprocess(config: TrainConfig, out: Path, resume: bool = False) -> None:
-    """train() in a fresh interpreter. After a loader with spawned workers has run in a process, a
-    torchrun launched later from that process aborted in about 1 of 6 runs of this folder's tests
-    (test_torchrun_with_two_gloo_processes; cause not found), so the worker runs keep out of pytest's."""
+    """train() in a fresh interpreter with one torch thread, as the torchrun test's ranks run, so that
+    the weights of runs with and without data workers compare bit for bit, and no loader's spawned
+    workers run in pytest's process."""
     (out.parent / f"{out.name}.json").write_text(json.dumps(config.to_dict()))
     args = [sys.executable, "-c", TRAIN_SCRIPT, out.parent / f"{out.name}.json", out, "resume" if resume else "new"]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
