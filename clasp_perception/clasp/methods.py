@@ -321,10 +321,11 @@ class ClaspResample(Clasp):
     """Beyond the paper: CLASP whose belief does not run dry. After each update every rejected
     particle is replaced by a copy of an accepted one drawn uniformly (a particle filter's
     resampling with 0/1 weights). When an update leaves no particle accepted, the belief is
-    drawn afresh (:meth:`Clasp.redraw`)."""
+    drawn afresh (:meth:`Clasp.redraw`). ``jitter`` > 0 (clasp_jitter) then moves the copies."""
 
     name = "clasp_resample"
     summary = "beyond the paper: CLASP resampling rejected particles, redrawing when none is left"
+    jitter = 0.0
 
     def _update(self, belief, scene, generator, report):
         super()._update(belief, scene, generator, report)
@@ -337,25 +338,13 @@ class ClaspResample(Clasp):
                 values[rejected] = values[source]
             belief.accepted[rejected] = True
             report.resampled = len(rejected)
-            self._spread(belief, scene, rejected, generator, report)
+            if self.jitter:
+                self._jitter(belief, scene, rejected, generator, report)
 
-    def _spread(self, belief, scene, copies, generator, report):
-        """What to do with the copies (K,) just resampled: nothing here (clasp_jitter moves them)."""
-
-
-class ClaspJitter(ClaspResample):
-    """Beyond the paper: clasp_resample whose copies are moved apart in latent space (a
-    regularized particle filter's jitter). Each copy's latents get Gaussian noise of ``jitter``
-    times the encoder's σ per dimension and are projected onto every constraint so far; an
-    object whose moved latent fails keeps the copy's latent, which satisfied them. Identical
-    copies predict the same outcome of every probe, so without this an information-gain policy
-    sees no disagreement once the particles descend from a few survivors."""
-
-    name = "clasp_jitter"
-    summary = "beyond the paper: clasp_resample with the copies jittered in latent space and re-projected"
-    jitter = 0.3
-
-    def _spread(self, belief, scene, copies, generator, report):
+    def _jitter(self, belief, scene, copies, generator, report):
+        """Each copy (K,) of every object moved by Gaussian noise of ``jitter`` × the encoder's σ
+        and projected onto every constraint so far; a pair whose moved latent fails keeps the
+        copy's latent, which satisfied them."""
         J = len(scene.objects)
         pairs = torch.cartesian_prod(copies, torch.arange(J))
         sigma = torch.exp(0.5 * self.distribution.log_var).cpu()[pairs[:, 1]]  # (K·J, D)
@@ -367,6 +356,17 @@ class ClaspJitter(ClaspResample):
         belief.latents[pairs[:, 0], pairs[:, 1]] = torch.where(moved[:, None], result.latents.cpu(), kept)
         belief.occupancy[pairs[moved, 0], pairs[moved, 1]] = result.occupancy[moved.to(result.occupancy.device)].cpu()
         report.jittered = int(moved.sum())
+
+
+class ClaspJitter(ClaspResample):
+    """Beyond the paper: clasp_resample whose copies are moved apart in latent space (a
+    regularized particle filter's jitter, :meth:`ClaspResample._jitter`). Identical copies
+    predict the same outcome of every probe, so without it an information-gain policy sees no
+    disagreement once the particles descend from a few survivors."""
+
+    name = "clasp_jitter"
+    summary = "beyond the paper: clasp_resample with the copies jittered in latent space and re-projected"
+    jitter = 0.3
 
 
 class ClaspIgnorePrior(Clasp):

@@ -92,13 +92,8 @@ class TrainConfig:
     def objective(self) -> dict:
         """The keyword arguments of ``training_step`` for the best-of-many objective ({} for the
         plain loss, which every trainable prior has)."""
-        objective = {
-            "samples_per_view": self.samples_per_view,
-            "hidden_weight": self.hidden_weight,
-            "thin_weight": self.thin_weight,
-        }
         plain = {"samples_per_view": 1, "hidden_weight": 1.0, "thin_weight": 1.0}
-        return {k: v for k, v in objective.items() if v != plain[k]}
+        return {k: getattr(self, k) for k in plain if getattr(self, k) != plain[k]}
 
     def to_dict(self) -> dict:
         settings = asdict(self)
@@ -324,8 +319,17 @@ def _resume(prior, optimizers, out: Path, config: TrainConfig) -> int:
     mine = json.loads(json.dumps(config.to_dict()))  # as written to train.json (tuples become lists)
     if saved:
         saved.setdefault("thin_weight", 1.0)  # a train.json written before the option
-    compared = ("plugin", "data", "model", "batch_size", "lr", "seed")
-    compared += ("samples_per_view", "hidden_weight", "thin_weight")
+    compared = (
+        "plugin",
+        "data",
+        "model",
+        "batch_size",
+        "lr",
+        "seed",
+        "samples_per_view",
+        "hidden_weight",
+        "thin_weight",
+    )
     differing = [k for k in compared if k in saved and saved[k] != mine[k]]
     if differing:
         raise ClaspError(f"cannot resume with different settings: {', '.join(differing)}", out / "train.json")

@@ -242,7 +242,9 @@ def test_a_body_one_voxel_too_wide_is_no_handle_on_a_fine_grid():
     blob = np.zeros_like(wide_body)
     blob[int(axis[0] + radius + 3), int(axis[1]), 7] = True
     assert (blob & hidden).any()
-    assert handle_regions(params, axis, 32, 0.014)[0].sum() > 0  # at 14 mm the margin stays one voxel
+    # at 14 mm the margin stays one voxel: a ring 1.5 voxels wider than the body counts there
+    behind, _, _ = handle_regions(params, axis, 32, 0.014)  # body radius 3 voxels
+    assert ((distance <= 0.042 / 0.014 + 1.5) & (k >= 2) & (k <= 5) & behind).any()
 
 
 def test_turned_hidden_handle_figures_of_an_oracle(monkeypatch):
