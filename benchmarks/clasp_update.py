@@ -235,7 +235,7 @@ def benchmark(name, observations, model, measurements, args, device) -> None:
     rows = contact_rows(observations, model, measurements, prior, args.particles, args.seed, device)
     B = len(rows.latents)
     K = min(args.reference_particles or (B if device.type == "cuda" else 16), B)
-    config = ProjectionConfig(max_steps=args.max_steps)
+    config = ProjectionConfig(max_steps=args.max_steps, prior_term="paper")  # as timed before the hinge default
     runs = {  # smallest first: the CPU peak is the rise of the resident set
         f"sequential fp32, first {K} rows": timed(
             project_sequential, rows.first(K), prior, config, args.repeats, device

@@ -22,6 +22,13 @@ LocalizeContactsOption = typer.Option(
     "within TOL (relative residual) of the best voxel; default 0.1 (robot.chs.DEFAULT_TORQUE_TOLERANCE). "
     "off: the paper's CHS.",
 )
+PriorTermOption = typer.Option(
+    None,
+    "--prior-term",
+    metavar="hinge|paper|none",
+    help="CLASP's L_prior: hinge, the original code's clipped −log p / 10 (the default, "
+    "clasp.projection.DEFAULT_PRIOR_TERM); paper, α·−log p; none.",
+)
 
 
 def check_recording(rrd, inputs, out=None) -> None:

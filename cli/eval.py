@@ -10,7 +10,7 @@ from typing import Optional
 
 import typer
 
-from clasp_perception.cli.common import QuietOption, parse_scale
+from clasp_perception.cli.common import PriorTermOption, QuietOption, parse_scale
 
 
 def command(
@@ -37,7 +37,7 @@ def command(
     bf16: bool = typer.Option(
         False, "--bf16", help="Decode under bfloat16 autocast (fp32 is faster: sparse decoding)."
     ),
-    prior_term: str = typer.Option("paper", "--prior-term", help="CLASP's L_prior: paper or hinge."),
+    prior_term: Optional[str] = PriorTermOption,
     contact_term: str = typer.Option("log", "--contact-term", help="CLASP's L_occ: log or paper (1 − max W)."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
     logs: Optional[Path] = typer.Option(None, "--logs", help="Folder of (scene, seed) logs to read or fill."),
@@ -48,6 +48,7 @@ def command(
     OUT/results.csv; finished jobs are kept, so rerunning the command resumes a sweep. Then write
     the figures and OUT/report.md / report.html."""
     from clasp_perception.clasp.methods import METHODS
+    from clasp_perception.clasp.projection import DEFAULT_PRIOR_TERM
     from clasp_perception.experiments import sweep as sw
     from clasp_perception.simulation import scenes as simulated
 
@@ -65,7 +66,7 @@ def command(
         prior=prior,
         checkpoints=sw.parse_checkpoints(checkpoint, scene_list, prior),
         bf16=bf16,
-        prior_term=prior_term,
+        prior_term=prior_term or DEFAULT_PRIOR_TERM,
         contact_term=contact_term,
         device=device,
         logs=str(logs) if logs else None,

@@ -17,6 +17,7 @@ from clasp_perception.cli.common import (
     JointsTopicOption,
     LocalizeContactsOption,
     MaskTopicOption,
+    PriorTermOption,
     QuietOption,
     RgbTopicOption,
     UrdfOption,
@@ -97,7 +98,7 @@ def command(
     bf16: bool = typer.Option(
         False, "--bf16", help="Decode under bfloat16 autocast (fp32 is faster: sparse decoding)."
     ),
-    prior_term: str = typer.Option("paper", "--prior-term", help="CLASP's L_prior: paper (α·−log p) or hinge."),
+    prior_term: Optional[str] = PriorTermOption,
     contact_term: str = typer.Option(
         "log", "--contact-term", help="CLASP's L_occ: log (−log max W, the default) or paper (1 − max W)."
     ),
@@ -125,6 +126,7 @@ def command(
     """Perceive LOG, sample each object's shape from the prior, and update the belief at every robot
     measurement with METHOD (clasp, ignore_prior, accept_failed, no_disambiguation, rejection,
     soft_rejection, direct_edit, ood, and beyond the paper clasp_resample, clasp_jitter, clasp_own_assignment)."""
+    from clasp_perception.clasp.projection import DEFAULT_PRIOR_TERM
     from clasp_perception.clasp.run import RunSettings
     from clasp_perception.robot.chs import parse_torque_tolerance
 
@@ -147,7 +149,7 @@ def command(
         seed=seed,
         device=device,
         bf16=bf16,
-        prior_term=prior_term,
+        prior_term=prior_term or DEFAULT_PRIOR_TERM,
         segmenter=segmenter,
         logged_particles=logged_particles,
         contact_term=contact_term,

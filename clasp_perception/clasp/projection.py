@@ -44,6 +44,9 @@ from clasp_perception.errors import ClaspError
 from clasp_perception.priors.interface import LatentDistribution, ShapePrior
 
 PRIOR_TERMS = ("paper", "hinge", "none")
+DEFAULT_PRIOR_TERM = "hinge"
+"""CLASP's L_prior unless chosen: the original code's hinge. On the simulated scenes it ends at or
+below the paper's term on all but occluded_pair and projects about 4x faster (docs/results)."""
 CONTACT_TERMS = ("log", "paper")
 
 
@@ -62,7 +65,7 @@ class ProjectionConfig:
     contact_term: str = "log"
     lr: float = 0.01
     max_steps: int = 100
-    prior_term: str = "paper"
+    prior_term: str = DEFAULT_PRIOR_TERM
     alpha: float = 0.01
     hinge_quantile: float = 0.25
     hinge_samples: int = 1000

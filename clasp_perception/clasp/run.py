@@ -32,7 +32,7 @@ from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import METHODS
 from clasp_perception.clasp.metrics import likelihood
-from clasp_perception.clasp.projection import CONTACT_TERMS, ProjectionConfig
+from clasp_perception.clasp.projection import CONTACT_TERMS, DEFAULT_PRIOR_TERM, ProjectionConfig
 from clasp_perception.errors import ClaspError
 from clasp_perception.io import open_log
 from clasp_perception.io.atomic import atomic_directory, check_output, write_json, write_npz
@@ -58,8 +58,8 @@ class RunResult:
 @dataclass(kw_only=True)
 class RunSettings:
     """prior/checkpoint: the shape prior; method: a name of METHODS; particles, seed; device:
-    cpu or cuda; bf16: decode under bfloat16 autocast; prior_term: "paper" or "hinge" (CLASP's
-    L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun;
+    cpu or cuda; bf16: decode under bfloat16 autocast; prior_term: "hinge" (the default) or "paper"
+    (CLASP's L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun;
     contact_term: "log" or "paper" (CLASP's L_occ, clasp.projection); keep_weight: the weight of
     L_keep (0: the paper's loss); max_steps: the projection's step limit; torque_tolerance: each
     contact's CHS localized by its joint torques with this tolerance (robot.chs, the default; None:
@@ -72,7 +72,7 @@ class RunSettings:
     seed: int = 0
     device: str = "cpu"
     bf16: bool = False
-    prior_term: str = "paper"
+    prior_term: str = DEFAULT_PRIOR_TERM
     segmenter: str | None = None
     logged_particles: int = 8
     contact_term: str = "log"

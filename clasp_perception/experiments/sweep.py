@@ -38,6 +38,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable, Iterable
 
+from clasp_perception.clasp.projection import DEFAULT_PRIOR_TERM
 from clasp_perception.errors import ClaspError
 from clasp_perception.experiments.types import RESULT_COLUMNS, JobRecord, ResultRow
 from clasp_perception.io.atomic import atomic_file, mark_output, write_json
@@ -145,7 +146,7 @@ class EvalSettings:
     prior: str = "pssnet"
     checkpoints: dict[str, str] = field(default_factory=dict)
     bf16: bool = False
-    prior_term: str = "paper"
+    prior_term: str = DEFAULT_PRIOR_TERM
     contact_term: str = "log"
     device: str = "cpu"
     logs: str | None = None

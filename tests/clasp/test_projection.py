@@ -39,6 +39,8 @@ def box(hi_x: float) -> list[float]:
 
 
 def run(latents, constraints, batched=True, **config):
+    """The projection of box latents with the paper's prior term unless ``config`` names another."""
+    config = {"prior_term": "paper", **config}
     prior = BoxPrior(R, S)
     latents = torch.tensor(latents)
     fn = project if batched else project_sequential
@@ -162,11 +164,12 @@ def test_the_keep_term_holds_the_faces_the_free_space_does_not_ask_to_move():
         ProjectionConfig(keep_weight=-1.0)
 
 
-@pytest.mark.parametrize("keep_weight", [0.0, 5.0])
-def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference(keep_weight):
+@pytest.mark.parametrize(("prior_term", "keep_weight"), [("paper", 0.0), ("paper", 5.0), ("hinge", 0.0)])
+def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference(prior_term, keep_weight):
     """project decodes the constraint voxels only (the octree path of the shipped PSSNet) and
     takes gradients at the violated ones; project_sequential decodes the whole grid through the
-    ConvTranspose3d decoder with torch's Adam. Same verdicts, steps and latents."""
+    ConvTranspose3d decoder with torch's Adam. Same verdicts, steps and latents, with either prior
+    term (the hinge's floor drawn once for both)."""
     from clasp_perception.priors.interface import load_prior
 
     prior = load_prior("pssnet", "pssnet_aab").eval().requires_grad_(False)
@@ -188,9 +191,12 @@ def test_the_sparse_projection_with_a_trained_prior_matches_the_dense_reference(
         (torch.arange(8) >= 4)[:, None],  # the last four rows must explain the contact
     )
     mean, log_var = distribution.mean.expand(8, -1), distribution.log_var.expand(8, -1)
-    config = ProjectionConfig(max_steps=25, keep_weight=keep_weight)
-    sparse = project(prior, latents, mean, log_var, constraints, config)
-    dense = project_sequential(prior, latents, mean, log_var, constraints, config)
+    config = ProjectionConfig(max_steps=25, keep_weight=keep_weight, prior_term=prior_term)
+    floor = None
+    if prior_term == "hinge":
+        floor = hinge_floor(prior, LatentDistribution(mean, log_var), 1000, 0.25, torch.Generator().manual_seed(1))
+    sparse = project(prior, latents, mean, log_var, constraints, config, floor)
+    dense = project_sequential(prior, latents, mean, log_var, constraints, config, floor)
     assert sparse.outcome.tolist() == dense.outcome.tolist()
     assert sparse.steps.tolist() == dense.steps.tolist()
     assert int(sparse.satisfied.sum()) >= 4 and int(sparse.steps.sum()) >= 40  # both kinds of row, and real work

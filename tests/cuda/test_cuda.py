@@ -48,7 +48,8 @@ def test_the_projection_on_cuda_matches_the_cpu():
             (torch.arange(8, device=device) >= 4)[:, None],
         )
         mean, log_var = distribution.mean.expand(8, -1), distribution.log_var.expand(8, -1)
-        results[device] = project(prior, latents, mean, log_var, constraints, ProjectionConfig(max_steps=25))
+        config = ProjectionConfig(max_steps=25, prior_term="paper")
+        results[device] = project(prior, latents, mean, log_var, constraints, config)
     cpu, cuda = results["cpu"], results["cuda"]
     assert cuda.latents.device.type == "cuda"
     assert torch.equal(cpu.outcome, cuda.outcome.cpu()) and torch.equal(cpu.steps, cuda.steps.cpu())

@@ -219,10 +219,10 @@ def test_eval_on_a_folder_of_meshes_simulates_one_scene_per_mesh(tmp_path, capfd
 
 
 def test_a_method_label_can_carry_its_prior_term(tmp_path, capfd):
-    s = settings(tmp_path, methods=("clasp", "clasp:hinge"))
-    plain, hinge = s.jobs()
-    assert s.job_settings(plain)["prior_term"] == "paper" and s.job_settings(hinge)["prior_term"] == "hinge"
-    assert hinge.name == "shallow_box_0_clasp-hinge"
+    s = settings(tmp_path, methods=("clasp", "clasp:paper"))
+    plain, paper = s.jobs()
+    assert s.job_settings(plain)["prior_term"] == "hinge" and s.job_settings(paper)["prior_term"] == "paper"
+    assert paper.name == "shallow_box_0_clasp-paper"
     code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", "clasp:strong"], capfd)
     assert code == 2 and "method 'clasp:strong': unknown prior term 'strong'; valid: paper, hinge, none" in err
     code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--prior-term", "soft"], capfd)
