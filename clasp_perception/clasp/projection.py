@@ -45,8 +45,9 @@ from clasp_perception.priors.interface import LatentDistribution, ShapePrior
 
 PRIOR_TERMS = ("paper", "hinge", "none")
 DEFAULT_PRIOR_TERM = "hinge"
-"""CLASP's L_prior unless chosen: the original code's hinge. On the simulated scenes it ends at or
-below the paper's term on all but occluded_pair and projects about 4x faster (docs/results)."""
+"""CLASP's L_prior unless chosen: the original code's hinge. In docs/results it ends within 0.01 cm
+of the paper's term or below it on every simulated scene but occluded_pair (0.86 against 0.82 cm),
+and its median update takes half the time or less."""
 CONTACT_TERMS = ("log", "paper")
 
 
