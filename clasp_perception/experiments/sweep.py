@@ -207,19 +207,24 @@ def parse_seeds(text: str) -> list[int]:
 def parse_checkpoints(text: str | None, scenes: list[str], prior: str) -> dict[str, str]:
     """Scene → checkpoint. ``text``: None (defaults), "NAME" (every scene) or
     "scene=NAME,scene=NAME" (those scenes; defaults elsewhere). The default is the checkpoint of
-    the scene's object class (SceneSpec.object_class: PRIOR_CLASS, e.g. pssnet_mugs, vae_gan_aab)
-    where ``prior`` ships it, else the prior's first shipped checkpoint (user meshes: its box
-    checkpoint, PRIOR_aab, where shipped)."""
+    the scene's object class (SceneSpec.object_class): the one the prior names for the class
+    (ShapePrior.class_checkpoints, e.g. pssnet_mugs_7mm), else PRIOR_CLASS (e.g. pssnet_aab,
+    vae_gan_mugs), where ``prior`` ships it, else the prior's first shipped checkpoint (user meshes:
+    the class "aab")."""
     from clasp_perception.registry import load
     from clasp_perception.simulation.scenes import SCENES
 
-    shipped = load("shape_priors", prior).checkpoints()
+    plugin = load("shape_priors", prior)
+    shipped = plugin.checkpoints()
     if not shipped and not text:
         raise ClaspError(f"shape prior '{prior}' ships no checkpoint: give --checkpoint")
 
     def default(scene: str) -> str:
-        wanted = f"{prior}_{SCENES[scene].object_class if scene in SCENES else 'aab'}"
-        return wanted if wanted in shipped else shipped[0]
+        object_class = SCENES[scene].object_class if scene in SCENES else "aab"
+        for wanted in (getattr(plugin, "class_checkpoints", {}).get(object_class), f"{prior}_{object_class}"):
+            if wanted in shipped:
+                return wanted
+        return shipped[0]
 
     chosen = {s: default(s) for s in scenes} if shipped else {}
     if not text:

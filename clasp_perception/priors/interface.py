@@ -115,6 +115,10 @@ class ShapePrior(abc.ABC, torch.nn.Module):
         """Names of the checkpoints this plugin ships."""
         return []
 
+    class_checkpoints: ClassVar[dict[str, str]] = {}
+    """Object class (a priors.data dataset: "aab", "mugs", ...) → the shipped checkpoint a sweep
+    uses for it by default, where that is not PRIOR_CLASS (experiments.sweep.parse_checkpoints)."""
+
 
 class TrainablePrior(ShapePrior):
     """A shape prior that ``clasp train`` (clasp_perception.priors.train) can train; a third-party
