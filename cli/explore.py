@@ -11,6 +11,7 @@ import typer
 from clasp_perception.cli.common import (
     ForceOption,
     LocalizeContactsOption,
+    PriorTermOption,
     QuietOption,
     check_recording,
     parse_scale,
@@ -36,6 +37,7 @@ def command(
     particles: int = typer.Option(30, "--particles"),
     method: str = MethodOption,
     localize_contacts: Optional[str] = LocalizeContactsOption,
+    prior_term: Optional[str] = PriorTermOption,
     no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
     mesh: Optional[Path] = typer.Option(None, "--mesh", help="Scene 'mesh': your object (obj/ply/stl, watertight)."),
     scale: str = typer.Option("1,1,1", "--scale", help="Scene 'mesh': scale per axis, sx,sy,sz."),
@@ -50,6 +52,7 @@ def command(
     import contextlib
 
     from clasp_perception.active.explore import ExploreSettings, explore
+    from clasp_perception.clasp.projection import DEFAULT_PRIOR_TERM
     from clasp_perception.priors.interface import checkpoint_file
     from clasp_perception.recording import Recorder
     from clasp_perception.robot.chs import parse_torque_tolerance
@@ -64,6 +67,7 @@ def command(
         method=method,
         noise_sigma=None if no_noise else 0.02,
         torque_tolerance=parse_torque_tolerance(localize_contacts),
+        prior_term=prior_term or DEFAULT_PRIOR_TERM,
     )
     settings.run_settings().check()
     mesh_file = None if mesh is None else str(mesh)
@@ -104,6 +108,7 @@ def evaluate(
         None, "--checkpoint", help="NAME for every scene, or SCENE=NAME,... (default: the scene's class prior)."
     ),
     localize_contacts: Optional[str] = LocalizeContactsOption,
+    prior_term: Optional[str] = PriorTermOption,
     no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
     workers: int = typer.Option(1, "--workers", help="Local worker processes (torch threads are split)."),
     report_only: bool = typer.Option(
@@ -119,6 +124,7 @@ def evaluate(
 
     from clasp_perception.active.experiment import EXPERIMENT_ENTRIES, Experiment, ExperimentSettings, run_experiment
     from clasp_perception.active.report import write_report
+    from clasp_perception.clasp.projection import DEFAULT_PRIOR_TERM
     from clasp_perception.cli.eval import _split
     from clasp_perception.experiments import sweep as sw
     from clasp_perception.io.atomic import check_output
@@ -143,6 +149,7 @@ def evaluate(
         checkpoints=sw.parse_checkpoints(checkpoint, scene_list, prior),
         noise_sigma=None if no_noise else 0.02,
         torque_tolerance=parse_torque_tolerance(localize_contacts),
+        prior_term=prior_term or DEFAULT_PRIOR_TERM,
     )
     own = out.is_dir() and all(entry.name in EXPERIMENT_ENTRIES for entry in out.iterdir())
     inputs = [checkpoint_file(c) for c in settings.checkpoints.values()]

@@ -29,6 +29,7 @@ from typing import Callable
 from clasp_perception import checks
 from clasp_perception.active.explore import ExploreSettings, explore
 from clasp_perception.active.types import POLICIES
+from clasp_perception.clasp.projection import DEFAULT_PRIOR_TERM
 from clasp_perception.errors import ClaspError
 from clasp_perception.experiments.statistics import read_json
 from clasp_perception.experiments.sweep import Job, check_names, parse_checkpoints, run_in_processes, utc_now
@@ -43,8 +44,8 @@ EXPERIMENT_ENTRIES = frozenset("runs jobs experiment.json report.md cd_vs_probes
 @dataclass
 class ExperimentSettings:
     """scenes: simulator scene names; policies: names of POLICIES; seeds; probes (K), particles,
-    method, prior, noise_sigma (m), torque_tolerance: each run's (ExploreSettings); checkpoints: scene → checkpoint
-    name or path (empty: each scene's class prior, experiments.sweep.parse_checkpoints)."""
+    method, prior, noise_sigma (m), torque_tolerance, prior_term: each run's (ExploreSettings); checkpoints:
+    scene → checkpoint name or path (empty: each scene's class prior, experiments.sweep.parse_checkpoints)."""
 
     scenes: list[str]
     policies: list[str]
@@ -56,6 +57,7 @@ class ExperimentSettings:
     checkpoints: dict[str, str] = field(default_factory=dict)
     noise_sigma: float | None = 0.02
     torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE
+    prior_term: str = DEFAULT_PRIOR_TERM
 
     def __post_init__(self):
         check_names(self.scenes, [self.method], {})
@@ -90,6 +92,7 @@ class ExperimentSettings:
             method=self.method,
             noise_sigma=self.noise_sigma,
             torque_tolerance=self.torque_tolerance,
+            prior_term=self.prior_term,
         )
 
     def job_settings(self, job: Job) -> dict:

@@ -34,6 +34,7 @@ from clasp_perception.active.types import POLICIES, ProbeProposal, ProposalConfi
 from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import METHODS
+from clasp_perception.clasp.projection import DEFAULT_PRIOR_TERM
 from clasp_perception.clasp.run import (
     ObservationCollector,
     RunSettings,
@@ -74,7 +75,8 @@ class ExploreSettings:
     "clasp_resample", which redraws depleted particles); noise_sigma: m of depth noise along the
     rays (None: none); proposal, probing: how probes are proposed and executed; torque_tolerance:
     contacts localized by their joint torques, as ``clasp run --localize-contacts`` (default
-    robot.chs.DEFAULT_TORQUE_TOLERANCE; None: the paper's CHS)."""
+    robot.chs.DEFAULT_TORQUE_TOLERANCE; None: the paper's CHS); prior_term: CLASP's L_prior, as
+    ``clasp run --prior-term``."""
 
     policy: str = "ig"
     probes: int = 3
@@ -87,6 +89,7 @@ class ExploreSettings:
     proposal: ProposalConfig = field(default_factory=ProposalConfig)
     probing: ProbingConfig = field(default_factory=ProbingConfig)
     torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE
+    prior_term: str = DEFAULT_PRIOR_TERM
 
     def __post_init__(self):
         if self.policy not in POLICIES:
@@ -109,6 +112,7 @@ class ExploreSettings:
             particles=self.particles,
             seed=self.seed,
             torque_tolerance=self.torque_tolerance,
+            prior_term=self.prior_term,
         )
 
     def to_dict(self) -> dict:

@@ -32,7 +32,7 @@ from clasp_perception.clasp.estimator import ShapeEstimator
 from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import METHODS
 from clasp_perception.clasp.metrics import likelihood
-from clasp_perception.clasp.projection import CONTACT_TERMS, DEFAULT_PRIOR_TERM, ProjectionConfig
+from clasp_perception.clasp.projection import CONTACT_TERMS, DEFAULT_PRIOR_TERM, PRIOR_TERMS, ProjectionConfig
 from clasp_perception.errors import ClaspError
 from clasp_perception.io import open_log
 from clasp_perception.io.atomic import atomic_directory, check_output, write_json, write_npz
@@ -87,6 +87,8 @@ class RunSettings:
         checks.count(self.particles, "--particles")
         checks.seed(self.seed)
         checks.count(self.logged_particles, "--logged-particles", minimum=0)
+        if self.prior_term not in PRIOR_TERMS:
+            raise ClaspError(f"--prior-term must be one of {', '.join(PRIOR_TERMS)}, got {self.prior_term!r}")
         if self.contact_term not in CONTACT_TERMS:
             raise ClaspError(f"--contact-term must be one of {', '.join(CONTACT_TERMS)}, got {self.contact_term!r}")
         checks.non_negative(self.keep_weight, "--keep-weight")

@@ -144,6 +144,15 @@ def test_the_experiment_resumes_skipping_finished_runs_and_retries_failed_ones(t
         Experiment(settings(scenes=["shallow_box"], particles=4), tmp_path).todo()
 
 
+def test_the_prior_term_reaches_each_run_and_its_record():
+    job = settings().jobs()[0]
+    for term in ("hinge", "paper"):
+        s = settings(prior_term=term)
+        assert s.explore_settings(job).run_settings().projection().prior_term == term
+        assert s.job_settings(job)["prior_term"] == term
+    assert settings().prior_term == "hinge"  # clasp.projection.DEFAULT_PRIOR_TERM
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -153,6 +162,7 @@ def test_the_experiment_resumes_skipping_finished_runs_and_retries_failed_ones(t
         (["--seeds", "2-x"], "--seeds must look like 0-4"),
         (["--probes", 0], "--probes must be at least 1"),
         (["--method", "magic"], "unknown method 'magic'"),
+        (["--prior-term", "soft"], "--prior-term must be one of paper, hinge, none, got 'soft'"),
         (["--workers", 0], "--workers must be at least 1"),
         (["--report-only"], "missing experiment.json"),
     ],
