@@ -44,6 +44,7 @@ def test_something_is_shipped_for_mugs():
         ("pssnet_mugs", "mugs"),
         ("pssnet_mugs_bom", "mugs"),
         ("pssnet_mugs_7mm", "mugs"),
+        ("pssnet_mugs_7mm_cvae", "mugs"),
         ("pssnet_pitchers", "pitchers"),
     ],
 )
