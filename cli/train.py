@@ -40,6 +40,11 @@ def command(
     thin_weight: float = typer.Option(
         1.0, "--thin-weight", help="BCE weight of target voxels on thin parts, e.g. a handle (1: unweighted)."
     ),
+    posterior_kl_weight: float = typer.Option(
+        1.0,
+        "--posterior-kl-weight",
+        help="Conditional VAE: scale of the KL's gradient into the posterior encoder (KL balance; 1: plain).",
+    ),
     shape_blocks: Optional[Path] = typer.Option(
         None,
         "--shape-blocks",
@@ -107,6 +112,7 @@ def command(
         samples_per_view=samples_per_view,
         hidden_weight=hidden_weight,
         thin_weight=thin_weight,
+        posterior_kl_weight=posterior_kl_weight,
         data_workers=data_workers,
         shape_blocks=shape_blocks,
     )

@@ -103,6 +103,7 @@ class PSSNet(VoxelVAE):
         samples_per_view: int = 1,
         hidden_weight: float = 1.0,
         thin_weight: float = 1.0,
+        posterior_kl_weight: float = 1.0,
     ) -> dict[str, torch.Tensor]:
         """Batch-mean loss terms: "bce" (summed over voxels, decoder fed the true box's flow code),
         "kl" (non-box dims vs N(0, I), or with a posterior encoder its Gaussian vs the view's),
@@ -115,7 +116,12 @@ class PSSNet(VoxelVAE):
         ambiguous. ``hidden_weight`` scales the BCE of target-occupied voxels the view leaves
         unknown (neither known-occupied nor known-free), ``thin_weight`` that of target voxels on
         thin parts (voxel_vae.thin_voxels: a handle, not a wall); the two multiply where both
-        hold. K = 1, weights 1: the plain VAE loss."""
+        hold. K = 1, weights 1: the plain VAE loss.
+
+        KL balance (posterior encoder only): ``posterior_kl_weight`` w scales the KL's gradient
+        into the posterior encoder, not its value or its gradient into the view's Gaussian. With
+        w < 1 the posterior may say more about the shape (a handle's angle) while the view's
+        Gaussian is still pulled fully onto it, so samples of the view spread where shapes differ."""
         k = self.config.box_dims
         dist = self.encode(known_occupied, known_free)
         code, log_det = self.flow.to_code(box_corners.reshape(-1, 8 * 3).to(dist.mean.dtype))
@@ -142,6 +148,11 @@ class PSSNet(VoxelVAE):
         bce = bce.view(samples_per_view, -1).amin(0)
         if self.config.posterior_encoder:
             kl = kl_between(mean, log_var, prior_mean, prior_log_var)
+            if posterior_kl_weight != 1.0:  # same value; the posterior's gradient scaled by w
+                towards = kl_between(mean, log_var, prior_mean.detach(), prior_log_var.detach())
+                kl = kl + (posterior_kl_weight - 1.0) * (towards - towards.detach())
+        elif posterior_kl_weight != 1.0:
+            raise ClaspError("posterior_kl_weight needs a posterior encoder (model config posterior_encoder)")
         else:
             kl = kl_to_standard(mean, log_var)
         box_nll = gaussian_nll(code, dist.mean[:, -k:], dist.log_var[:, -k:])
@@ -181,8 +192,10 @@ class PSSNet(VoxelVAE):
         samples_per_view: int = 1,
         hidden_weight: float = 1.0,
         thin_weight: float = 1.0,
+        posterior_kl_weight: float = 1.0,
     ) -> dict[str, float]:
-        """One Adam step on ``loss`` (best of ``samples_per_view``, hidden and thin voxels weighted)."""
+        """One Adam step on ``loss`` (best of ``samples_per_view``, hidden and thin voxels
+        weighted, the posterior's KL gradient scaled by ``posterior_kl_weight``)."""
         self.train()
         (optimizer,) = optimizers
         optimizer.zero_grad(set_to_none=True)
@@ -194,6 +207,7 @@ class PSSNet(VoxelVAE):
             samples_per_view=samples_per_view,
             hidden_weight=hidden_weight,
             thin_weight=thin_weight,
+            posterior_kl_weight=posterior_kl_weight,
         )
         terms["loss"].backward()
         optimizer.step()

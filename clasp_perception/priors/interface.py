@@ -142,8 +142,8 @@ class TrainablePrior(ShapePrior):
         self, batch: dict[str, torch.Tensor], optimizers: list[torch.optim.Optimizer]
     ) -> dict[str, float]:
         """One forward, backward and step of every optimizer on ``batch``; the loss terms. A
-        prior with the best-of-many objective also takes ``samples_per_view``, ``hidden_weight``
-        and ``thin_weight`` keywords (priors.train.TrainConfig.objective)."""
+        prior with the best-of-many objective also takes ``samples_per_view``, ``hidden_weight``,
+        ``thin_weight`` and ``posterior_kl_weight`` keywords (priors.train.TrainConfig.objective)."""
 
     @abc.abstractmethod
     def validation_metrics(

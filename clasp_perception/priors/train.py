@@ -45,7 +45,9 @@ class TrainConfig:
     hidden_weight, thin_weight: the best-of-many objective of priors that have one (PSSNet): K
     posterior samples decoded per view, the best one's reconstruction trained, the weight of
     target-occupied voxels the view leaves unknown, and that of target voxels on thin parts (a
-    handle; plugins.voxel_vae.thin_voxels); 1, 1.0 and 1.0: the plain loss. data_workers: processes
+    handle; plugins.voxel_vae.thin_voxels); 1, 1.0 and 1.0: the plain loss. posterior_kl_weight:
+    with a posterior encoder (a conditional VAE), the scale of the KL's gradient into it, its value
+    and its pull on the view's Gaussian kept (KL balance; 1.0: the plain loss). data_workers: processes
     that make the training batches ahead of the steps (0: the training process makes each one
     itself); the batches, and so the weights, are the same for any number. shape_blocks: a
     priors.blocks file of the training shapes, read instead of voxelizing (for hosts without open3d;
@@ -68,6 +70,7 @@ class TrainConfig:
     samples_per_view: int = 1
     hidden_weight: float = 1.0
     thin_weight: float = 1.0
+    posterior_kl_weight: float = 1.0
     data_workers: int = 0
     shape_blocks: str | None = None
 
@@ -80,7 +83,7 @@ class TrainConfig:
             raise ClaspError(f"samples_per_view must be an integer, got {self.samples_per_view!r}")
         if self.samples_per_view < 1:
             raise ClaspError(f"samples_per_view must be at least 1, got {self.samples_per_view}")
-        for name in ("hidden_weight", "thin_weight"):
+        for name in ("hidden_weight", "thin_weight", "posterior_kl_weight"):
             weight = getattr(self, name)
             number = isinstance(weight, (int, float)) and not isinstance(weight, bool)
             if not number or not math.isfinite(weight) or weight <= 0:
@@ -92,7 +95,7 @@ class TrainConfig:
     def objective(self) -> dict:
         """The keyword arguments of ``training_step`` for the best-of-many objective ({} for the
         plain loss, which every trainable prior has)."""
-        plain = {"samples_per_view": 1, "hidden_weight": 1.0, "thin_weight": 1.0}
+        plain = {"samples_per_view": 1, "hidden_weight": 1.0, "thin_weight": 1.0, "posterior_kl_weight": 1.0}
         return {k: getattr(self, k) for k in plain if getattr(self, k) != plain[k]}
 
     def to_dict(self) -> dict:
@@ -318,7 +321,8 @@ def _resume(prior, optimizers, out: Path, config: TrainConfig) -> int:
     saved = json.loads((out / "train.json").read_text()) if (out / "train.json").is_file() else {}
     mine = json.loads(json.dumps(config.to_dict()))  # as written to train.json (tuples become lists)
     if saved:
-        saved.setdefault("thin_weight", 1.0)  # a train.json written before the option
+        saved.setdefault("thin_weight", 1.0)  # a train.json written before the options
+        saved.setdefault("posterior_kl_weight", 1.0)
     compared = (
         "plugin",
         "data",
@@ -329,6 +333,7 @@ def _resume(prior, optimizers, out: Path, config: TrainConfig) -> int:
         "samples_per_view",
         "hidden_weight",
         "thin_weight",
+        "posterior_kl_weight",
     )
     differing = [k for k in compared if k in saved and saved[k] != mine[k]]
     if differing:

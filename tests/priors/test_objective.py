@@ -276,3 +276,45 @@ def test_turned_hidden_handle_figures_of_an_oracle(monkeypatch):
     assert figures["shapes"] >= 2 and figures["noise_sigma_voxels"] == 1.0
     assert figures["samples_with_hidden_handle"] == pytest.approx(0.5, abs=0.08)
     assert figures["handle_angle_spread_deg"] == 0.0
+
+
+def test_posterior_kl_weight_scales_only_the_posteriors_kl_gradient():
+    """KL balance: the loss's value and the view encoder's gradient are those of the plain
+    conditional VAE loss; the posterior encoder's gradient from the KL is scaled by w. Checked
+    against the gradients of the two KL terms taken apart (BCE's gradient removed by subtracting
+    the plain loss's)."""
+    config = tiny_config("pssnet", 1)
+    config.model["posterior_encoder"] = True
+    prior = build_prior(config)
+    batch = make_batch(config.data, range(3), "train")
+
+    def grads(**weights):
+        prior.zero_grad()
+        torch.manual_seed(5)
+        terms = prior.loss(*views(batch), **weights)
+        terms["loss"].backward()
+        posterior = torch.cat([p.grad.flatten() for p in prior.posterior.parameters()])
+        view = torch.cat([p.grad.flatten() for p in prior.encoder.parameters() if p.grad is not None])
+        return terms, posterior, view
+
+    plain, posterior_1, view_1 = grads()
+    balanced, posterior_w, view_w = grads(posterior_kl_weight=0.25)
+    for name in plain:
+        assert torch.allclose(plain[name], balanced[name]), name
+    assert torch.allclose(view_1, view_w, atol=1e-6)
+    # the posterior's gradient of the KL alone: the same draws, the KL term differentiated alone
+    prior.zero_grad()
+    torch.manual_seed(5)
+    prior.loss(*views(batch))["kl"].backward()
+    kl_only = torch.cat([p.grad.flatten() for p in prior.posterior.parameters()])
+    assert kl_only.abs().max() > 1e-6
+    assert torch.allclose(posterior_w, posterior_1 - 0.75 * kl_only, atol=1e-5, rtol=1e-4)
+
+
+def test_posterior_kl_weight_needs_a_posterior_encoder():
+    prior, batch = tiny_prior_and_batch()
+    with pytest.raises(ClaspError, match="needs a posterior encoder"):
+        prior.loss(*views(batch), posterior_kl_weight=0.5)
+    with pytest.raises(ClaspError, match="posterior_kl_weight must be a positive number"):
+        tiny_config("pssnet", 1, posterior_kl_weight=-1.0)
+    assert tiny_config("pssnet", 1, posterior_kl_weight=0.5).objective() == {"posterior_kl_weight": 0.5}
