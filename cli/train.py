@@ -45,6 +45,11 @@ def command(
         "--posterior-kl-weight",
         help="Conditional VAE: scale of the KL's gradient into the posterior encoder (KL balance; 1: plain).",
     ),
+    variety_samples: int = typer.Option(
+        0,
+        "--variety-samples",
+        help="Samples of the view's Gaussian decoded per view, their least BCE added (0: none): to cover the hidden.",
+    ),
     shape_blocks: Optional[Path] = typer.Option(
         None,
         "--shape-blocks",
@@ -113,6 +118,7 @@ def command(
         hidden_weight=hidden_weight,
         thin_weight=thin_weight,
         posterior_kl_weight=posterior_kl_weight,
+        variety_samples=variety_samples,
         data_workers=data_workers,
         shape_blocks=shape_blocks,
     )

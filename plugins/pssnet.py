@@ -104,6 +104,7 @@ class PSSNet(VoxelVAE):
         hidden_weight: float = 1.0,
         thin_weight: float = 1.0,
         posterior_kl_weight: float = 1.0,
+        variety_samples: int = 0,
     ) -> dict[str, torch.Tensor]:
         """Batch-mean loss terms: "bce" (summed over voxels, decoder fed the true box's flow code),
         "kl" (non-box dims vs N(0, I), or with a posterior encoder its Gaussian vs the view's),
@@ -121,15 +122,20 @@ class PSSNet(VoxelVAE):
         KL balance (posterior encoder only): ``posterior_kl_weight`` w scales the KL's gradient
         into the posterior encoder, not its value or its gradient into the view's Gaussian. With
         w < 1 the posterior may say more about the shape (a handle's angle) while the view's
-        Gaussian is still pulled fully onto it, so samples of the view spread where shapes differ."""
+        Gaussian is still pulled fully onto it, so samples of the view spread where shapes differ.
+
+        Variety: with ``variety_samples`` M > 0, M samples of the view's Gaussian (what the prior
+        draws at test time) are decoded too, and the least of their BCEs (weighted alike) is added
+        as "variety". One of them must then match the shape, so across views that hide different
+        shapes the samples learn to cover them (a handle at any hidden angle)."""
         k = self.config.box_dims
         dist = self.encode(known_occupied, known_free)
         code, log_det = self.flow.to_code(box_corners.reshape(-1, 8 * 3).to(dist.mean.dtype))
         flow_nll = gaussian_nll(code, torch.zeros_like(code), torch.zeros_like(code)) - log_det
         code = code.detach()  # the encoder and decoder learn the flow's code, not the other way round
         mean, log_var = dist.mean[:, :-k], dist.log_var[:, :-k]
+        prior_mean, prior_log_var = mean, log_var  # the view's Gaussian
         if self.config.posterior_encoder:  # sample the posterior; the view's Gaussian is its prior
-            prior_mean, prior_log_var = mean, log_var
             seen = torch.stack([known_occupied, known_free, target], dim=1).to(self.decoder.dense.weight.dtype)
             mean, log_var = self.posterior(seen).chunk(2, dim=-1)
             mean, log_var = mean[:, :-k], log_var[:, :-k]
@@ -143,9 +149,7 @@ class PSSNet(VoxelVAE):
             weight = 1 + (hidden_weight - 1) * hidden
             if thin_weight != 1.0:
                 weight = weight * (1 + (thin_weight - 1) * thin_voxels(target).to(target.dtype))
-            weight = weight.repeat(samples_per_view, 1, 1, 1)
-        bce = self.bce(latent, target.repeat(samples_per_view, 1, 1, 1), weight)
-        bce = bce.view(samples_per_view, -1).amin(0)
+        bce = self._least_bce(latent, target, weight, samples_per_view)
         if self.config.posterior_encoder:
             kl = kl_between(mean, log_var, prior_mean, prior_log_var)
             if posterior_kl_weight != 1.0:  # same value; the posterior's gradient scaled by w
@@ -157,8 +161,19 @@ class PSSNet(VoxelVAE):
             kl = kl_to_standard(mean, log_var)
         box_nll = gaussian_nll(code, dist.mean[:, -k:], dist.log_var[:, -k:])
         terms = {"bce": bce.mean(), "kl": kl.mean(), "box_nll": box_nll.mean(), "flow_nll": flow_nll.mean()}
+        if variety_samples:
+            noise = torch.randn((variety_samples, *prior_mean.shape), dtype=mean.dtype, device=mean.device)
+            drawn = (prior_mean + torch.exp(0.5 * prior_log_var) * noise).flatten(0, 1)
+            latent = torch.cat([drawn, code.repeat(variety_samples, 1)], dim=-1)
+            terms["variety"] = self._least_bce(latent, target, weight, variety_samples).mean()
         terms["loss"] = sum(terms.values())
         return terms
+
+    def _least_bce(self, latent: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None, k: int):
+        """(B,) the least over K of the (weighted) BCEs of latents (K · B, D), K-major, against
+        target (B, R, R, R); weight (B, R, R, R) or None."""
+        weight = weight.repeat(k, 1, 1, 1) if weight is not None else None
+        return self.bce(latent, target.repeat(k, 1, 1, 1), weight).view(k, -1).amin(0)
 
     def start_from(self, start: PSSNet) -> None:
         """Take ``start``'s weights (``clasp train --init``). A posterior encoder that ``start``
@@ -193,9 +208,11 @@ class PSSNet(VoxelVAE):
         hidden_weight: float = 1.0,
         thin_weight: float = 1.0,
         posterior_kl_weight: float = 1.0,
+        variety_samples: int = 0,
     ) -> dict[str, float]:
         """One Adam step on ``loss`` (best of ``samples_per_view``, hidden and thin voxels
-        weighted, the posterior's KL gradient scaled by ``posterior_kl_weight``)."""
+        weighted, the posterior's KL gradient scaled by ``posterior_kl_weight``, the variety term of
+        ``variety_samples``)."""
         self.train()
         (optimizer,) = optimizers
         optimizer.zero_grad(set_to_none=True)
@@ -208,6 +225,7 @@ class PSSNet(VoxelVAE):
             hidden_weight=hidden_weight,
             thin_weight=thin_weight,
             posterior_kl_weight=posterior_kl_weight,
+            variety_samples=variety_samples,
         )
         terms["loss"].backward()
         optimizer.step()

@@ -18,8 +18,9 @@ forward, backward and steps on a batch with keys "known_occupied", "known_free",
 also takes ``samples_per_view`` (K posterior samples decoded per view, the reconstruction term of
 the best), ``hidden_weight`` (the weight of target-occupied voxels the view leaves unknown) and
 ``thin_weight`` (the weight of target voxels on thin parts, :func:`thin_voxels`) and, with a
-posterior encoder, ``posterior_kl_weight`` (the KL's gradient into it), whose defaults 1, 1.0,
-1.0 and 1.0 give the plain loss; ``validation_metrics(batch, n_samples)`` gives IoU
+posterior encoder, ``posterior_kl_weight`` (the KL's gradient into it), and
+``variety_samples`` (the least BCE of that many samples of the view's Gaussian, added), whose
+defaults 1, 1.0, 1.0, 1.0 and 0 give the plain loss; ``validation_metrics(batch, n_samples)`` gives IoU
 of the mean-latent decode and best-of-n IoU; ``save(path, extra)`` writes a checkpoint.
 
 Checkpoints: NAME.safetensors (the state dict) + NAME.json ({"plugin", "config", ...extra}) beside

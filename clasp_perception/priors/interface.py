@@ -143,7 +143,8 @@ class TrainablePrior(ShapePrior):
     ) -> dict[str, float]:
         """One forward, backward and step of every optimizer on ``batch``; the loss terms. A
         prior with the best-of-many objective also takes ``samples_per_view``, ``hidden_weight``,
-        ``thin_weight`` and ``posterior_kl_weight`` keywords (priors.train.TrainConfig.objective)."""
+        ``thin_weight``, ``posterior_kl_weight`` and ``variety_samples`` keywords
+        (priors.train.TrainConfig.objective)."""
 
     @abc.abstractmethod
     def validation_metrics(

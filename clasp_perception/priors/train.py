@@ -47,7 +47,9 @@ class TrainConfig:
     target-occupied voxels the view leaves unknown, and that of target voxels on thin parts (a
     handle; plugins.voxel_vae.thin_voxels); 1, 1.0 and 1.0: the plain loss. posterior_kl_weight:
     with a posterior encoder (a conditional VAE), the scale of the KL's gradient into it, its value
-    and its pull on the view's Gaussian kept (KL balance; 1.0: the plain loss). data_workers: processes
+    and its pull on the view's Gaussian kept (KL balance; 1.0: the plain loss). variety_samples: M
+    samples of the view's Gaussian decoded per view, the least of their BCEs added (0: none), so
+    that test-time samples cover what views hide. data_workers: processes
     that make the training batches ahead of the steps (0: the training process makes each one
     itself); the batches, and so the weights, are the same for any number. shape_blocks: a
     priors.blocks file of the training shapes, read instead of voxelizing (for hosts without open3d;
@@ -71,6 +73,7 @@ class TrainConfig:
     hidden_weight: float = 1.0
     thin_weight: float = 1.0
     posterior_kl_weight: float = 1.0
+    variety_samples: int = 0
     data_workers: int = 0
     shape_blocks: str | None = None
 
@@ -83,6 +86,10 @@ class TrainConfig:
             raise ClaspError(f"samples_per_view must be an integer, got {self.samples_per_view!r}")
         if self.samples_per_view < 1:
             raise ClaspError(f"samples_per_view must be at least 1, got {self.samples_per_view}")
+        if isinstance(self.variety_samples, bool) or not isinstance(self.variety_samples, int):
+            raise ClaspError(f"variety_samples must be an integer, got {self.variety_samples!r}")
+        if self.variety_samples < 0:
+            raise ClaspError(f"variety_samples must be 0 or more, got {self.variety_samples}")
         for name in ("hidden_weight", "thin_weight", "posterior_kl_weight"):
             weight = getattr(self, name)
             number = isinstance(weight, (int, float)) and not isinstance(weight, bool)
@@ -95,7 +102,13 @@ class TrainConfig:
     def objective(self) -> dict:
         """The keyword arguments of ``training_step`` for the best-of-many objective ({} for the
         plain loss, which every trainable prior has)."""
-        plain = {"samples_per_view": 1, "hidden_weight": 1.0, "thin_weight": 1.0, "posterior_kl_weight": 1.0}
+        plain = {
+            "samples_per_view": 1,
+            "hidden_weight": 1.0,
+            "thin_weight": 1.0,
+            "posterior_kl_weight": 1.0,
+            "variety_samples": 0,
+        }
         return {k: getattr(self, k) for k in plain if getattr(self, k) != plain[k]}
 
     def to_dict(self) -> dict:
@@ -323,6 +336,7 @@ def _resume(prior, optimizers, out: Path, config: TrainConfig) -> int:
     if saved:
         saved.setdefault("thin_weight", 1.0)  # a train.json written before the options
         saved.setdefault("posterior_kl_weight", 1.0)
+        saved.setdefault("variety_samples", 0)
     compared = (
         "plugin",
         "data",
@@ -334,6 +348,7 @@ def _resume(prior, optimizers, out: Path, config: TrainConfig) -> int:
         "hidden_weight",
         "thin_weight",
         "posterior_kl_weight",
+        "variety_samples",
     )
     differing = [k for k in compared if k in saved and saved[k] != mine[k]]
     if differing:

@@ -318,3 +318,53 @@ def test_posterior_kl_weight_needs_a_posterior_encoder():
     with pytest.raises(ClaspError, match="posterior_kl_weight must be a positive number"):
         tiny_config("pssnet", 1, posterior_kl_weight=-1.0)
     assert tiny_config("pssnet", 1, posterior_kl_weight=0.5).objective() == {"posterior_kl_weight": 0.5}
+
+
+def test_variety_adds_the_least_bce_of_samples_of_the_views_gaussian():
+    """With a posterior encoder the reconstruction samples the posterior; the variety term must
+    decode samples of the view's Gaussian instead, and take the least of their weighted BCEs."""
+    config = tiny_config("pssnet", 1)
+    config.model["posterior_encoder"] = True
+    prior = build_prior(config)
+    batch = make_batch(config.data, range(3), "train")
+    with torch.no_grad():  # a decoder whose decodes differ from sample to sample
+        for name, param in prior.decoder.named_parameters():
+            if name.endswith("weight"):
+                param.normal_(0.0, 0.5)
+    occ, free, target, corners = views(batch)
+    samples, weight = 4, 2.0
+    torch.manual_seed(3)
+    plain = prior.loss(occ, free, target, corners, hidden_weight=weight)
+    torch.manual_seed(3)
+    got = prior.loss(occ, free, target, corners, hidden_weight=weight, variety_samples=samples)
+    for name in plain:
+        if name != "loss":
+            assert torch.equal(got[name], plain[name]), name
+    assert torch.allclose(got["loss"], plain["loss"] + got["variety"])
+    # the same draws by hand: the posterior sample first, then the view's M samples
+    torch.manual_seed(3)
+    k = prior.config.box_dims
+    dist = prior.encode(occ, free)
+    code = prior.flow.to_code(corners.reshape(-1, 24))[0]
+    torch.randn((1, len(occ), dist.mean.shape[1] - k))  # the posterior's sample
+    noise = torch.randn((samples, len(occ), dist.mean.shape[1] - k))
+    per_voxel = torch.where((target > 0.5) & (occ < 0.5) & (free < 0.5), weight, 1.0)
+    bces = []
+    for s in range(samples):
+        shape = dist.mean[:, :-k] + torch.exp(0.5 * dist.log_var[:, :-k]) * noise[s]
+        p = torch.sigmoid(prior.decode_logits(torch.cat([shape, code], dim=-1))).clamp(1e-12, 1 - 1e-12)
+        bces.append((-(target * torch.log(p) + (1 - target) * torch.log(1 - p)) * per_voxel).flatten(1).sum(-1))
+    bces = torch.stack(bces)
+    assert torch.allclose(got["variety"], bces.amin(0).mean(), rtol=1e-5)
+    assert len(set(bces.argmin(0).tolist())) > 1  # a real choice among the samples
+
+
+def test_variety_samples_are_validated_and_recorded(tmp_path):
+    with pytest.raises(ClaspError, match="variety_samples must be 0 or more"):
+        tiny_config("pssnet", 1, variety_samples=-1)
+    config = tiny_config("pssnet", 2, variety_samples=2)
+    assert config.objective() == {"variety_samples": 2}
+    train(config, tmp_path / "run")
+    assert json.loads((tmp_path / "run" / "train.json").read_text())["variety_samples"] == 2
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    assert "variety" in rows[0].split(",")
