@@ -25,7 +25,9 @@ of the mean-latent decode and best-of-n IoU; ``save(path, extra)`` writes a chec
 
 Checkpoints: NAME.safetensors (the state dict) + NAME.json ({"plugin", "config", ...extra}) beside
 it; ``load`` never unpickles. An extra ``"unknown_columns": true`` (training with slits writes it)
-sets the prior's ShapePrior.unknown_columns.
+sets the prior's ShapePrior.unknown_columns. A ``"latent_scale"`` (D numbers; priors.calibrate
+writes it) scales the σ of the Gaussian ``encode`` gives, so that sampling and CLASP's prior
+term both see the calibrated spread.
 """
 
 from __future__ import annotations
@@ -355,6 +357,9 @@ class VoxelVAE(TrainablePrior):
         self.resolution = config.resolution
         self.voxel_size = config.voxel_size
         self.latent_dim = config.latent_dim
+        # (D,) factor on the view's Gaussian's σ, from a checkpoint's "latent_scale" (priors.calibrate);
+        # ones: as trained. Not a weight: training and --init leave it at ones.
+        self.register_buffer("latent_scale", torch.ones(config.latent_dim), persistent=False)
 
     def _views(self, known_occupied: torch.Tensor, known_free: torch.Tensor) -> torch.Tensor:
         """(B, 2, R, R, R) float input of two (B, R, R, R) grids; ClaspError on another size."""
@@ -366,8 +371,16 @@ class VoxelVAE(TrainablePrior):
         return torch.stack([known_occupied.to(dtype), known_free.to(dtype)], dim=1)
 
     def encode(self, known_occupied: torch.Tensor, known_free: torch.Tensor) -> LatentDistribution:
+        """The view's Gaussian, its σ scaled by ``latent_scale`` (a calibrated checkpoint's)."""
         mean, log_var = self.encoder(self._views(known_occupied, known_free)).chunk(2, dim=-1)
+        if self.calibrated:
+            log_var = log_var + 2.0 * torch.log(self.latent_scale).to(log_var.dtype)
         return LatentDistribution(mean=mean, log_var=log_var)
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether a checkpoint's ``latent_scale`` widens or narrows the view's Gaussian."""
+        return bool((self.latent_scale != 1.0).any())
 
     def decode_logits(self, latent: torch.Tensor) -> torch.Tensor:
         """(B, R, R, R) occupancy logits of latents (B, D)."""
@@ -462,7 +475,20 @@ class VoxelVAE(TrainablePrior):
             raise ClaspError(f"'unknown_columns' must be true or false, got {unknown_columns!r}", json_path)
         prior.load_state_dict(tensors)
         prior.unknown_columns = unknown_columns
+        if "latent_scale" in meta:
+            prior.latent_scale.copy_(_latent_scale(meta["latent_scale"], config.latent_dim, json_path))
         return prior.to(device).eval()
+
+
+def _latent_scale(value: Any, dim: int, json_path: Path) -> torch.Tensor:
+    """(dim,) a checkpoint's "latent_scale": ``dim`` finite positive numbers; ClaspError naming the file."""
+    numbers = isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    if not numbers or len(value) != dim:
+        raise ClaspError(f"'latent_scale' must be a list of {dim} numbers (the latent size)", json_path)
+    scale = torch.tensor(value, dtype=torch.float32)
+    if not (torch.isfinite(scale).all() and (scale > 0).all()):
+        raise ClaspError("'latent_scale' must hold finite positive numbers", json_path)
+    return scale
 
 
 def _resolve_checkpoint(cls: type[VoxelVAE], checkpoint: str | Path) -> Path:
@@ -479,15 +505,18 @@ def _resolve_checkpoint(cls: type[VoxelVAE], checkpoint: str | Path) -> Path:
 
 
 def save_checkpoint(prior: VoxelVAE, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
-    """Write ``prior`` as NAME.safetensors + NAME.json ({"plugin", "config", **extra}) for
+    """Write ``prior`` as NAME.safetensors + NAME.json ({"plugin", "config", **extra}, and the
+    prior's "latent_scale" if it is calibrated) for
     ``path`` NAME[.safetensors]; both land (by rename) only once both are written. The .safetensors path."""
     path = Path(path)
     if path.suffix != ".safetensors":
         path = path.with_name(path.name + ".safetensors")
     extra = dict(extra or {})
-    if clash := {"plugin", "config"} & set(extra):
+    if clash := {"plugin", "config", "latent_scale"} & set(extra):
         raise ValueError(f"extra may not set {sorted(clash)}")
     meta = {"plugin": prior.name, "config": prior.config.to_dict(), **extra}
+    if prior.calibrated:
+        meta["latent_scale"] = [float(v) for v in prior.latent_scale]
     state = {k: v.detach().cpu().contiguous() for k, v in prior.state_dict().items()}
     blob = safetensors.torch.save(state)
     text = json.dumps(meta, indent=2) + "\n"

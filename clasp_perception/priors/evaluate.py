@@ -57,9 +57,10 @@ def _iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def held_out_iou(prior, data: DataConfig, views: int = 32, samples: int = 100, seed: int = 0) -> dict:
-    """Mean best-of-``samples`` IoU and mean-latent IoU over ``views`` validation views."""
-    batch = make_batch(data, range(views), "val")
+def held_out_iou(prior, data: DataConfig, views: int = 32, samples: int = 100, seed: int = 0, first: int = 0) -> dict:
+    """Mean best-of-``samples`` IoU and mean-latent IoU over ``views`` validation views (from
+    index ``first``)."""
+    batch = make_batch(data, range(first, first + views), "val")
     generator = torch.Generator().manual_seed(seed)
     best, mean_iou = [], []
     for i in range(views):
