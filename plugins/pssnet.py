@@ -72,7 +72,7 @@ class PSSNet(VoxelVAE):
 
     name = "pssnet"
     config_class = PSSNetConfig
-    class_checkpoints = {"mugs": "pssnet_mugs_7mm"}  # finer grid, same best-of-100 IoU (model cards)
+    class_checkpoints = {"mugs": "pssnet_mugs_7mm_cvae"}  # 7 mm, the best held-out IoU of the mug checkpoints
 
     def __init__(self, config: PSSNetConfig | None = None):
         config = config or PSSNetConfig()

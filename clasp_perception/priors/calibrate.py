@@ -34,9 +34,10 @@ import torch
 import torch.nn.functional as F
 
 from clasp_perception.errors import ClaspError
+from clasp_perception.io.atomic import check_output
 from clasp_perception.priors.data import DataConfig, make_batch
 from clasp_perception.priors.evaluate import held_out_iou
-from clasp_perception.priors.interface import load_prior
+from clasp_perception.priors.interface import checkpoint_file, load_prior
 from clasp_perception.priors.placement import placed_view
 
 FACTORS = tuple(round(1.0 - 0.1 * i, 1) for i in range(10))  # 1.0 … 0.1, largest first
@@ -81,6 +82,17 @@ def choose_factor(prior, spread: torch.Tensor, data: DataConfig, views: int, fir
     raise ClaspError(f"no factor of {FACTORS[0]}–{FACTORS[-1]} keeps best-of-{samples} IoU ≥ {floor}")
 
 
+def check_outputs(out: Path, checkpoint: str) -> None:
+    """Refuse an ``out`` (PATH[.safetensors], and its .json) that would replace the input
+    ``checkpoint`` (a path or a shipped name) or its JSON."""
+    from clasp_perception.plugins.voxel_vae import WEIGHTS_DIR
+
+    source = checkpoint_file(checkpoint) or WEIGHTS_DIR / f"{checkpoint}.safetensors"
+    tensors = out if out.suffix == ".safetensors" else out.with_name(out.name + ".safetensors")
+    for path in (tensors, tensors.with_suffix(".json")):
+        check_output(path, folder=False, inputs=[source, source.with_suffix(".json")])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("plugin")
@@ -100,6 +112,7 @@ def main() -> None:
             if getattr(args, name) < 1:
                 raise ClaspError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
         prior = load_prior(args.plugin, args.checkpoint).eval()
+        check_outputs(args.out, args.checkpoint)
         if not hasattr(prior, "latent_scale") or not hasattr(prior, "save"):
             raise ClaspError(f"shape prior '{args.plugin}' has no latent_scale to calibrate")
         if prior.calibrated:

@@ -70,8 +70,8 @@ def test_seeds_and_checkpoints_parse_and_bad_values_name_themselves():
     with pytest.raises(ClaspError, match="SCENE=NAME with SCENE one of shallow_box, mug"):
         sw.parse_checkpoints("cup=x", scenes, "pssnet")
     # each prior's own checkpoint of the scene's object class (the VAE-GAN was given PSSNet's before)
-    # PSSNet names its 7 mm mug checkpoint for the class (ShapePrior.class_checkpoints)
-    assert sw.parse_checkpoints(None, scenes, "pssnet") == {"shallow_box": "pssnet_aab", "mug": "pssnet_mugs_7mm"}
+    # PSSNet names its mug checkpoint for the class (ShapePrior.class_checkpoints)
+    assert sw.parse_checkpoints(None, scenes, "pssnet") == {"shallow_box": "pssnet_aab", "mug": "pssnet_mugs_7mm_cvae"}
     assert sw.parse_checkpoints(None, [*scenes, "pitcher"], "vae_gan") == {
         "shallow_box": "vae_gan_aab",
         "mug": "vae_gan_mugs",

@@ -102,6 +102,8 @@ def test_the_command_writes_the_largest_factor_that_keeps_the_floor(tiny, tmp_pa
     assert len(meta["latent_scale"]) == prior.latent_dim
     loaded = type(prior).load(tmp_path / "cal.safetensors")
     assert loaded.calibrated
+    with pytest.raises(SystemExit, match="never replaces an input"):
+        run_main(monkeypatch, "pssnet", source, "--dataset", "aab", "--out", tmp_path / "source", *small)
     with pytest.raises(SystemExit, match="calibrated already"):
         run_main(monkeypatch, "pssnet", tmp_path / "cal.safetensors", "--dataset", "aab", "--out", tmp_path / "x")
     # an unreachable floor: every factor is tried, the error says so and nothing is written
