@@ -58,6 +58,7 @@ HIDDEN_MARGIN = 0.01  # m of surface in front of a candidate target along the ca
 CONTACT_HIDDEN_MARGIN = 0.005  # m, the same for the contact point actually reached
 TABLE_MARGIN = 0.03  # m: targets at least this far above the table top
 MIN_TARGET_SPACING = 0.03  # m between the contact points of different motions
+HANDLE_TARGET_RADIUS = 0.01  # m from a handle point within which a target counts as on the handle
 LIFT = 0.15  # m: via-points raise the gripper this far
 RANDOM_VIAS = 24  # random via-points tried per blocked connection
 GOAL_RAISES = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)  # m above the goal point, lowest collision-free wins
@@ -79,6 +80,8 @@ class ProbingConfig:
     link whose geometry probes; probe_point: (3,) m, the probing point in that link's frame;
     probe_axis: (3,) unit link axis turned into the surface; down_axis: (3,) unit link axis
     turned downwards (the fingers' direction); tip_point: (3,) m, the gripper tip in the link frame.
+    target_handles: aim contacts at handles first (surface points within HANDLE_TARGET_RADIUS of
+    an object's handle points, plan_probing_motions' ``handles``), then at the other hidden points.
     """
 
     rate_hz: float = 100.0
@@ -99,6 +102,7 @@ class ProbingConfig:
     probe_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
     down_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     tip_point: tuple[float, float, float] = (0.0, 0.0, 0.12)
+    target_handles: bool = False
 
     def validate(self) -> None:
         """ClaspError naming the first invalid field."""
@@ -153,12 +157,14 @@ def plan_probing_motions(
     camera_position,
     config: ProbingConfig | None = None,
     object_names: Sequence[str] | None = None,
+    handles: Sequence[np.ndarray | None] | None = None,
 ) -> list[ProbeMotion]:
     """``config.n_motions`` probing motions of the robot in a scene (module docstring).
 
     objects: watertight world-frame meshes (either winding); table: world-frame mesh (its
     highest vertex is the table top); camera_position: (3,) world. object_names name the objects
-    in errors (default "object <index>"). Deterministic for a seed. Raises ClaspError when the
+    in errors (default "object <index>"). handles: per object (K, 3) world points on its handle, or
+    None (for ``config.target_handles``). Deterministic for a seed. Raises ClaspError when the
     home configuration collides, no collision-free goal configuration exists, or no occluded point
     of any object can be touched.
     """
@@ -169,11 +175,14 @@ def plan_probing_motions(
     names = list(object_names) if object_names is not None else [f"object {i}" for i in range(len(objects))]
     if len(names) != len(objects):
         raise ClaspError(f"{len(names)} object names for {len(objects)} objects")
+    handles = list(handles) if handles is not None else [None] * len(objects)
+    if len(handles) != len(objects):
+        raise ClaspError(f"{len(handles)} handle point sets for {len(objects)} objects")
     camera = np.asarray(camera_position, dtype=np.float64)
     if camera.shape != (3,) or not np.all(np.isfinite(camera)):
         raise ClaspError(f"camera_position must be 3 finite numbers, got {np.asarray(camera_position).tolist()}")
     with one_torch_thread():
-        planner = _Planner(model, objects, table, camera, config, names)
+        planner = _Planner(model, objects, table, camera, config, names, handles)
         return planner.plan()
 
 
@@ -225,10 +234,11 @@ class PlannedContact:
 
 
 class _Planner:
-    def __init__(self, model, objects, table, camera, config: ProbingConfig, names: list[str]):
+    def __init__(self, model, objects, table, camera, config: ProbingConfig, names: list[str], handles: list):
         self.model = model
         self.config = config
         self.names = names
+        self.handles = handles
         if config.probe_link not in model.link_names:
             raise ClaspError(f"probing probe_link '{config.probe_link}' is not a link of {model.name}")
         self.scene = MeshScene(model, objects, table, camera)
@@ -313,8 +323,8 @@ class _Planner:
         return bool(((seen != index) & (seen >= 0)).any())
 
     def _targets(self, index: int, touched: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """Occluded surface points (M, 3) of object ``index`` in random order, those another object
-        hides first, and their outward normals."""
+        """Occluded surface points (M, 3) of object ``index`` in random order, those on its handle
+        first (with ``target_handles``), then those another object hides, and their outward normals."""
         points, normals = self.scene.sample_surface(index, SURFACE_SAMPLES, self.rng)
         keep = (self.scene.hidden_depth(points) > HIDDEN_MARGIN) & (np.abs(normals[:, 2]) < 0.5)
         keep &= points[:, 2] > self.scene.table_top + TABLE_MARGIN
@@ -322,7 +332,13 @@ class _Planner:
             keep &= np.linalg.norm(points - p, axis=1) > MIN_TARGET_SPACING
         points, normals = points[keep], normals[keep]
         seen = self.scene.first_seen(points)
-        order = np.argsort(~((seen != index) & (seen >= 0)), kind="stable")
+        hidden_by_other = (seen != index) & (seen >= 0)
+        on_handle = np.zeros(len(points), dtype=bool)
+        handle = self.handles[index]
+        if self.config.target_handles and handle is not None and len(points):
+            gap = np.linalg.norm(points[:, None, :] - np.asarray(handle)[None], axis=-1).min(axis=1)
+            on_handle = gap <= HANDLE_TARGET_RADIUS
+        order = np.lexsort((~hidden_by_other, ~on_handle))  # handle points first, then hidden by another
         return points[order], normals[order]
 
     def _probe_object(self, start: np.ndarray, index: int, touched) -> tuple[PlannedContact | None, str]:

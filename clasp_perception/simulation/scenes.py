@@ -81,6 +81,16 @@ def mug(rng):
     return [_place(rng, shapes.mug(rng), 1, (0.62, 0.05))]
 
 
+def mug_handle(rng):
+    """A mug with its handle turned 20–25° (either way, then the ±5° jitter) from straight away
+    from the camera: still hidden, but not where a prior's samples put it by default. The probes
+    aim at the handle (SceneSpec.probe_handles), so contact has handle hypotheses to choose among."""
+    x, y = 0.62, 0.05
+    away = math.atan2(y - HEAD_CAMERA[1], x - HEAD_CAMERA[0]) - math.pi / 2
+    turn = math.radians(rng.uniform(20.0, 25.0)) * rng.choice([-1.0, 1.0])
+    return [_place(rng, shapes.mug(rng), 1, (x, y), away + turn)]
+
+
 def pitcher(rng):
     """A YCB-like pitcher with its handle turned away from the camera."""
     return [_place(rng, shapes.pitcher(rng), 1, (0.68, 0.0))]
@@ -112,12 +122,15 @@ class SceneSpec:
     """A simulated scene: its name, its builder (rng -> objects), whether the report checks that CLASP's
     Chamfer distance falls after each contact (``contact_checks``), and the training set of its
     objects' class (``object_class``, a priors.data dataset: "aab", "mugs", "pitchers"), whose
-    checkpoint (PRIOR_CLASS, e.g. pssnet_mugs) a sweep uses by default where the prior ships it."""
+    checkpoint (PRIOR_CLASS, e.g. pssnet_mugs) a sweep uses by default where the prior ships it.
+    ``probe_handles``: the simulator's probes aim at the objects' handles first
+    (motions.ProbingConfig.target_handles)."""
 
     name: str
     build: Callable[[np.random.Generator], list[SceneObject]]
     contact_checks: bool = False
     object_class: str = "aab"
+    probe_handles: bool = False
 
     def __post_init__(self):
         if not self.name or self.name == MESH_SCENE or self.name.startswith(MESH_SCENE_PREFIX):
@@ -130,6 +143,7 @@ SCENES: dict[str, SceneSpec] = {
         SceneSpec("shallow_box", shallow_box, contact_checks=True),
         SceneSpec("deep_box", deep_box, contact_checks=True),
         SceneSpec("mug", mug, object_class="mugs"),
+        SceneSpec("mug_handle", mug_handle, object_class="mugs", probe_handles=True),
         SceneSpec("pitcher", pitcher, object_class="pitchers"),
         SceneSpec("multi_object", multi_object),
         SceneSpec("occluded_pair", occluded_pair),

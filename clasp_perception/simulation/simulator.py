@@ -37,7 +37,7 @@ from clasp_perception.io.calibration import CALIBRATION_FILE, calibration_record
 from clasp_perception.io.log_v1 import LogWriter, RobotMeta
 from clasp_perception.simulation.motions import ProbingConfig, motions_to_joint_samples, plan_probing_motions
 from clasp_perception.simulation.noise import add_depth_noise
-from clasp_perception.simulation.scenes import build_scene
+from clasp_perception.simulation.scenes import SCENES, build_scene
 from clasp_perception.simulation.tabletop import DEFAULT_CAMERA, TabletopScene
 from clasp_perception.types import JointSample, RGBDFrame, invert_transform, make_transform
 
@@ -228,8 +228,12 @@ def simulate(
         scene, T_head, frame, visible = head_camera_view(scene_name, config.seed, config.noise_sigma, mesh, scale)
 
     model = RobotModel.load(ROBOT)
-    probing = ProbingConfig(**{**asdict(config.probing), "n_motions": config.motions, "seed": config.seed})
-    motions = plan_probing_motions(model, [o.mesh for o in scene.objects], scene.table, T_head[:3, 3], probing)
+    handles = SCENES[scene_name].probe_handles if scene_name in SCENES else False
+    probing = ProbingConfig(
+        **{**asdict(config.probing), "n_motions": config.motions, "seed": config.seed, "target_handles": handles}
+    )
+    meshes, handle_points = [o.mesh for o in scene.objects], [o.handle_points for o in scene.objects]
+    motions = plan_probing_motions(model, meshes, scene.table, T_head[:3, 3], probing, handles=handle_points)
     samples = motions_to_joint_samples(motions)
 
     if wrist:

@@ -193,3 +193,22 @@ def test_a_tiny_real_experiment_end_to_end(tmp_path, capfd):
     assert run["settings"]["method"] == "clasp_resample" and run["explore"]["settings"]["checkpoint"] == "pssnet_aab"
     code, stdout, _ = run_cli([*args, "--particles", 3, "--method", "clasp_resample", "--out", out], capfd)
     assert code == 0 and "2 runs (2 already finished" in stdout
+
+
+def test_a_run_from_before_a_probing_option_resumes_with_its_default(tmp_path):
+    """run.json records the probing settings; one written before ProbingConfig.target_handles
+    existed lacks the key and was made with its default, so the experiment still counts it."""
+    s = settings(scenes=["shallow_box"])
+    run_experiment(Experiment(s, tmp_path), runner=fake_explore)
+    path = tmp_path / "runs" / "shallow_box_0_ig" / "run.json"
+    saved = json.loads(path.read_text())
+    probing = saved["explore"]["settings"]["probing"]
+    assert probing.pop("target_handles") is False
+    path.write_text(json.dumps(saved))
+    experiment = Experiment(s, tmp_path)
+    job = next(j for j in experiment.jobs if j.name == "shallow_box_0_ig")
+    assert experiment.finished(job)
+    probing["target_handles"] = True  # a different value is still another run
+    path.write_text(json.dumps(saved))
+    with pytest.raises(ClaspError, match="finished with other settings: probing"):
+        experiment.finished(job)

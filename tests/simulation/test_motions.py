@@ -181,3 +181,33 @@ def test_bad_config_and_mixed_motions_are_refused(model, scene, plans):
         plan_probing_motions(model, objects, table, CAMERA, ProbingConfig(rest_time=0.1))
     with pytest.raises(ClaspError, match="time order"):
         motions_to_joint_samples(plans[0] + plans[1])
+
+
+def test_handle_targets_put_the_first_contact_on_the_hidden_handle(model):
+    """mug_handle (SceneSpec.probe_handles): the planner aims at surface points within
+    HANDLE_TARGET_RADIUS of the handle first, so the first contact lands there, on a point the
+    camera does not see; without target_handles the same scene's first contact is elsewhere on
+    the mug for at least one seed (the planner's ordinary random hidden targets)."""
+    from clasp_perception.simulation.motions import HANDLE_TARGET_RADIUS
+    from clasp_perception.simulation.scenes import SCENES, build_scene
+    from clasp_perception.simulation.simulator import ROBOT
+
+    assert SCENES["mug_handle"].probe_handles and not SCENES["mug"].probe_handles
+    arm = RobotModel.load(ROBOT)
+    plain_gaps = []
+    for seed in (0, 1):
+        scene, T_head = build_scene("mug_handle", seed)
+        mug = scene.objects[0]
+        for aim in (True, False):
+            config = ProbingConfig(n_motions=2, seed=seed, target_handles=aim)
+            (first,) = contact_motions(
+                plan_probing_motions(arm, [mug.mesh], scene.table, T_head[:3, 3], config, handles=[mug.handle_points])
+            )
+            gap = float(np.linalg.norm(mug.handle_points - first.contact_point, axis=1).min())
+            if aim:
+                assert gap <= HANDLE_TARGET_RADIUS + 0.005, (seed, gap)
+            else:
+                plain_gaps.append(gap)
+    assert max(plain_gaps) > 0.02
+    with pytest.raises(ClaspError, match="1 handle point sets for 2 objects"):
+        plan_probing_motions(arm, [mug.mesh, mug.mesh], scene.table, T_head[:3, 3], handles=[None])
