@@ -43,6 +43,14 @@ def plain_loss(prior, known_occupied, known_free, target, box_corners) -> dict[s
     return terms
 
 
+def scramble_decoder(prior) -> None:
+    """Random decoder weights, so that decodes differ from sample to sample."""
+    with torch.no_grad():
+        for name, param in prior.decoder.named_parameters():
+            if name.endswith("weight"):
+                param.normal_(0.0, 0.5)
+
+
 def views(batch):
     return batch["known_occupied"], batch["known_free"], batch["target"], batch["box_corners"]
 
@@ -60,10 +68,7 @@ def test_one_sample_unweighted_is_the_plain_loss():
 
 def test_best_of_many_takes_the_least_bce_of_the_k_decodes():
     prior, batch = tiny_prior_and_batch()
-    with torch.no_grad():  # a decoder whose decodes differ from sample to sample
-        for name, param in prior.decoder.named_parameters():
-            if name.endswith("weight"):
-                param.normal_(0.0, 0.5)
+    scramble_decoder(prior)
     occ, free, target, corners = views(batch)
     samples, weight = 4, 3.0
     torch.manual_seed(3)
@@ -327,10 +332,7 @@ def test_variety_adds_the_least_bce_of_samples_of_the_views_gaussian():
     config.model["posterior_encoder"] = True
     prior = build_prior(config)
     batch = make_batch(config.data, range(3), "train")
-    with torch.no_grad():  # a decoder whose decodes differ from sample to sample
-        for name, param in prior.decoder.named_parameters():
-            if name.endswith("weight"):
-                param.normal_(0.0, 0.5)
+    scramble_decoder(prior)
     occ, free, target, corners = views(batch)
     samples, weight = 4, 2.0
     torch.manual_seed(3)
