@@ -82,9 +82,11 @@ def mug(rng):
 
 
 def mug_handle(rng):
-    """A mug with its handle turned 20–25° (either way, then the ±5° jitter) from straight away
-    from the camera: still hidden, but not where a prior's samples put it by default. The probes
-    aim at the handle (SceneSpec.probe_handles), so contact has handle hypotheses to choose among."""
+    """A mug whose hidden handle is turned 20–25° from straight away, probed at the handle.
+
+    The turn goes either way, then the ±5° jitter: the handle stays hidden, but not where a
+    prior's samples put it by default. The probes aim at the handle (SceneSpec.probe_handles), so
+    contact has handle hypotheses to choose among."""
     x, y = 0.62, 0.05
     away = math.atan2(y - HEAD_CAMERA[1], x - HEAD_CAMERA[0]) - math.pi / 2
     turn = math.radians(rng.uniform(20.0, 25.0)) * rng.choice([-1.0, 1.0])
