@@ -36,7 +36,6 @@ from clasp_perception.experiments.sweep import Job, check_names, parse_checkpoin
 from clasp_perception.experiments.types import JobRecord
 from clasp_perception.io.atomic import mark_output, write_json
 from clasp_perception.robot.chs import DEFAULT_TORQUE_TOLERANCE
-from clasp_perception.simulation.motions import ProbingConfig
 
 EXPERIMENT_ENTRIES = frozenset("runs jobs experiment.json report.md cd_vs_probes.png probes.csv".split())
 """The names the experiment writes directly in OUT: a folder holding only these is an experiment's."""
@@ -153,8 +152,10 @@ class Experiment:
         except (OSError, ValueError, KeyError, TypeError):
             return False  # absent or unreadable: run it (again)
         expected = json.loads(json.dumps(self.settings.explore_settings(job).to_dict()))
-        if isinstance(saved.get("probing"), dict):  # a run from before a probing option: its default then
-            saved["probing"] = {**json.loads(json.dumps(asdict(ProbingConfig()))), **saved["probing"]}
+        defaults = json.loads(json.dumps(ExploreSettings().to_dict()))
+        for name, value in saved.items():  # a run from before a nested option (probing, proposal): its default then
+            if isinstance(value, dict) and isinstance(defaults.get(name), dict):
+                saved[name] = {**defaults[name], **value}
         differing = [f"{k} {saved.get(k)!r} (now {v!r})" for k, v in expected.items() if saved.get(k) != v]
         if differing:
             raise ClaspError(

@@ -112,3 +112,22 @@ def test_the_command_writes_the_largest_factor_that_keeps_the_floor(tiny, tmp_pa
     assert not (tmp_path / "no.json").exists() and not (tmp_path / "no.safetensors").exists()
     tried = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith('{"factor"')]
     assert [t["factor"] for t in tried[-10:]] == list(calibrate.FACTORS)
+
+
+def test_the_factor_chosen_is_the_largest_that_keeps_the_floor(tiny, monkeypatch):
+    """With a best-of-N IoU that falls as the factor grows (1 − c, read off the scale the prior
+    holds when it is measured), floor 0.35 lets 0.6 through and not 0.7; the prior keeps 0.6 · s."""
+    config, prior = tiny
+    spread = torch.linspace(1.0, 3.0, prior.latent_dim)
+
+    def fake_iou(prior_, data, views, samples, first=0):
+        factor = float((prior_.latent_scale / spread).mean())
+        return {"best_of_n_iou": 1.0 - factor, "mean_latent_iou": 0.5, "views": views, "samples": samples}
+
+    monkeypatch.setattr(calibrate, "held_out_iou", fake_iou)
+    try:
+        factor, tried = calibrate.choose_factor(prior, spread, config.data, 2, 0, 3, floor=0.35)
+        assert factor == 0.6 and [t["factor"] for t in tried] == [1.0, 0.9, 0.8, 0.7, 0.6]
+        assert torch.allclose(prior.latent_scale, 0.6 * spread)
+    finally:
+        prior.latent_scale.fill_(1.0)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from clasp_perception import registry
-from clasp_perception.priors.data import DataConfig
+from clasp_perception.priors.data import DataConfig, make_batch
 from clasp_perception.priors.evaluate import held_out_iou
 from clasp_perception.priors.interface import load_prior
 
@@ -76,8 +76,6 @@ def test_the_calibrated_mug_checkpoint_is_the_cvae_with_a_wider_gaussian():
     median = float(np.percentile(calibrated.latent_scale.numpy(), 50))
     assert median == pytest.approx(0.8 * calibration["spread"]["median"], rel=1e-5)
     data = DataConfig(dataset="mugs", resolution=base.resolution, voxel_size=base.voxel_size)
-    from clasp_perception.priors.data import make_batch
-
     batch = make_batch(data, range(2), "val")
     views = batch["known_occupied"], batch["known_free"]
     wide, plain = calibrated.encode(*views), base.encode(*views)
