@@ -29,7 +29,12 @@ MethodOption = typer.Option(
 def command(
     scene: str = typer.Argument(..., help="Scene name (see `clasp simulate --list`), or 'mesh' with --mesh."),
     out: Path = typer.Option(..., "--out", help="Output folder: log/, metrics.csv, run.json, observation_<k>/."),
-    policy: str = typer.Option("ig", "--policy", help="ig (information gain), goal (paper A.2) or random."),
+    policy: str = typer.Option(
+        "ig",
+        "--policy",
+        help="ig (information gain), goal (towards a goal behind the objects, paper A.2), goal_ig (the paper's "
+        "whole A.2: goal's until at a goal, then ig's) or random.",
+    ),
     probes: int = typer.Option(3, "--probes", help="Rounds: probes chosen and executed (K)."),
     seed: int = typer.Option(0, "--seed", help="Scene, depth and torque noise, proposals and the belief."),
     prior: str = typer.Option("pssnet", "--prior", help="Shape-prior plugin."),

@@ -33,7 +33,12 @@ route (the line and the lifted ones), as a planner that reaches a goal through t
 paper's roadmap, A.2): fewest scored particles predicting a contact along the route first, then
 the nearest goal (largest joint change), then the shorter path; so after a contact, which the
 updated particles explain, it no longer pushes into the same place again but goes round.
-``random``: a random order (the floor). All randomness comes from the numpy Generator passed in.
+``goal_ig``: the paper's whole procedure (A.2). While the gripper tip is at no goal (within
+ProposalConfig.goal_radius of one horizontally, between it and its highest raise: the paper's
+"satisfies a TSR"), goal's candidates and ranking, so the robot heads for a goal; once it is at
+one, ig's candidates and ranking. The paper ends the task when the robot satisfies every goal; a
+loop with probes left goes on with ig's instead. ``random``: a random order (the floor). All
+randomness comes from the numpy Generator passed in.
 """
 
 from __future__ import annotations
@@ -129,10 +134,17 @@ def propose_probes(
     grids, scored = belief_grids(estimator)
     with one_torch_thread():
         proposer = Proposer(robot, grids, config or ProposalConfig(), rng or np.random.default_rng(0))
-        candidates = proposer.goals(q, camera, every_route=policy == "goal")
-        if policy != "goal":
+        ranking = policy
+        if policy == "goal_ig":
+            ranking = "ig" if proposer.at_goal(q, proposer.goal_points(camera)[0]) else "goal"
+        candidates = proposer.goals(q, camera, every_route=ranking == "goal")
+        if ranking != "goal":
             candidates += proposer.surface_probes(q)
-        chosen = proposer.clear(proposer.rank(candidates, policy, q), k)
+        ranked = proposer.rank(candidates, ranking, q)
+        if policy == "goal_ig":
+            for c in ranked:
+                c.policy, c.ranked_by = policy, ranking
+        chosen = proposer.clear(ranked, k)
     if not chosen:
         raise NoSafeProbe(
             f"no safe probe from the configuration {np.round(q, 3).tolist()} (policy {policy}): every candidate "
@@ -244,10 +256,9 @@ class Proposer:
 
     # ---- candidates --------------------------------------------------------------------------
 
-    def goals(self, q: np.ndarray, camera: np.ndarray, every_route: bool = False) -> list[ProbeProposal]:
-        """Paths to the placing particles' goals (module docstring), per distinct goal (1 cm) the
-        first of :meth:`routes`, or with ``every_route`` all of them, lifted above the ends or
-        above the belief only (the goal policy's planner chooses among them)."""
+    def goal_points(self, camera: np.ndarray) -> tuple[list[np.ndarray], list[int]]:
+        """The placing particles' distinct goals (1 cm apart), world (3,) m each (module docstring),
+        and the particle that placed each."""
         points, particles = [], []
         for p in range(self.placing):
             centres = [g.centres(torch.nonzero(g.occupied[p]).numpy()) for g in self.grids]
@@ -258,6 +269,24 @@ class Proposer:
             if all(np.linalg.norm(goal - other) > 0.01 for other in points):
                 points.append(goal)
                 particles.append(p)
+        return points, particles
+
+    def at_goal(self, q: np.ndarray, points: list[np.ndarray]) -> bool:
+        """Whether the gripper tip at configuration q (n,) is at one of the goals ``points`` (module
+        docstring: goal_radius horizontally, from the goal up to its highest raise)."""
+        T = self.model.forward_kinematics(q[None])[self.probing.probe_link][0].numpy()
+        tip = T[:3, :3] @ np.asarray(self.probing.tip_point) + T[:3, 3]
+        radius = self.config.goal_radius
+        return any(
+            np.linalg.norm(tip[:2] - g[:2]) <= radius and g[2] - radius <= tip[2] <= g[2] + max(GOAL_RAISES) + radius
+            for g in points
+        )
+
+    def goals(self, q: np.ndarray, camera: np.ndarray, every_route: bool = False) -> list[ProbeProposal]:
+        """Paths to the placing particles' goals (:meth:`goal_points`), per goal the first of
+        :meth:`routes`, or with ``every_route`` all of them, lifted above the ends or above the
+        belief only (the goal policy's planner chooses among them)."""
+        points, particles = self.goal_points(camera)
         if not points:
             return []
         heights = np.repeat(np.asarray(GOAL_RAISES), IK_SEEDS)

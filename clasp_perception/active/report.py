@@ -48,7 +48,7 @@ REACH_RULE = (
 RANDOM_RULE = "A policy beats random when its mean CD over seeds after K probes is strictly below random's."
 CSV_COLUMNS = ("scene", "policy", "seed", "probe", "observation", "accepted", "particles", "mean_chamfer_cm")
 FIGURE = "cd_vs_probes.png"
-COLOURS = {"ig": "tab:blue", "goal": "tab:orange", "random": "tab:gray"}
+COLOURS = {"ig": "tab:blue", "goal": "tab:orange", "goal_ig": "tab:green", "random": "tab:gray"}
 
 
 # -- inputs ------------------------------------------------------------------------------------------------------
@@ -171,7 +171,7 @@ def scene_checks(data: ExperimentData, scene: str) -> SceneChecks:
     random = finals.get("random")
     beats = {
         p: None if finals.get(p) is None or random is None else bool(finals[p] < random)
-        for p in ("ig", "goal")
+        for p in ("ig", "goal", "goal_ig")
         if p in finals
     }
     runs = {p: sum((scene, p, seed) in data.curves for seed in settings.seeds) for p in settings.policies}
@@ -278,7 +278,8 @@ def _checks_blocks(data: ExperimentData) -> list[str]:
     rows = []
     for scene, c in checks.items():
         reach = ", ".join(f"{seed}: {'>' + str(settings.probes) if k is None else k}" for seed, k in c.reach.items())
-        both = None if None in c.beats_random.values() or len(c.beats_random) < 2 else all(c.beats_random.values())
+        pair = [c.beats_random.get(p) for p in ("ig", "goal")]
+        both = None if None in pair else all(pair)
         rows.append(
             [
                 scene,
@@ -308,7 +309,7 @@ def _checks_blocks(data: ExperimentData) -> list[str]:
     ]
     enough = [s for s, c in checks.items() if c.runs and min(c.runs.values()) >= MIN_SEEDS]
     reached = [s for s, c in checks.items() if c.reaches]
-    beat = {p: [s for s, c in checks.items() if c.beats_random.get(p)] for p in ("ig", "goal")}
+    beat = {p: [s for s, c in checks.items() if c.beats_random.get(p)] for p in ("ig", "goal", "goal_ig")}
     both = [s for s in settings.scenes if s in beat["ig"] and s in beat["goal"]]
     n = len(settings.scenes)
 
@@ -325,6 +326,8 @@ def _checks_blocks(data: ExperimentData) -> list[str]:
         f"{listed(both)} scenes; on every scene: **{_verdict(len(both) == n)}**. ig beats random on "
         f"{listed(beat['ig'])}, goal on {listed(beat['goal'])}.",
     ]
+    if "goal_ig" in settings.policies:
+        verdicts.append(f"goal_ig (the paper's whole A.2, not a must-show) beats random on {listed(beat['goal_ig'])}.")
     return [
         heading("Checks"),
         REACH_RULE + " " + RANDOM_RULE,

@@ -14,10 +14,11 @@ from clasp_perception.errors import ClaspError
 if TYPE_CHECKING:
     from clasp_perception.active.experiment import ExperimentSettings
 
-POLICIES = ("ig", "goal", "random")
+POLICIES = ("ig", "goal", "goal_ig", "random")
 """ig: the candidate with the largest information gain; goal: towards the nearest goal behind the
-objects (paper A.2) by the route fewest particles predict a contact on; random: a random safe
-candidate (the floor)."""
+objects (paper A.2) by the route fewest particles predict a contact on; goal_ig: the paper's whole
+procedure (A.2), goal's move while the robot is at no goal, ig's once it is at one; random: a
+random safe candidate (the floor)."""
 
 
 @dataclass
@@ -31,6 +32,9 @@ class ProposalConfig:
     horizontally away from the camera (A.2: 10 cm). standoff, overshoot: m from a surface target
     to the pre-contact probe position outside it and to the end of the approach inside it.
     min_motion: rad, the smallest largest-joint change a probe must make (so that it measures).
+    goal_radius: m, how near (horizontally) to a goal the gripper tip must be, no lower than the
+    goal and no higher than its highest raise, for the robot to be at it (goal_ig; the paper's
+    "satisfies a TSR").
     """
 
     particles: int = 10
@@ -41,13 +45,14 @@ class ProposalConfig:
     standoff: float = 0.04
     overshoot: float = 0.05
     min_motion: float = 0.05
+    goal_radius: float = 0.03
 
     def __post_init__(self):
         checks.count(self.particles, "ProposalConfig.particles")
         checks.count(self.targets, "ProposalConfig.targets", minimum=0)
         checks.count(self.candidates, "ProposalConfig.candidates")
         checks.count(self.bin_samples, "ProposalConfig.bin_samples")
-        for name in ("behind", "standoff", "overshoot", "min_motion"):
+        for name in ("behind", "standoff", "overshoot", "min_motion", "goal_radius"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ClaspError(f"ProposalConfig.{name} must be a finite number >= 0, got {value!r}")
@@ -65,9 +70,10 @@ class ProbeProposal:
     voxel of the belief's objects. score: ig, the expected reduction in the scored particles'
     disagreement (voxels, active.policies) given where each first touches its shape (bins of
     ProposalConfig.bin_samples samples, plus "no contact"); goal, minus the largest joint change
-    (rad) to the goal; random, 0. information: ig, the entropy (bits) of that outcome over the
-    scored particles (None for the others). policy: the one
-    that ranked it. kind: "goal" (towards a goal behind the objects) or "surface" (an approach to
+    (rad) to the goal; random, 0 (goal_ig: goal's or ig's, whichever ranked it). information: ig,
+    the entropy (bits) of that outcome over the scored particles (None for the others). policy:
+    the one that ranked it. ranked_by: goal_ig only, "goal" or "ig", the ranking it took (None
+    for the others). kind: "goal" (towards a goal behind the objects) or "surface" (an approach to
     a point of a particle's surface the camera does not see). target: (3,) world m, the goal or
     the surface point. object_id, particle: the object and particle it aimed at (object_id None
     for goals). outcomes: (P,) int, per scored particle the bin of its first contact (-1: none);
@@ -85,11 +91,13 @@ class ProbeProposal:
     outcomes: np.ndarray | None = None
     information: float | None = None
     collision: float | None = None
+    ranked_by: str | None = None
 
     def summary(self) -> dict:
         """JSON-ready description (without the path's samples)."""
         return {
             "policy": self.policy,
+            "ranked_by": self.ranked_by,
             "kind": self.kind,
             "score": float(self.score),
             "information": None if self.information is None else float(self.information),
@@ -136,7 +144,7 @@ class SceneChecks:
     run); reach: per ig seed (finished or failed), the first probe whose CD ≤ goal_final_cm (None:
     not within K); mean_reach: their mean, a seed not reaching counting K + 1 (None: no goal final
     or no ig seed); reaches: mean_reach < K; finals_cm: policy → its mean after K probes;
-    beats_random: ig and goal → final strictly below random's (None: either is missing)."""
+    beats_random: ig, goal and goal_ig (those run) → final strictly below random's (None: either is missing)."""
 
     runs: dict[str, int]
     goal_final_cm: float | None

@@ -155,8 +155,8 @@ class ShapeEstimator:
 
     def propose_probes(self, robot, q, camera_position, k: int = 1, policy: str = "ig", config=None, rng=None) -> list:
         """Up to k ranked probes (best first) from configuration q (n,) rad, chosen from this belief
-        alone: robot an active.robot.ProbingRobot, camera_position (3,) world m, policy "ig",
-        "goal" or "random", config an active.types.ProposalConfig, rng a numpy Generator (all
+        alone: robot an active.robot.ProbingRobot, camera_position (3,) world m, policy one of
+        active.types.POLICIES, config an active.types.ProposalConfig, rng a numpy Generator (all
         randomness). A list of active.types.ProbeProposal: joint paths (K, n) with their scores
         (clasp_perception.active.policies)."""
         from clasp_perception.active.policies import propose_probes

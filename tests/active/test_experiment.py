@@ -35,9 +35,12 @@ def settings(**kwargs) -> ExperimentSettings:
 def synthetic(tmp_path):
     """An experiment folder of hand-made runs (CURVES); shallow_box ig seed 1 completes two
     measurements in its first probe, so its probe 1 is observation 2."""
-    s = settings()
+    return synthetic_folder(tmp_path, settings(), CURVES)
+
+
+def synthetic_folder(tmp_path, s: ExperimentSettings, curves: dict):
     for job in s.jobs():
-        curve = CURVES[job.scene, job.method][job.seed]
+        curve = curves[job.scene, job.method][job.seed]
         folder = tmp_path / "runs" / job.name
         explore = json.loads(json.dumps(s.explore_settings(job).to_dict()))
         if curve == "failed":
@@ -78,6 +81,25 @@ def test_the_checks_match_the_hand_computed_numbers(synthetic):
     assert deep.reach == {0: None, 1: 1} and deep.mean_reach == pytest.approx(2.0)  # (3 + 1) / 2: not < K
     assert deep.reaches is False and deep.beats_random == {"ig": False, "goal": False}
     assert deep.runs == {"ig": 2, "goal": 1, "random": 2}
+
+
+def test_goal_ig_is_checked_against_random_beside_the_must_shows(tmp_path):
+    """The paper's whole A.2 (goal_ig) gets its own verdict against random; the must-shows (ig and
+    goal) stay as they are."""
+    goal_ig = {("shallow_box", "goal_ig"): [[2.0, 1.2, 0.9], [2.0, 1.4, 1.1]]}
+    goal_ig["deep_box", "goal_ig"] = [[1.0, 0.9, 0.7], [1.0, 0.9, 0.6]]
+    s = settings(policies=["ig", "goal", "goal_ig", "random"])
+    data = report.load(synthetic_folder(tmp_path, s, {**CURVES, **goal_ig}))
+    assert report.scene_checks(data, "shallow_box").beats_random == {"ig": True, "goal": True, "goal_ig": True}
+    deep = report.scene_checks(data, "deep_box")
+    assert deep.finals_cm["goal_ig"] == pytest.approx(0.65) and deep.finals_cm["random"] == pytest.approx(0.6)
+    assert deep.beats_random == {"ig": False, "goal": False, "goal_ig": False}
+    text = report.report_markdown(data)
+    assert "goal_ig (the paper's whole A.2, not a must-show) beats random on 1 of 2 (shallow_box)." in text
+    assert (
+        "| shallow_box | 2/2/2/2 | 1.100 | 0: 1, 1: 2 | 1.50 | met | 0.700 vs 1.400: met | 1.100 vs 1.400: met | met |"
+        in text
+    )
 
 
 def test_the_report_tables_verdicts_csv_and_figure(synthetic, monkeypatch):

@@ -113,7 +113,7 @@ def test_the_cli_writes_the_log_metrics_and_a_recording_of_the_candidates(tmp_pa
     [
         (["nope"], "unknown scene 'nope'"),
         (["shallow_box", "--probes", 0], "--probes must be at least 1"),
-        (["shallow_box", "--policy", "best"], "--policy must be one of ig, goal, random"),
+        (["shallow_box", "--policy", "best"], "--policy must be one of ig, goal, goal_ig, random"),
         (["shallow_box", "--particles", 0], "--particles must be at least 1"),
         (["shallow_box", "--method", "magic"], "--method must be one of clasp,"),
         (["mesh"], "scene 'mesh' needs a mesh file"),

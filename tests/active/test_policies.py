@@ -18,7 +18,7 @@ from clasp_perception.active.robot import ProbingRobot
 from clasp_perception.active.types import ProbeProposal, ProposalConfig
 from clasp_perception.errors import ClaspError
 from clasp_perception.robot.model import RobotModel
-from clasp_perception.simulation.motions import joint_line
+from clasp_perception.simulation.motions import GOAL_RAISES, joint_line
 
 R, VOXEL = 40, 0.007
 ORIGIN = np.array([0.45, -0.14, 0.25])  # m: a grid in front of the robot, on the table top
@@ -172,6 +172,38 @@ def test_goal_takes_the_route_the_particles_predict_no_contact_on(robot):
         routes, "goal", robot.home
     )
     assert [r.collision for r in ranked] == [0.0] * len(routes) and ranked[0] is line
+
+
+def test_goal_ig_heads_for_a_goal_and_takes_igs_probe_once_there(robot):
+    """The paper's whole A.2: away from every goal goal_ig proposes goal's probes in goal's order;
+    with the gripper tip at a goal (the end of goal's path), ig's in ig's order."""
+    occupied, known = box_belief()
+    estimator, camera = fake_estimator(occupied, known), np.array([0.0, 0.0, 0.43])
+
+    def propose(q, policy):
+        return propose_probes(estimator, robot, q, camera, 3, policy, rng=np.random.default_rng(4))
+
+    away, goal = propose(robot.home, "goal_ig"), propose(robot.home, "goal")
+    assert [p.ranked_by for p in away] == ["goal"] * len(away) and {p.policy for p in away} == {"goal_ig"}
+    assert len(away) == len(goal) and all(np.array_equal(a.q, b.q) for a, b in zip(away, goal))
+    arrived = goal[0].q[-1]
+    there, ig = propose(arrived, "goal_ig"), propose(arrived, "ig")
+    assert [p.ranked_by for p in there] == ["ig"] * len(there)
+    assert len(there) == len(ig) and all(np.array_equal(a.q, b.q) and a.score == b.score for a, b in zip(there, ig))
+
+
+def test_at_goal_is_within_the_goal_radius_up_to_the_highest_raise(robot):
+    occupied, _ = box_belief(1)
+    proposer = Proposer(robot, [grid(occupied, grid_frame())], ProposalConfig(), np.random.default_rng(0))
+    T = robot.model.forward_kinematics(robot.home[None])[robot.probing.probe_link][0].numpy()
+    tip = T[:3, :3] @ np.asarray(robot.probing.tip_point) + T[:3, 3]
+    radius = ProposalConfig().goal_radius
+    assert proposer.at_goal(robot.home, [tip + [radius - 1e-3, 0.0, 0.0]])
+    assert not proposer.at_goal(robot.home, [tip + [0.0, radius + 1e-3, 0.0]])
+    assert proposer.at_goal(robot.home, [tip - [0.0, 0.0, max(GOAL_RAISES)]])  # the tip at the highest raise
+    assert not proposer.at_goal(robot.home, [tip - [0.0, 0.0, max(GOAL_RAISES) + radius + 1e-3]])
+    assert not proposer.at_goal(robot.home, [tip + [0.0, 0.0, radius + 1e-3]])  # below the goal
+    assert not proposer.at_goal(robot.home, [])
 
 
 def test_no_proposal_meets_a_known_occupied_voxel(robot):
