@@ -90,6 +90,8 @@ def read_run(folder: Path, probes: int) -> SeedCurve:
     try:
         after = probe_observations(summary)
         stopped = summary["explore"].get("stopped_after")
+        rounds = summary["explore"]["rounds"]
+        contacts = sum(bool(r["contact"]) for r in rounds) if all("contact" in r for r in rounds) else None
     except (KeyError, TypeError, ValueError, AttributeError):
         raise ClaspError("not an explore run.json: no observations or explore rounds", path) from None
     if stopped is not None and stopped == len(after) - 1 <= probes:
@@ -107,6 +109,7 @@ def read_run(folder: Path, probes: int) -> SeedCurve:
         accepted=[len(c) for c in chamfers],
         particles=metrics[0][0],
         stopped_after=stopped,
+        contacts=contacts,
     )
 
 
@@ -263,6 +266,25 @@ def _scene_blocks(data: ExperimentData) -> list[str]:
     return blocks
 
 
+def _contact_blocks(data: ExperimentData) -> list[str]:
+    """Per scene and policy, the probes that ended in contact of those made, over the finished runs."""
+    settings = data.settings
+    rows = []
+    for scene in settings.scenes:
+        cells = []
+        for policy in settings.policies:
+            curves = [c for (s, p, _), c in data.curves.items() if (s, p) == (scene, policy)]
+            known = [c for c in curves if c.contacts is not None]
+            made = sum(settings.probes if c.stopped_after is None else c.stopped_after for c in known)
+            cells.append(f"{sum(c.contacts for c in known)}/{made}" if known else "n/a")
+        rows.append([scene, *cells])
+    return [
+        heading("Probes that ended in contact"),
+        "Of the probes the finished runs made, per scene and policy, over seeds (the others only carved free space).",
+        markdown_table(["scene", *settings.policies], rows),
+    ]
+
+
 def _verdict(value: bool | None) -> str:
     return "n/a" if value is None else ("met" if value else "not met")
 
@@ -392,6 +414,7 @@ def report_markdown(data: ExperimentData) -> str:
         heading("Settings"),
         markdown_table(["setting", "value"], rows),
         *_scene_blocks(data),
+        *_contact_blocks(data),
         *_checks_blocks(data),
         *_job_blocks(data),
     ]

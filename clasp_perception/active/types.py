@@ -115,13 +115,15 @@ class SeedCurve:
     measurements the k-th probe completed): the observation of metrics.csv that is, the mean
     Chamfer distance of its accepted particles (cm; None: none accepted) and how many were
     accepted, of ``particles``. stopped_after: the probes made by a run that stopped early (no
-    safe probe; its later entries repeat the last), None for a run that made all K."""
+    safe probe; its later entries repeat the last), None for a run that made all K. contacts: how
+    many of the probes made ended in contact (None: its run.json does not say)."""
 
     observations: list[int]
     mean_cm: list[float | None]
     accepted: list[int]
     particles: int
     stopped_after: int | None = None
+    contacts: int | None = None
 
 
 @dataclass

@@ -10,10 +10,17 @@ from clasp_perception.experiments.types import JobRecord
 from clasp_perception.io.atomic import write_json
 
 
-def write_run(folder: Path, settings: dict, observations: list[list[float | None]], rounds: list[list[int]]) -> None:
+def write_run(
+    folder: Path,
+    settings: dict,
+    observations: list[list[float | None]],
+    rounds: list[list[int]],
+    contacts: list[bool] | None = None,
+) -> None:
     """An explore output folder as the report reads it: per observation, each particle's Chamfer
     distance in cm (None: rejected, written as 9 cm); rounds: the measurements each completed
-    (measurement m is observation m + 1)."""
+    (measurement m is observation m + 1); contacts: whether each round ended in contact (None:
+    the rounds do not say)."""
     folder.mkdir(parents=True)
     lines = ["method,observation,particle,accepted,chamfer_m"]
     for k, particles in enumerate(observations):
@@ -22,7 +29,13 @@ def write_run(folder: Path, settings: dict, observations: list[list[float | None
     (folder / "metrics.csv").write_text("\n".join(lines) + "\n")
     summary = {
         "observations": [{"observation": k, "measurement": k - 1 if k else None} for k in range(len(observations))],
-        "explore": {"settings": settings, "rounds": [{"measurements": m} for m in rounds]},
+        "explore": {
+            "settings": settings,
+            "rounds": [
+                {"measurements": m, **({} if contacts is None else {"contact": c})}
+                for m, c in zip(rounds, contacts or [None] * len(rounds))
+            ],
+        },
     }
     write_json(folder / "run.json", summary)
 

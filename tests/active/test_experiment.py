@@ -48,7 +48,7 @@ def synthetic_folder(tmp_path, s: ExperimentSettings, curves: dict):
             write_json(tmp_path / "jobs" / f"{job.name}.json", record)
         elif job.name == "shallow_box_1_ig":
             observations = [[1.9, 2.1, None], [5.0, None, None], [1.3, 1.5, None], [0.7, 0.9, None]]
-            write_run(folder, explore, observations, [[0, 1], [2]])
+            write_run(folder, explore, observations, [[0, 1], [2]], contacts=[True, False])
         else:
             spread_run(folder, explore, curve)
             write_json(tmp_path / "jobs" / f"{job.name}.json", {"status": "done", "seconds": 10.0 + job.seed})
@@ -118,6 +118,8 @@ def test_the_report_tables_verdicts_csv_and_figure(synthetic, monkeypatch):
     assert "every policy on every scene: **not met**, 1 of 2 (shallow_box) scenes" in text
     assert "on at least 1 scenes: **met**, 1 of 2 (shallow_box) scenes" in text
     assert "| deep_box | 1 | goal | ClaspError: no safe probe |" in text
+    # contacts: only shallow_box ig seed 1's rounds say (its first of two probes touched)
+    assert "| shallow_box | 1/2 | n/a | n/a |" in text and "| deep_box | n/a | n/a | n/a |" in text
     with open(synthetic / "probes.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 5 * 2 * 3 + 3  # 11 finished runs, 3 probes each
