@@ -207,13 +207,17 @@ def hidden_handle_turned(
     with the regions of :func:`handle_regions`: the fraction of samples with occupancy in the
     hidden region ("samples_with_hidden_handle", averaged over the shapes whose true handle reaches
     it) and, over those samples, the 10th–90th percentile spread of the sampled handle's angle
-    (:func:`handle_angles`; averaged over the shapes with two such samples or more)."""
+    (:func:`handle_angles`; averaged over the shapes with two such samples or more). Over the same
+    shapes, against the true handle's angle by the same measure: the fraction whose true angle lies
+    within the samples' 10th–90th percentiles ("true_angle_covered": whether the disagreement
+    spans the truth, which a spread alone does not say), and the mean of each shape's median
+    absolute difference between a sample's angle and the truth ("handle_angle_error_deg")."""
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
     r, voxel = prior.resolution, prior.voxel_size
     sigma = DataConfig(dataset=shapes, resolution=r, voxel_size=voxel).sigma
     factory = {"mugs": shape_library.mug, "pitchers": shape_library.pitcher}[shapes]
-    with_handle, spreads = [], []
+    with_handle, spreads, covered, errors = [], [], [], []
     for i in range(count):
         shape = factory(np.random.default_rng([seed, 1000 + i]))
         towards = float(rng.uniform(-max_yaw, max_yaw))
@@ -232,10 +236,16 @@ def hidden_handle_turned(
         handle = (sampled & hidden).any(axis=(1, 2, 3))
         with_handle.append(float(handle.mean()))
         if handle.sum() >= 2:
-            spreads.append(_spread(handle_angles(sampled[handle], behind, angle, towards)))
+            angles = handle_angles(sampled[handle], behind, angle, towards)
+            true = handle_angles(target[None], behind, angle, towards)[0]
+            spreads.append(_spread(angles))
+            covered.append(float(np.percentile(angles, 10) <= true <= np.percentile(angles, 90)))
+            errors.append(float(np.median(np.abs((angles - true + 180.0) % 360.0 - 180.0))))
     return {
         "samples_with_hidden_handle": float(np.mean(with_handle)) if with_handle else float("nan"),
         "handle_angle_spread_deg": float(np.mean(spreads)) if spreads else 0.0,
+        "true_angle_covered": float(np.mean(covered)) if covered else float("nan"),
+        "handle_angle_error_deg": float(np.mean(errors)) if errors else float("nan"),
         "noise_sigma_voxels": sigma,
         "max_yaw_deg": max_yaw,
         "shapes": len(with_handle),

@@ -252,20 +252,41 @@ def test_a_body_one_voxel_too_wide_is_no_handle_on_a_fine_grid():
     assert ((distance <= 0.042 / 0.014 + 1.5) & (k >= 2) & (k <= 5) & behind).any()
 
 
+def record_truth(monkeypatch) -> list:
+    """Patches priors.evaluate to record, for hidden_handle_turned's stand-in priors, each shape's
+    true grid, its body axis (grid x, y) and the view's placement: [(truth, axis, placement), ...]
+    (placement None until the view is encoded)."""
+    from clasp_perception.priors import evaluate
+
+    seen = []
+    place, regions, placed_view = evaluate.place, evaluate.handle_regions, evaluate.placed_view
+
+    def recording_place(block, resolution, offset):
+        seen.append([place(block, resolution, offset), None, None])
+        return seen[-1][0]
+
+    def recording_regions(params, axis, resolution, voxel):
+        seen[-1][1] = axis
+        return regions(params, axis, resolution, voxel)
+
+    def recording_placed_view(prior, occupied, free):
+        out = placed_view(prior, occupied, free)
+        seen[-1][2] = out[0]
+        return out
+
+    monkeypatch.setattr(evaluate, "place", recording_place)
+    monkeypatch.setattr(evaluate, "handle_regions", recording_regions)
+    monkeypatch.setattr(evaluate, "placed_view", recording_placed_view)
+    return seen
+
+
 def test_turned_hidden_handle_figures_of_an_oracle(monkeypatch):
     """A stand-in prior whose samples are the true shape (latent dim 0 > 0) or empty: half the
-    samples have the hidden handle, and the full ones all put it at the same angle."""
+    samples have the hidden handle, and the full ones all put it at the true angle."""
     from clasp_perception.priors import evaluate
     from clasp_perception.priors.interface import LatentDistribution
 
-    placed = []
-
-    def place(block, resolution, offset):
-        placed.append(evaluate.place.__wrapped__(block, resolution, offset))
-        return placed[-1]
-
-    place.__wrapped__ = evaluate.place
-    monkeypatch.setattr(evaluate, "place", place)
+    seen = record_truth(monkeypatch)
 
     class Oracle:
         resolution, voxel_size = 32, 0.014
@@ -274,13 +295,49 @@ def test_turned_hidden_handle_figures_of_an_oracle(monkeypatch):
             return LatentDistribution(torch.zeros(1, 4), torch.zeros(1, 4))
 
         def decode(self, latent):
-            truth = torch.as_tensor(placed[-1]).float()
+            truth, _, placement = seen[-1]
+            truth = placement.apply(torch.as_tensor(truth)).float()  # on the placed grid, as a prior decodes
             return (latent[:, :1, None, None] > 0).float() * truth
 
     figures = evaluate.hidden_handle_turned(Oracle(), "mugs", count=4, samples=200)
     assert figures["shapes"] >= 2 and figures["noise_sigma_voxels"] == 1.0
     assert figures["samples_with_hidden_handle"] == pytest.approx(0.5, abs=0.08)
     assert figures["handle_angle_spread_deg"] == 0.0
+    # every full sample is the truth: its angle is the true one, so covered with no error
+    assert figures["true_angle_covered"] == 1.0 and figures["handle_angle_error_deg"] == 0.0
+
+
+def test_turned_hidden_handle_coverage_of_a_prior_that_turns_the_handle_away(monkeypatch):
+    """A stand-in prior whose samples are the true shape turned about its axis by 20°–40°: they
+    disagree (their angles spread) but never about the truth, so the true angle is covered for no
+    shape and each shape's median error is about 30°."""
+    from scipy.ndimage import rotate
+
+    from clasp_perception.priors import evaluate
+    from clasp_perception.priors.interface import LatentDistribution
+
+    seen = record_truth(monkeypatch)
+
+    class Turner:
+        resolution, voxel_size = 32, 0.007
+
+        def encode(self, known_occupied, known_free):
+            return LatentDistribution(torch.zeros(1, 1), torch.zeros(1, 1))
+
+        def decode(self, latent):
+            truth, axis, placement = seen[-1]
+            shift = np.round(15.5 - axis).astype(int)  # the body's axis to the grid's centre column
+            centred = np.roll(truth, tuple(shift), axis=(0, 1)).astype(float)
+            out = []
+            for u in torch.sigmoid(latent[:, 0]).tolist():  # turned 20° + 20° u away from the truth
+                turned = rotate(centred, 20.0 + 20.0 * u, axes=(0, 1), reshape=False, order=1) > 0.5
+                out.append(np.roll(turned, tuple(-shift), axis=(0, 1)))
+            return placement.apply(torch.as_tensor(np.stack(out))).float()
+
+    figures = evaluate.hidden_handle_turned(Turner(), "mugs", count=3, samples=40, max_yaw=10.0)
+    assert figures["shapes"] >= 1 and figures["true_angle_covered"] == 0.0
+    assert 20.0 <= figures["handle_angle_error_deg"] <= 40.0
+    assert figures["handle_angle_spread_deg"] > 5.0
 
 
 def test_posterior_kl_weight_scales_only_the_posteriors_kl_gradient():
