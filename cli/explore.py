@@ -93,7 +93,8 @@ def command(
         return
     for k, r in enumerate(result.summary["explore"]["rounds"]):
         what = f"contact ({r['contact_link']})" if r["contact"] else "no contact"
-        typer.echo(f"  probe {k}: {r['kind']} (score {r['score']:.3f}, {r['samples']} samples): {what}")
+        ranked = f", ranked by {r['ranked_by']}" if r.get("ranked_by") else ""
+        typer.echo(f"  probe {k}: {r['kind']} (score {r['score']:.3f}{ranked}, {r['samples']} samples): {what}")
     final = result.summary["observations"][-1]
     if final.get("mean_chamfer_m") is not None:
         typer.echo(f"  final mean Chamfer {100 * final['mean_chamfer_m']:.2f} cm, {final['accepted']} accepted")

@@ -146,7 +146,8 @@ class SceneChecks:
     run); reach: per ig seed (finished or failed), the first probe whose CD ≤ goal_final_cm (None:
     not within K); mean_reach: their mean, a seed not reaching counting K + 1 (None: no goal final
     or no ig seed); reaches: mean_reach < K; finals_cm: policy → its mean after K probes;
-    beats_random: ig, goal and goal_ig (those run) → final strictly below random's (None: either is missing)."""
+    beats_random: ig, goal and goal_ig, those run → final strictly below random's (None: either
+    is missing)."""
 
     runs: dict[str, int]
     goal_final_cm: float | None

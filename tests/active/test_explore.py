@@ -62,6 +62,17 @@ def test_a_probe_that_touches_nothing_carves_free_space_and_is_a_measurement(fre
     assert all(o.swept_free.any() for o in result.estimator.scene.objects)
 
 
+def test_goal_ig_takes_goals_probe_then_igs_once_it_arrived(free_run, tmp_path):
+    """The paper's whole A.2 in the loop: from home, goal's probe (the same as the goal run's, which
+    reaches its goal touching nothing); from the goal, ig's."""
+    settings = ExploreSettings(policy="goal_ig", particles=4, probes=2, proposal=ProposalConfig(behind=0.15))
+    result = explore("shallow_box", tmp_path / "goal_ig", settings)
+    rounds = result.summary["explore"]["rounds"]
+    assert [r["ranked_by"] for r in rounds] == ["goal", "ig"] and not rounds[0]["contact"]
+    assert np.array_equal(result.rounds[0].chosen.q, free_run[1].rounds[0].chosen.q)
+    assert {r["policy"] for r in rounds} == {"goal_ig"}
+
+
 def test_the_executed_log_replays_to_the_same_metrics(ig_run, tmp_path):
     out, result = ig_run
     assert [r["policy"] for r in result.summary["explore"]["rounds"]] == ["ig", "ig"]
