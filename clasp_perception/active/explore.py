@@ -166,12 +166,6 @@ def execute_probe(
     return timed_motion("contact", path[:1], probe, probing, rng, t0, model.n_joints)
 
 
-def probe_points(robot: ProbingRobot, q: np.ndarray) -> np.ndarray:
-    """(K, 3) world positions of the probe point along the path q (K, n)."""
-    T = robot.model.forward_kinematics(q)[robot.probing.probe_link].numpy()
-    return T[:, :3, :3] @ np.asarray(robot.probing.probe_point) + T[:, :3, 3]
-
-
 def explore(
     scene_name: str,
     out: str | Path,
@@ -237,7 +231,7 @@ def explore(
         rounds.append(done)
         if recorder is not None:
             recorder.set_time(t0)
-            paths = [probe_points(robot, c.q) for c in candidates]
+            paths = [robot.link_points(c.q, robot.probing.probe_point) for c in candidates]
             recorder.log_probes(paths, [c.score for c in candidates], 0)
             recorder.log_robot(model, motion.q[::10], motion.t[::10])
         for sample in motions_to_joint_samples([motion]):

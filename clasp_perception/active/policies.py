@@ -134,10 +134,11 @@ def propose_probes(
     grids, scored = belief_grids(estimator)
     with one_torch_thread():
         proposer = Proposer(robot, grids, config or ProposalConfig(), rng or np.random.default_rng(0))
+        goals = proposer.goal_points(camera)
         ranking = policy
         if policy == "goal_ig":
-            ranking = "ig" if proposer.at_goal(q, proposer.goal_points(camera)[0]) else "goal"
-        candidates = proposer.goals(q, camera, every_route=ranking == "goal")
+            ranking = "ig" if proposer.at_goal(q, goals[0]) else "goal"
+        candidates = proposer.goals(q, goals, every_route=ranking == "goal")
         if ranking != "goal":
             candidates += proposer.surface_probes(q)
         ranked = proposer.rank(candidates, ranking, q)
@@ -274,19 +275,19 @@ class Proposer:
     def at_goal(self, q: np.ndarray, points: list[np.ndarray]) -> bool:
         """Whether the gripper tip at configuration q (n,) is at one of the goals ``points`` (module
         docstring: goal_radius horizontally, from the goal up to its highest raise)."""
-        T = self.model.forward_kinematics(q[None])[self.probing.probe_link][0].numpy()
-        tip = T[:3, :3] @ np.asarray(self.probing.tip_point) + T[:3, 3]
+        tip = self.robot.link_points(q[None], self.probing.tip_point)[0]
         radius = self.config.goal_radius
         return any(
             np.linalg.norm(tip[:2] - g[:2]) <= radius and g[2] - radius <= tip[2] <= g[2] + max(GOAL_RAISES) + radius
             for g in points
         )
 
-    def goals(self, q: np.ndarray, camera: np.ndarray, every_route: bool = False) -> list[ProbeProposal]:
-        """Paths to the placing particles' goals (:meth:`goal_points`), per goal the first of
-        :meth:`routes`, or with ``every_route`` all of them, lifted above the ends or above the
-        belief only (the goal policy's planner chooses among them)."""
-        points, particles = self.goal_points(camera)
+    def goals(self, q: np.ndarray, goals: tuple[list[np.ndarray], list[int]], every_route: bool = False):
+        """Paths to the goals ``goals`` (:meth:`goal_points`: the points and the particles that
+        placed them), per goal the first of :meth:`routes`, or with ``every_route`` all of them,
+        lifted above the ends or above the belief only (the goal policy's planner chooses among
+        them); a list of ProbeProposal."""
+        points, particles = goals
         if not points:
             return []
         heights = np.repeat(np.asarray(GOAL_RAISES), IK_SEEDS)

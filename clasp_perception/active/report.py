@@ -146,9 +146,14 @@ def load(out: str | Path) -> ExperimentData:
 
 
 # -- numbers -----------------------------------------------------------------------------------------------------
+def curves_of(data: ExperimentData, scene: str, policy: str) -> list[SeedCurve]:
+    """The policy's finished runs on ``scene``, by seed."""
+    return [c for (s, p, _), c in data.curves.items() if (s, p) == (scene, policy)]
+
+
 def spreads(data: ExperimentData, scene: str, policy: str) -> list[Spread] | None:
     """Per probe 0..K, the CD over the policy's finished seeds on ``scene`` (None: none finished)."""
-    curves = [c for (s, p, _), c in data.curves.items() if (s, p) == (scene, policy)]
+    curves = curves_of(data, scene, policy)
     if not curves:
         return None
     return [Spread.of([c.mean_cm[k] for c in curves]) for k in range(len(curves[0].mean_cm))]
@@ -273,8 +278,7 @@ def _contact_blocks(data: ExperimentData) -> list[str]:
     for scene in settings.scenes:
         cells = []
         for policy in settings.policies:
-            curves = [c for (s, p, _), c in data.curves.items() if (s, p) == (scene, policy)]
-            known = [c for c in curves if c.contacts is not None]
+            known = [c for c in curves_of(data, scene, policy) if c.contacts is not None]
             made = sum(settings.probes if c.stopped_after is None else c.stopped_after for c in known)
             cells.append(f"{sum(c.contacts for c in known)}/{made}" if known else "n/a")
         rows.append([scene, *cells])

@@ -50,6 +50,12 @@ class ProbingRobot:
             self._voxelizers[voxel_size] = RobotVoxelizer(self.model, RobotVoxelSettings(voxel_size=voxel_size))
         return self._voxelizers[voxel_size]
 
+    def link_points(self, q: np.ndarray, point) -> np.ndarray:
+        """(K, 3) world positions along the path q (K, n) of a point (3,) m in the probe link's
+        frame (probing.probe_point, tip_point)."""
+        T = self.model.forward_kinematics(q)[self.probing.probe_link].numpy()
+        return T[:, :3, :3] @ np.asarray(point, dtype=np.float64) + T[:, :3, 3]
+
     def clear_of_obstacles(self, samples: np.ndarray) -> bool:
         """Whether no sample of samples (K, n) touches an obstacle (fcl, coarse to fine)."""
         if not self.obstacles:

@@ -135,8 +135,7 @@ def test_the_goal_lies_10_cm_behind_the_objects_mean_away_from_the_camera(robot)
     assert proposals[0].kind == "goal" and proposals[0].policy == "goal"
     np.testing.assert_allclose(goal, mean + 0.10 * away / np.linalg.norm(away), atol=1e-9)
     # the path ends with the gripper tip above the goal (raised as little as needed), pointing down
-    T = robot.model.forward_kinematics(proposals[0].q[-1])[robot.probing.probe_link][0].numpy()
-    tip = T[:3, :3] @ np.asarray(robot.probing.tip_point) + T[:3, 3]
+    tip = robot.link_points(proposals[0].q[-1:], robot.probing.tip_point)[0]
     assert np.linalg.norm(tip[:2] - goal[:2]) < 0.005 and tip[2] >= goal[2] - 0.005
     assert proposals[0].score == pytest.approx(-np.abs(proposals[0].q[-1] - robot.home).max())
 
@@ -149,9 +148,8 @@ def test_goal_takes_the_route_the_particles_predict_no_contact_on(robot):
     occupied, _ = box_belief(1)
     camera = np.array([0.0, 0.0, 0.43])
     config = ProposalConfig(bin_samples=1)
-    routes = Proposer(robot, [grid(occupied, grid_frame())], config, np.random.default_rng(0)).goals(
-        robot.home, camera, every_route=True
-    )
+    proposer = Proposer(robot, [grid(occupied, grid_frame())], config, np.random.default_rng(0))
+    routes = proposer.goals(robot.home, proposer.goal_points(camera), every_route=True)
     assert len(routes) >= 2 and {r.kind for r in routes} == {"goal"}
     line = min(routes, key=lambda r: len(r.q))
     voxelizer = robot.voxelizer(VOXEL)
@@ -195,8 +193,7 @@ def test_goal_ig_heads_for_a_goal_and_takes_igs_probe_once_there(robot):
 def test_at_goal_is_within_the_goal_radius_up_to_the_highest_raise(robot):
     occupied, _ = box_belief(1)
     proposer = Proposer(robot, [grid(occupied, grid_frame())], ProposalConfig(), np.random.default_rng(0))
-    T = robot.model.forward_kinematics(robot.home[None])[robot.probing.probe_link][0].numpy()
-    tip = T[:3, :3] @ np.asarray(robot.probing.tip_point) + T[:3, 3]
+    tip = robot.link_points(robot.home[None], robot.probing.tip_point)[0]
     radius = ProposalConfig().goal_radius
     assert proposer.at_goal(robot.home, [tip + [radius - 1e-3, 0.0, 0.0]])
     assert not proposer.at_goal(robot.home, [tip + [0.0, radius + 1e-3, 0.0]])
