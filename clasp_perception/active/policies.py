@@ -29,10 +29,12 @@ occupancy and m_g that of the n_g particles of outcome g (the between-group part
 variance Σ_v m_v (1 − m_v)). Unlike the entropy of the outcome (:func:`outcome_entropy`, kept in
 ProbeProposal.information), it weighs a split by how much the two groups' shapes differ, not
 only by how evenly it splits them. Ties go to the shorter path. ``goal``: goals only, by every
-route (the line and the lifted ones), as a planner that reaches a goal through the belief (the
-paper's roadmap, A.2): fewest scored particles predicting a contact along the route first, then
-the nearest goal (largest joint change), then the shorter path; so after a contact, which the
-updated particles explain, it no longer pushes into the same place again but goes round.
+route (the line and the lifted ones), as the paper's roadmap planner (A.2): the particles are no
+obstacles, so the shortest route (joint-space length) to any goal comes first, through the belief
+and into whatever it touches; a contact invalidates the routes through it, so a route passing
+within ``stop_radius`` of a configuration where an earlier contact stopped the robot (the
+estimator's contact records) comes after every other, and the robot goes round instead of
+pushing into the same place again.
 ``goal_ig``: the paper's whole procedure (A.2). While the gripper tip is at no goal (within
 ProposalConfig.goal_radius of one horizontally, between it and its highest raise: the paper's
 "satisfies a TSR"), goal's candidates and ranking, so the robot heads for a goal; once it is at
@@ -133,7 +135,8 @@ def propose_probes(
     robot.model.check_configurations(q, "start configuration")
     grids, scored = belief_grids(estimator)
     with one_torch_thread():
-        proposer = Proposer(robot, grids, config or ProposalConfig(), rng or np.random.default_rng(0))
+        stops = [c.q for c in estimator.scene.contacts if c.q is not None]
+        proposer = Proposer(robot, grids, config or ProposalConfig(), rng or np.random.default_rng(0), stops or None)
         goals = proposer.goal_points(camera)
         ranking = policy
         if policy == "goal_ig":
@@ -154,6 +157,12 @@ def propose_probes(
     for c in chosen:
         c.particle = int(scored[c.particle])
     return chosen
+
+
+def route_length(path: np.ndarray) -> float:
+    """rad: the joint-space length of path (K, n), the sum of its steps' largest joint changes
+    (the goal planner's route cost)."""
+    return float(np.abs(np.diff(path, axis=0)).max(axis=1).sum()) if len(path) > 1 else 0.0
 
 
 def outcome_entropy(outcomes: np.ndarray) -> float:
@@ -183,9 +192,17 @@ def disagreement_reduction(outcomes: np.ndarray, shapes: list[torch.Tensor]) -> 
 
 class Proposer:
     """Candidate probes and their scores for one decision (module docstring). grids: the belief
-    (:func:`belief_grids`); the scored particles' shapes are the grids' ``occupied``."""
+    (:func:`belief_grids`); the scored particles' shapes are the grids' ``occupied``. stops: (C, n)
+    rad, the configurations where earlier contacts stopped the robot (None: none)."""
 
-    def __init__(self, robot: ProbingRobot, grids: list[BeliefGrid], config: ProposalConfig, rng: np.random.Generator):
+    def __init__(
+        self,
+        robot: ProbingRobot,
+        grids: list[BeliefGrid],
+        config: ProposalConfig,
+        rng: np.random.Generator,
+        stops: np.ndarray | None = None,
+    ):
         self.robot, self.model, self.probing = robot, robot.model, robot.probing
         self.grids, self.config, self.rng = grids, config, rng
         self.placing = min(config.particles, len(grids[0].occupied))
@@ -194,6 +211,7 @@ class Proposer:
         self._crops = [crop_to(g.occupied, g) for g in grids]  # the scored shapes, for outcomes
         self._shapes = [None if c is None else c.voxels.flatten(1).float() for c in self._crops]  # (P, M) each
         self._known = [crop_to(g.known_occupied[None], g) for g in grids]  # for the safety check
+        self.stops = np.zeros((0, self.model.n_joints)) if stops is None else np.asarray(stops, dtype=np.float64)
 
     # ---- safety ------------------------------------------------------------------------------
 
@@ -211,6 +229,15 @@ class Proposer:
             if (swept & crop.voxels).any():
                 return False
         return True
+
+    def blocked(self, path: np.ndarray) -> bool:
+        """Whether a sample of path (K, n) comes within ProposalConfig.stop_radius (largest joint
+        difference) of a configuration where an earlier contact stopped the robot: a route that
+        contact invalidated (the goal policy's planner)."""
+        if not len(self.stops):
+            return False
+        gaps = np.abs(path[:, None, :] - self.stops[None]).max(axis=2)  # (K, C)
+        return bool(gaps.min() < self.config.stop_radius)
 
     def safe_reference(self, path: np.ndarray) -> bool:
         """:meth:`safe` the plain way, every sample voxelized on every whole grid: the reference
@@ -434,10 +461,9 @@ class Proposer:
             c.policy = policy
         if policy == "goal":
             for c in candidates:
-                c.score = -float(np.abs(c.q[-1] - q).max())
-                c.outcomes = self.outcomes(c.q)
-                c.collision = float(np.mean(c.outcomes >= 0))
-            return sorted(candidates, key=lambda c: (c.collision, -c.score, len(c.q)))
+                c.score = -route_length(c.q)
+                c.blocked = self.blocked(c.q)
+            return sorted(candidates, key=lambda c: (c.blocked, -c.score))
         if policy == "random":
             return [candidates[i] for i in self.rng.permutation(len(candidates))]
         # the particles' occupancy where they disagree: the only voxels a split can change

@@ -15,8 +15,8 @@ if TYPE_CHECKING:
     from clasp_perception.active.experiment import ExperimentSettings
 
 POLICIES = ("ig", "goal", "goal_ig", "random")
-"""ig: the candidate with the largest information gain; goal: towards the nearest goal behind the
-objects (paper A.2) by the route fewest particles predict a contact on; goal_ig: the paper's whole
+"""ig: the candidate with the largest information gain; goal: towards a goal behind the objects
+(paper A.2) by the shortest route no earlier contact lies on; goal_ig: the paper's whole
 procedure (A.2), goal's move while the robot is at no goal, ig's once it is at one; random: a
 random safe candidate (the floor)."""
 
@@ -34,7 +34,9 @@ class ProposalConfig:
     min_motion: rad, the smallest largest-joint change a probe must make (so that it measures).
     goal_radius: m, how near (horizontally) to a goal the gripper tip must be, no lower than the
     goal and no higher than its highest raise, for the robot to be at it (goal_ig; the paper's
-    "satisfies a TSR").
+    "satisfies a TSR"). stop_radius: rad, how near (largest joint difference) a route must pass a
+    configuration where an earlier contact stopped the robot for that contact to invalidate it
+    (goal's planner, the paper's roadmap edges that contact invalidates).
     """
 
     particles: int = 10
@@ -46,13 +48,14 @@ class ProposalConfig:
     overshoot: float = 0.05
     min_motion: float = 0.05
     goal_radius: float = 0.03
+    stop_radius: float = 0.05
 
     def __post_init__(self):
         checks.count(self.particles, "ProposalConfig.particles")
         checks.count(self.targets, "ProposalConfig.targets", minimum=0)
         checks.count(self.candidates, "ProposalConfig.candidates")
         checks.count(self.bin_samples, "ProposalConfig.bin_samples")
-        for name in ("behind", "standoff", "overshoot", "min_motion", "goal_radius"):
+        for name in ("behind", "standoff", "overshoot", "min_motion", "goal_radius", "stop_radius"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ClaspError(f"ProposalConfig.{name} must be a finite number >= 0, got {value!r}")
@@ -69,16 +72,17 @@ class ProbeProposal:
     every sample is IK-reachable, clear of the known obstacles (fcl) and of every known-occupied
     voxel of the belief's objects. score: ig, the expected reduction in the scored particles'
     disagreement (voxels, active.policies) given where each first touches its shape (bins of
-    ProposalConfig.bin_samples samples, plus "no contact"); goal, minus the largest joint change
-    (rad) to the goal; random, 0 (goal_ig: goal's or ig's, whichever ranked it). information: ig,
-    the entropy (bits) of that outcome over the scored particles (None for the others). policy:
-    the one that ranked it. ranked_by: goal_ig only, "goal" or "ig", the ranking it took (None
-    for the others). kind: "goal" (towards a goal behind the objects) or "surface" (an approach to
-    a point of a particle's surface the camera does not see). target: (3,) world m, the goal or
-    the surface point. object_id, particle: the object and particle it aimed at (object_id None
-    for goals). outcomes: (P,) int, per scored particle the bin of its first contact (-1: none);
-    None where the policy does not score. collision: goal, the fraction of scored particles that
-    predict a contact along q (its first sort key; None for the others).
+    ProposalConfig.bin_samples samples, plus "no contact"); goal, minus the route's joint-space
+    length (rad, active.policies.route_length); random, 0 (goal_ig: goal's or ig's, whichever ranked
+    it). information: ig, the entropy (bits) of that outcome over the scored particles (None for the
+    others). policy: the one that ranked it. ranked_by: goal_ig only, "goal" or "ig", the ranking it
+    took (None for the others). kind: "goal" (towards a goal behind the objects) or "surface" (an
+    approach to a point of a particle's surface the camera does not see). target: (3,) world m, the
+    goal or the surface point. object_id, particle: the object and particle it aimed at (object_id
+    None for goals). outcomes: (P,) int, per scored particle the bin of its first contact (-1:
+    none); None where the policy does not score. blocked: goal, whether q passes where an earlier
+    contact stopped the robot (a route contact invalidated; its first sort key; None for the
+    others).
     """
 
     q: np.ndarray
@@ -90,7 +94,7 @@ class ProbeProposal:
     particle: int
     outcomes: np.ndarray | None = None
     information: float | None = None
-    collision: float | None = None
+    blocked: bool | None = None
     ranked_by: str | None = None
 
     def summary(self) -> dict:
@@ -101,7 +105,7 @@ class ProbeProposal:
             "kind": self.kind,
             "score": float(self.score),
             "information": None if self.information is None else float(self.information),
-            "collision": None if self.collision is None else float(self.collision),
+            "blocked": self.blocked,
             "samples": int(len(self.q)),
             "target": np.round(self.target, 4).tolist(),
             "object_id": self.object_id,

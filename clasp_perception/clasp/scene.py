@@ -71,12 +71,14 @@ class ObjectEvidence:
 
 @dataclass
 class ContactRecord:
-    """A contact event: the measurement it ended, its time (s), and which objects' grids can
-    explain it (non-empty CHS)."""
+    """A contact event: the measurement it ended, its time (s), which objects' grids can explain
+    it (non-empty CHS), and q (n,) rad, the configuration it stopped the robot at (None: evidence
+    given as points)."""
 
     measurement: int
     t: float
     candidates: list[int]
+    q: np.ndarray | None = None
 
 
 def check_prior_holds(observation: ObjectObservation, prior: ShapePrior) -> None:
@@ -262,7 +264,8 @@ class Scene:
         t = float(m.contact.t) if m.contact is not None else None
         # swept_free also holds camera free space seen after the scene was built (update_view)
         swept = [swept[i] | o.swept_free for i, o in enumerate(self.objects)]
-        return self.add_evidence(swept, chs and list(chs.values()), m.index, t)
+        q = None if m.contact is None else np.asarray(m.contact.q, dtype=np.float64)
+        return self.add_evidence(swept, chs and list(chs.values()), m.index, t, q)
 
     def add_point_evidence(
         self, swept_points: np.ndarray, chs_points: np.ndarray | None, measurement: int, t: float | None = None
@@ -290,10 +293,16 @@ class Scene:
         return self.add_evidence(swept, chs, measurement, t)
 
     def add_evidence(
-        self, swept: list[torch.Tensor], chs: list[torch.Tensor] | None, measurement: int, t: float | None = None
+        self,
+        swept: list[torch.Tensor],
+        chs: list[torch.Tensor] | None,
+        measurement: int,
+        t: float | None = None,
+        q: np.ndarray | None = None,
     ) -> ContactRecord | None:
         """Adds one measurement's evidence given as grids: per object the cumulative swept free
-        space (R, R, R) bool and, for a contact, its CHS (R, R, R) bool (None: no contact)."""
+        space (R, R, R) bool and, for a contact, its CHS (R, R, R) bool (None: no contact) and the
+        configuration q (n,) rad it stopped the robot at (None: not known)."""
         self.measurements += 1
         self.last_measurement, self.last_contact = measurement, None
         for o, free in zip(self.objects, swept):
@@ -304,7 +313,7 @@ class Scene:
             o.chs.append(hypotheses)
             if o.groundtruth is not None:
                 o.true_contacts.append(contacted_voxels(o.groundtruth, hypotheses))
-        record = ContactRecord(measurement, t or 0.0, [i for i, h in enumerate(chs) if h.any()])
+        record = ContactRecord(measurement, t or 0.0, [i for i, h in enumerate(chs) if h.any()], q)
         self.contacts.append(record)
         self.last_contact = record
         return record

@@ -49,7 +49,7 @@ def fake_estimator(occupied: torch.Tensor, known_occupied: torch.Tensor):
     return SimpleNamespace(
         accepted=torch.ones(len(occupied), dtype=torch.bool),
         shapes=lambda: occupied.float()[:, None],
-        scene=SimpleNamespace(objects=[obj]),
+        scene=SimpleNamespace(objects=[obj], contacts=[]),
     )
 
 
@@ -137,39 +137,42 @@ def test_the_goal_lies_10_cm_behind_the_objects_mean_away_from_the_camera(robot)
     # the path ends with the gripper tip above the goal (raised as little as needed), pointing down
     tip = robot.link_points(proposals[0].q[-1:], robot.probing.tip_point)[0]
     assert np.linalg.norm(tip[:2] - goal[:2]) < 0.005 and tip[2] >= goal[2] - 0.005
-    assert proposals[0].score == pytest.approx(-np.abs(proposals[0].q[-1] - robot.home).max())
+    assert proposals[0].score == pytest.approx(-np.abs(np.diff(proposals[0].q, axis=0)).max(axis=1).sum())
 
 
-def test_goal_takes_the_route_the_particles_predict_no_contact_on(robot):
-    """The goal policy's planner: of the routes to a goal (the joint line and the lifted ones), the
-    first is the one fewest particles predict a contact along. Particles that all hold a wall
-    across the joint line only (as after a contact there) send it round, by a route that
-    voxelizes clear of the wall."""
-    occupied, _ = box_belief(1)
+def test_goal_takes_the_shortest_route_until_a_contact_invalidates_it(robot):
+    """The goal policy's planner (the paper's roadmap): the particles are no obstacles, so the
+    shortest route to a goal, the joint line, comes first even where every particle predicts a
+    contact along it. Once a contact has stopped the robot on the line, the line comes after every
+    route that keeps stop_radius away from that configuration, and propose_probes reads the stop
+    from the estimator's contact records."""
+    occupied, known = box_belief(1)
     camera = np.array([0.0, 0.0, 0.43])
-    config = ProposalConfig(bin_samples=1)
+    config = ProposalConfig()
     proposer = Proposer(robot, [grid(occupied, grid_frame())], config, np.random.default_rng(0))
     routes = proposer.goals(robot.home, proposer.goal_points(camera), every_route=True)
     assert len(routes) >= 2 and {r.kind for r in routes} == {"goal"}
     line = min(routes, key=lambda r: len(r.q))
-    voxelizer = robot.voxelizer(VOXEL)
-    swept = [voxelizer.occupancy(r.q, (R,) * 3, grid_frame(), union=True) for r in routes]
-    wall = swept[routes.index(line)].clone()
-    for r, s in zip(routes, swept):
-        if r is not line:
-            wall &= ~s
-    assert wall.any(), "the joint line must cross voxels no other route crosses"
-    belief = wall[None].repeat(3, 1, 1, 1)
-    ranked = Proposer(robot, [grid(belief, grid_frame())], config, np.random.default_rng(0)).rank(
+    believed = torch.ones((3,) + (R,) * 3, dtype=torch.bool)  # every particle fills the grid: all predict contact
+    ranked = Proposer(robot, [grid(believed, grid_frame())], config, np.random.default_rng(0)).rank(
         routes, "goal", robot.home
     )
-    assert ranked[0] is not line and ranked[0].collision == 0.0 and line.collision == 1.0
-    assert not (voxelizer.occupancy(ranked[0].q, (R,) * 3, grid_frame(), union=True) & wall).any()
-    # with nothing in the way (no particle predicts a contact on any route) the shortest, the line, comes first
-    ranked = Proposer(robot, [grid(occupied, grid_frame())], config, np.random.default_rng(0)).rank(
+    assert ranked[0] is line and not any(r.blocked for r in ranked)
+    assert [r.score for r in ranked] == sorted((r.score for r in ranked), reverse=True)
+    assert line.score == pytest.approx(-np.abs(np.diff(line.q, axis=0)).max(axis=1).sum())
+    stop = line.q[len(line.q) * 3 // 4]  # a contact stopped the robot three quarters along the line
+    others = [r for r in routes if r is not line]
+    clear = [np.abs(r.q - stop).max(axis=1).min() >= config.stop_radius for r in others]
+    assert any(clear), "some route must keep away from the stop"
+    ranked = Proposer(robot, [grid(occupied, grid_frame())], config, np.random.default_rng(0), stop[None]).rank(
         routes, "goal", robot.home
     )
-    assert [r.collision for r in ranked] == [0.0] * len(routes) and ranked[0] is line
+    assert line.blocked and [r.blocked for r in ranked] == sorted(r.blocked for r in ranked)
+    assert [not r.blocked for r in others] == clear and not ranked[0].blocked
+    estimator = fake_estimator(occupied, known)
+    estimator.scene.contacts = [SimpleNamespace(q=stop), SimpleNamespace(q=None)]  # the second given as points
+    chosen = propose_probes(estimator, robot, robot.home, camera, 1, "goal")[0]
+    assert not chosen.blocked and np.abs(chosen.q - stop).max(axis=1).min() >= config.stop_radius
 
 
 def test_goal_ig_heads_for_a_goal_and_takes_igs_probe_once_there(robot):
