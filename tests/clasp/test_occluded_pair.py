@@ -56,10 +56,11 @@ def test_both_boxes_are_candidates_at_every_contact(log):
     assert sorted(o.object_id for o in observations) == [FRONT, BACK]
     model, measurements = load_log_robot(reader)
     scene = Scene(observations, load_prior("pssnet", "pssnet_aab"), model=model)
-    records = [r for m in measurements if (r := scene.add_measurement(m)) is not None]
+    records = [(m, r) for m in measurements if (r := scene.add_measurement(m)) is not None]
     assert len(records) == 2
-    for record in records:
+    for m, record in records:
         assert sorted(scene.objects[j].object_id for j in record.candidates) == [FRONT, BACK]
+        np.testing.assert_array_equal(record.q, m.contact.q)  # where the contact stopped the robot
 
 
 def test_the_columns_hidden_from_the_back_box_are_those_the_front_box_blocks(log):
