@@ -34,7 +34,9 @@ obstacles, so the shortest route (joint-space length) to any goal comes first, t
 and into whatever it touches; a contact invalidates the routes through it, so a route passing
 within ``stop_radius`` of a configuration where an earlier contact stopped the robot (the
 estimator's contact records) comes after every other, and the robot goes round instead of
-pushing into the same place again.
+pushing into the same place again. It expects the robot to have backed away from each contact
+before it asks (clasp explore's contact motions retrace to where they started): from a start
+within stop_radius of a stop, every route counts as invalidated.
 ``goal_ig``: the paper's whole procedure (A.2). While the gripper tip is at no goal (within
 ProposalConfig.goal_radius of one horizontally, between it and its highest raise: the paper's
 "satisfies a TSR"), goal's candidates and ranking, so the robot heads for a goal; once it is at
