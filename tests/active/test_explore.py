@@ -164,3 +164,17 @@ def test_a_policy_left_without_a_safe_probe_stops_the_loop_and_keeps_what_it_did
     curve = read_run(out, 3)
     assert curve.stopped_after == 1 and len(curve.mean_cm) == 4
     assert curve.mean_cm[1] == curve.mean_cm[2] == curve.mean_cm[3] and curve.observations[1:] == [1, 1, 1]
+
+
+@pytest.mark.slow
+def test_goal_does_not_push_into_the_same_contact_again(tmp_path):
+    """The goal planner in the loop: the first probe runs the joint line into the box (the
+    particles are no obstacles), and the second, from where the first started, keeps stop_radius
+    away from the configuration that contact stopped the robot at."""
+    settings = ExploreSettings(policy="goal", particles=4, probes=2)
+    result = explore("shallow_box", tmp_path / "goal", settings)
+    first, second = result.rounds
+    assert first.motion.contact_time is not None and not first.chosen.blocked
+    (record,) = [c for c in result.estimator.scene.contacts if c.measurement in first.measurements]
+    assert np.abs(second.chosen.q - record.q).max(axis=1).min() >= settings.proposal.stop_radius
+    assert second.chosen.blocked is False
