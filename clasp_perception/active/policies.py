@@ -138,7 +138,7 @@ def propose_probes(
     grids, scored = belief_grids(estimator)
     with one_torch_thread():
         stops = [c.q for c in estimator.scene.contacts if c.q is not None]
-        proposer = Proposer(robot, grids, config or ProposalConfig(), rng or np.random.default_rng(0), stops or None)
+        proposer = Proposer(robot, grids, config or ProposalConfig(), rng or np.random.default_rng(0), stops)
         goals = proposer.goal_points(camera)
         ranking = policy
         if policy == "goal_ig":
@@ -194,8 +194,8 @@ def disagreement_reduction(outcomes: np.ndarray, shapes: list[torch.Tensor]) -> 
 
 class Proposer:
     """Candidate probes and their scores for one decision (module docstring). grids: the belief
-    (:func:`belief_grids`); the scored particles' shapes are the grids' ``occupied``. stops: (C, n)
-    rad, the configurations where earlier contacts stopped the robot (None: none)."""
+    (:func:`belief_grids`); the scored particles' shapes are the grids' ``occupied``. stops: C
+    configurations (n,) rad where earlier contacts stopped the robot (none by default)."""
 
     def __init__(
         self,
@@ -203,7 +203,7 @@ class Proposer:
         grids: list[BeliefGrid],
         config: ProposalConfig,
         rng: np.random.Generator,
-        stops: np.ndarray | None = None,
+        stops=(),
     ):
         self.robot, self.model, self.probing = robot, robot.model, robot.probing
         self.grids, self.config, self.rng = grids, config, rng
@@ -213,7 +213,7 @@ class Proposer:
         self._crops = [crop_to(g.occupied, g) for g in grids]  # the scored shapes, for outcomes
         self._shapes = [None if c is None else c.voxels.flatten(1).float() for c in self._crops]  # (P, M) each
         self._known = [crop_to(g.known_occupied[None], g) for g in grids]  # for the safety check
-        self.stops = np.zeros((0, self.model.n_joints)) if stops is None else np.asarray(stops, dtype=np.float64)
+        self.stops = np.asarray(stops, dtype=np.float64).reshape(-1, self.model.n_joints)  # (C, n)
 
     # ---- safety ------------------------------------------------------------------------------
 

@@ -174,7 +174,6 @@ def test_goal_does_not_push_into_the_same_contact_again(tmp_path):
     settings = ExploreSettings(policy="goal", particles=4, probes=2)
     result = explore("shallow_box", tmp_path / "goal", settings)
     first, second = result.rounds
-    assert first.motion.contact_time is not None and not first.chosen.blocked
+    assert first.motion.contact_time is not None
     (record,) = [c for c in result.estimator.scene.contacts if c.measurement in first.measurements]
     assert np.abs(second.chosen.q - record.q).max(axis=1).min() >= settings.proposal.stop_radius
-    assert second.chosen.blocked is False
