@@ -106,6 +106,12 @@ def command(
         0.0, "--keep-weight", help="Weight of L_keep, which keeps a particle's own voxels (0: the paper's loss)."
     ),
     max_steps: int = typer.Option(100, "--max-steps", help="The projection's step limit (the paper: 100)."),
+    aim: float = typer.Option(
+        0.0,
+        "--aim",
+        help="Beyond the paper: L_occ aims at the CHS voxels where one force explains the joint torques, "
+        "at this scale of the relative torque residual (0.01 in docs/results/aim; 0: off).",
+    ),
     localize_contacts: Optional[str] = LocalizeContactsOption,
     segmenter: Optional[str] = typer.Option(None, "--segmenter", help="Default: masks if the log has them."),
     out: Path = typer.Option(..., "--out", help="Output folder: metrics.csv, run.json, observation_<k>/."),
@@ -155,6 +161,7 @@ def command(
         contact_term=contact_term,
         keep_weight=keep_weight,
         max_steps=max_steps,
+        aim=aim,
         torque_tolerance=parse_torque_tolerance(localize_contacts),
         bag=bag,
     )

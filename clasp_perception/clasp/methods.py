@@ -226,7 +226,10 @@ class Clasp(Method):
         row_chs = torch.zeros((len(pairs), C * J), dtype=torch.bool)
         for c in range(C):
             row_chs[torch.arange(len(pairs)), c * J + j] = chs_mask[:, c]
-        constraints = Constraints(free, j.to(self.device), chs, row_chs.to(self.device))
+        aim = None
+        if self.config.aim:
+            aim = [w.to(self.device) for c in range(C) for w in scene.aim_weights(c, self.config.aim)]
+        constraints = Constraints(free, j.to(self.device), chs, row_chs.to(self.device), aim=aim)
         mean, log_var = self.distribution.mean[j], self.distribution.log_var[j]
         floor = self.floor[j] if self.floor is not None else None
         result = project(

@@ -8,7 +8,8 @@ explain. Gradient steps on ψ (decoder fixed) minimise
     L_free = Σ_known-free max(W − δ, 0),          W = f_dec(ψ) ∈ [0, 1]^(R³)
     L_occ  = Σ_assigned CHS −log(max_CHS W)       ("log", the default), or
              Σ_assigned CHS (1 − max_CHS W)       ("paper"); the gradient reaches the arg-max
-                                                  voxel only
+                                                  voxel only; with aim (beyond the paper) W · a
+                                                  in place of W, a ∈ (0, 1] per CHS voxel
     L_prior = α · (−log N(ψ | μ, σ))              ("paper", α = 0.01), or
               −clamp(log N(ψ | μ, σ), −1e4, q)/10  ("hinge", the original code; q = the 25th
               percentile of the log-densities of prior samples), or nothing ("none").
@@ -18,6 +19,16 @@ voxel is empty (W ≈ 0: a face far from the contact), so the prior term holds t
 deep_box (seed 0) every projection of the first contact stalls or hits the step limit, with 100
 or 400 steps. −log max W has the gradient (∂W/∂ψ) / W, which grows as W shrinks, and explains
 that contact with all 16 particles (scripts in the session note of issue 13).
+
+Aim (ProjectionConfig.aim > 0, beyond the paper): a CHS voxel's weight a = exp(−½ ((r −
+r_min)/aim)²) says how well one force there explains the joint torques (r, the relative torque
+residual of robot.chs; clasp.scene.Scene.aim_weights). The CHS is what torques and noise cannot
+rule out, often a hand's breadth of the gripper; the max over it lets a row explain the contact
+with whichever voxel it nearly fills already, however far from where the torques place the
+contact, and growing there moves the whole shape. L_occ on W · a aims the row at the likely voxels
+instead (the log term as −max(log(W + 10⁻⁶) + log a), so that a voxel the torques favour pulls at
+full strength however empty it is). The verdict is unchanged: any CHS voxel with W ≥ 0.5 explains
+the contact.
 
 A row stops, each on its own, when it is satisfied (max W over known-free ≤ δ and every assigned
 CHS has a voxel with W ≥ 0.5), when its loss stops changing, on NaN, or at the step limit. All
@@ -35,7 +46,7 @@ grid, one row at a time with torch's Adam; the two agree to float rounding (test
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from enum import IntEnum
 
 import torch
@@ -59,7 +70,8 @@ class ProjectionConfig:
     "none"; contact_term: L_occ, "log" (−log max W) or "paper" (1 − max W); stall_tolerance:
     relative loss change below which a row has stopped changing; keep_weight: the weight of L_keep (0: the paper's
     loss, which has none), over keep_voxels voxels drawn from those the rows hold at the start;
-    bf16: decode under bfloat16 autocast."""
+    aim: the torque-residual scale of L_occ's aim (module docstring; 0: off, the paper's max over
+    the CHS); bf16: decode under bfloat16 autocast."""
 
     delta: float = 0.4
     occupied: float = 0.5
@@ -74,6 +86,7 @@ class ProjectionConfig:
     stall_tolerance: float = 1e-7
     keep_weight: float = 0.0
     keep_voxels: int = 2048
+    aim: float = 0.0
     bf16: bool = False
 
     def __post_init__(self) -> None:
@@ -87,6 +100,8 @@ class ProjectionConfig:
             isinstance(self.keep_weight, (int, float)) and math.isfinite(self.keep_weight) and self.keep_weight >= 0
         ):
             raise ClaspError(f"keep_weight must be a number ≥ 0, got {self.keep_weight!r}")
+        if not (isinstance(self.aim, (int, float)) and math.isfinite(self.aim) and self.aim >= 0):
+            raise ClaspError(f"aim must be a number ≥ 0 (0: off), got {self.aim!r}")
         if isinstance(self.keep_voxels, bool) or not isinstance(self.keep_voxels, int) or self.keep_voxels < 1:
             raise ClaspError(f"keep_voxels must be a whole number ≥ 1, got {self.keep_voxels!r}")
         if self.max_steps < 0 or self.lr <= 0:
@@ -112,7 +127,9 @@ class Constraints:
     free: (F, N) bool distinct known-free masks; row_free: (B,) long, the mask of each row.
     chs: C long tensors of flattened voxel indices, one per CHS; row_chs: (B, C) bool, which CHS
     each row must explain. keep: (M,) long voxels of the keep term, or None; row_keep: (B, M)
-    float, each row's log start occupancy there (NaN where the row does not hold the voxel)."""
+    float, each row's log start occupancy there (NaN where the row does not hold the voxel).
+    aim: None, or C float tensors, one per CHS and as long: the log-weight log a of each CHS voxel
+    in L_occ (module docstring)."""
 
     free: torch.Tensor
     row_free: torch.Tensor
@@ -120,15 +137,18 @@ class Constraints:
     row_chs: torch.Tensor
     keep: torch.Tensor | None = None
     row_keep: torch.Tensor | None = None
+    aim: list[torch.Tensor] | None = None
 
     def __post_init__(self) -> None:
         if self.row_chs.shape != (len(self.row_free), len(self.chs)):
             raise ValueError(f"row_chs {tuple(self.row_chs.shape)} must be (B={len(self.row_free)}, C={len(self.chs)})")
+        if self.aim is not None and [len(a) for a in self.aim] != [len(c) for c in self.chs]:
+            raise ValueError("aim needs one log-weight per CHS voxel")
 
     def rows(self, index: torch.Tensor) -> Constraints:
         """The constraints of the rows ``index`` (K,) long."""
         row_keep = self.row_keep[index] if self.row_keep is not None else None
-        return Constraints(self.free, self.row_free[index], self.chs, self.row_chs[index], self.keep, row_keep)
+        return replace(self, row_free=self.row_free[index], row_chs=self.row_chs[index], row_keep=row_keep)
 
     def voxels(self) -> torch.Tensor:
         """(Q,) long, sorted: every voxel some row's loss reads (its known-free mask's voxels, every
@@ -147,7 +167,7 @@ class Constraints:
         keep = position[self.keep] if self.keep is not None else None
         if any(bool((c < 0).any()) for c in chs) or (keep is not None and bool((keep < 0).any())):
             raise ValueError("the voxel subset misses CHS or keep voxels")
-        return Constraints(self.free[:, voxels], self.row_free, chs, self.row_chs, keep, self.row_keep)
+        return replace(self, free=self.free[:, voxels], chs=chs, keep=keep)
 
     def keeping(self, start: torch.Tensor, count: int) -> Constraints:
         """These constraints with the keep term's voxels: ``count`` voxels drawn (the same draw
@@ -158,7 +178,7 @@ class Constraints:
         rank = torch.randperm(start.shape[1], generator=torch.Generator().manual_seed(0)).to(union.device)
         keep = union[rank[union].argsort()[:count]].sort().values  # a voxel's pick never hangs on the others
         log_start = torch.where(held[:, keep], start[:, keep].clamp(min=1e-6).log(), math.nan)
-        return Constraints(self.free, self.row_free, self.chs, self.row_chs, keep, log_start)
+        return replace(self, keep=keep, row_keep=log_start)
 
 
 @dataclass
@@ -225,7 +245,23 @@ def constraint_terms(
         dim=-1,
     )  # (B, C)
     assigned = constraints.row_chs.to(occupancy.dtype)
-    miss = -torch.log(chs_max + 1e-6) if contact_term == "log" else 1.0 - chs_max
+    if constraints.aim is None:
+        miss = -torch.log(chs_max + 1e-6) if contact_term == "log" else 1.0 - chs_max
+    else:  # the same on W · a, the log term as −max(log(W + 1e-6) + log a) so that no weight is too small to pull
+        empty = -math.log(1e-6) if contact_term == "log" else 1.0
+        miss = torch.stack(
+            [
+                (
+                    -(torch.log(occupancy[:, idx] + 1e-6) + a).amax(-1)
+                    if contact_term == "log"
+                    else 1.0 - (occupancy[:, idx] * a.exp()).amax(-1)
+                )
+                if len(idx)
+                else occupancy.new_full((len(occupancy),), empty)
+                for idx, a in zip(constraints.chs, constraints.aim)
+            ],
+            dim=-1,
+        )
     occ_loss = (miss * assigned).sum(-1)
     chs_ok = ((chs_max >= occupied) | ~constraints.row_chs).all(-1)
     return loss + occ_loss, free_ok & chs_ok

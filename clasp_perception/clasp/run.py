@@ -61,7 +61,9 @@ class RunSettings:
     cpu or cuda; bf16: decode under bfloat16 autocast; prior_term: "hinge" (the default) or "paper"
     (CLASP's L_prior); segmenter: None = the log's default; logged_particles: particles drawn in rerun;
     contact_term: "log" or "paper" (CLASP's L_occ, clasp.projection); keep_weight: the weight of
-    L_keep (0: the paper's loss); max_steps: the projection's step limit; torque_tolerance: each
+    L_keep (0: the paper's loss); max_steps: the projection's step limit; aim: the torque-residual
+    scale at which L_occ aims at the voxels the torques favour (clasp.projection; 0: off, the
+    paper's); torque_tolerance: each
     contact's CHS localized by its joint torques with this tolerance (robot.chs, the default; None:
     the paper's CHS); bag: how to read a ROS bag (io.bag.BagOptions; None = its defaults)."""
 
@@ -78,6 +80,7 @@ class RunSettings:
     contact_term: str = "log"
     keep_weight: float = 0.0
     max_steps: int = 100
+    aim: float = 0.0
     torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE
     bag: BagOptions | None = None
 
@@ -93,6 +96,9 @@ class RunSettings:
             raise ClaspError(f"--contact-term must be one of {', '.join(CONTACT_TERMS)}, got {self.contact_term!r}")
         checks.non_negative(self.keep_weight, "--keep-weight")
         checks.count(self.max_steps, "--max-steps")
+        checks.non_negative(self.aim, "--aim")
+        if self.aim and self.torque_tolerance is None:
+            raise ClaspError("--aim needs the CHS localized by the joint torques (not --localize-contacts off)")
         if self.torque_tolerance is not None:
             checks.non_negative(self.torque_tolerance, "--localize-contacts (torque tolerance)")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
@@ -108,6 +114,7 @@ class RunSettings:
             contact_term=self.contact_term,
             keep_weight=self.keep_weight,
             max_steps=self.max_steps,
+            aim=self.aim,
         )
 
 

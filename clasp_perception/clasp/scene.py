@@ -39,7 +39,9 @@ class ObjectEvidence:
     so far (the paper's W_known_free, eq. 1, against which L_free and rejection check shapes),
     and camera free space first seen after the scene was built (Scene.update_view);
     chs: one (R, R, R) bool CHS per contact event of the scene (robot voxels at contact less swept
-    and vision free space; empty if this grid cannot explain it); groundtruth: its true voxels
+    and vision free space; empty if this grid cannot explain it); chs_residual: per contact event
+    the (R, R, R) float32 torque residual of each CHS voxel (robot.chs; inf outside the CHS), or
+    None where the CHS was not localized by torques; groundtruth: its true voxels
     where the log has them; true_contacts: per contact event the true voxels the robot touched
     (privileged information for the baselines that may use it); placement: the shift that moved
     perception's grid onto this one (priors.placement); window: the perception voxel where the
@@ -55,6 +57,7 @@ class ObjectEvidence:
     view_free: torch.Tensor
     swept_free: torch.Tensor
     chs: list[torch.Tensor] = field(default_factory=list)
+    chs_residual: list[torch.Tensor | None] = field(default_factory=list)
     groundtruth: torch.Tensor | None = None
     true_contacts: list[torch.Tensor] = field(default_factory=list)
     placement: Placement = Placement((0, 0, 0))
@@ -201,6 +204,7 @@ class Scene:
         evidence = self._evidence(obs, matches)
         empty = torch.zeros_like(evidence.swept_free)
         evidence.chs = [empty] * len(self.contacts)
+        evidence.chs_residual = [None] * len(self.contacts)
         if evidence.groundtruth is not None:
             evidence.true_contacts = [empty] * len(self.contacts)
         self.objects.append(evidence)
@@ -250,6 +254,25 @@ class Scene:
         for o, columns in zip(self.objects, hidden):
             o.view_free = hide_columns(o.view_occupied, o.view_free, columns)
 
+    def aim_weights(self, c: int, scale: float) -> list[torch.Tensor]:
+        """Per object, the log-weights (K_j,) float32 of contact c's CHS voxels on its grid (those
+        of hypotheses(c), in flattened index order) by how well one force there explains the joint
+        torques: −½ ((r − r_min) / scale)², r the voxel's relative torque residual (robot.chs) and
+        r_min the least over the contact's voxels on every grid. 0 everywhere where the CHS was
+        not localized by torques. CLASP's L_occ aims at the voxel of highest W · exp(weight)
+        (clasp.projection, ProjectionConfig.aim)."""
+        voxels = [o.hypotheses(c).reshape(-1) for o in self.objects]
+        residuals = [
+            None if o.chs_residual[c] is None else o.chs_residual[c].reshape(-1)[v]
+            for o, v in zip(self.objects, voxels)
+        ]
+        present = [r for r in residuals if r is not None and len(r)]
+        least = min(float(r.min()) for r in present) if present else 0.0
+        return [
+            torch.zeros(int(v.sum())) if r is None else -0.5 * ((r.float() - least) / scale) ** 2
+            for v, r in zip(voxels, residuals)
+        ]
+
     @property
     def has_groundtruth(self) -> bool:
         return all(o.groundtruth is not None for o in self.objects)
@@ -259,13 +282,15 @@ class Scene:
         if self._sweeper is None:
             raise ClaspError("this scene has no robot model: it cannot take robot measurements")
         vision_free = {i: o.vision_free for i, o in enumerate(self.objects)}
-        swept, chs, notes = self._sweeper.add(m, vision_free)
-        self.notes += notes
+        added = self._sweeper.add(m, vision_free)
+        self.notes += added.warnings
         t = float(m.contact.t) if m.contact is not None else None
         # swept_free also holds camera free space seen after the scene was built (update_view)
-        swept = [swept[i] | o.swept_free for i, o in enumerate(self.objects)]
+        swept = [added.swept[i] | o.swept_free for i, o in enumerate(self.objects)]
         q = None if m.contact is None else np.asarray(m.contact.q, dtype=np.float64)
-        return self.add_evidence(swept, chs and list(chs.values()), m.index, t, q)
+        chs = added.chs and [added.chs[i] for i in range(len(self.objects))]
+        residuals = added.residuals and [added.residuals.get(i) for i in range(len(self.objects))]
+        return self.add_evidence(swept, chs, m.index, t, q, residuals)
 
     def add_point_evidence(
         self, swept_points: np.ndarray, chs_points: np.ndarray | None, measurement: int, t: float | None = None
@@ -299,18 +324,22 @@ class Scene:
         measurement: int,
         t: float | None = None,
         q: np.ndarray | None = None,
+        residuals: list[torch.Tensor | None] | None = None,
     ) -> ContactRecord | None:
         """Adds one measurement's evidence given as grids: per object the cumulative swept free
-        space (R, R, R) bool and, for a contact, its CHS (R, R, R) bool (None: no contact) and the
-        configuration q (n,) rad it stopped the robot at (None: not known)."""
+        space (R, R, R) bool and, for a contact, its CHS (R, R, R) bool (None: no contact), the
+        configuration q (n,) rad it stopped the robot at (None: not known) and per object the
+        torque residuals of its CHS voxels ((R, R, R) float, inf outside; None: not localized)."""
         self.measurements += 1
         self.last_measurement, self.last_contact = measurement, None
         for o, free in zip(self.objects, swept):
             o.swept_free = free
         if chs is None:
             return None
-        for o, hypotheses in zip(self.objects, chs):
+        residuals = residuals or [None] * len(chs)
+        for o, hypotheses, r in zip(self.objects, chs, residuals, strict=True):
             o.chs.append(hypotheses)
+            o.chs_residual.append(r)
             if o.groundtruth is not None:
                 o.true_contacts.append(contacted_voxels(o.groundtruth, hypotheses))
         record = ContactRecord(measurement, t or 0.0, [i for i, h in enumerate(chs) if h.any()], q)

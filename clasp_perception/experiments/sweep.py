@@ -67,8 +67,9 @@ def split_method(label: str) -> tuple[str, str | None]:
 def label_terms(label: str) -> dict:
     """The projection settings a method label sets, by RunSettings field: "clasp:hinge" (or
     "clasp:prior=hinge") sets prior_term, "clasp:occ=paper" contact_term, "clasp:keep=50"
-    keep_weight, "clasp:steps=400" max_steps and "clasp:localize=0.05" torque_tolerance (the CHS
-    localized by joint torques; "clasp:localize=off": the paper's CHS); several join, as
+    keep_weight, "clasp:steps=400" max_steps, "clasp:localize=0.05" torque_tolerance (the CHS
+    localized by joint torques; "clasp:localize=off": the paper's CHS) and "clasp:aim=0.01" aim
+    (L_occ aimed by the torques, clasp.projection); several join, as
     "clasp:hinge:keep=50". ClaspError naming the label and the valid values otherwise."""
     from clasp_perception.clasp.projection import CONTACT_TERMS, PRIOR_TERMS
 
@@ -97,6 +98,7 @@ def label_terms(label: str) -> dict:
         "keep": ("keep_weight", "keep weight", number(float), "a number ≥ 0"),
         "steps": ("max_steps", "step limit", number(int), "a whole number ≥ 1"),
         "localize": ("torque_tolerance", "torque tolerance", number(float, off=True), "a number ≥ 0 or off"),
+        "aim": ("aim", "aim scale", number(float), "a number ≥ 0"),
     }
     terms: dict = {}
     variant = split_method(label)[1]
@@ -106,8 +108,8 @@ def label_terms(label: str) -> dict:
             key, name = "prior", key
         if key not in kinds:
             raise ClaspError(
-                f"method {label!r}: unknown variant {part!r}; use a prior term, prior=NAME, occ=NAME, keep=W, steps=N "
-                "or localize=TOL|off"
+                f"method {label!r}: unknown variant {part!r}; use a prior term, prior=NAME, occ=NAME, keep=W, steps=N, "
+                "localize=TOL|off or aim=S"
             )
         field_name, what, parse, valid = kinds[key]
         try:
@@ -171,7 +173,7 @@ class EvalSettings:
 
     def job_settings(self, job: Job) -> dict:
         """The settings a job's record stores (and a resumed sweep compares): the sweep's, with
-        what the method label sets; keep_weight, max_steps and torque_tolerance default as in
+        what the method label sets; keep_weight, max_steps, torque_tolerance and aim default as in
         RunSettings."""
         from clasp_perception.clasp.run import RunSettings
 
@@ -186,6 +188,7 @@ class EvalSettings:
             "keep_weight": float(terms.get("keep_weight", RunSettings.keep_weight)),
             "max_steps": terms.get("max_steps", RunSettings.max_steps),
             "torque_tolerance": terms.get("torque_tolerance", RunSettings.torque_tolerance),
+            "aim": float(terms.get("aim", RunSettings.aim)),
             "device": self.device,
         }
 
@@ -313,6 +316,7 @@ def _run(job: Job, settings: EvalSettings, log: Path, run_dir: Path) -> tuple[di
         keep_weight=terms["keep_weight"],
         max_steps=terms["max_steps"],
         torque_tolerance=terms["torque_tolerance"],
+        aim=terms["aim"],
     )
     result = run_log(log, run, run_dir)
     if not result.rows:

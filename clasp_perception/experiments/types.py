@@ -44,7 +44,13 @@ RESULT_COLUMNS = tuple(f.name for f in fields(ResultRow))
 
 JOB_STATUSES = ("done", "failed")
 
-LEGACY_JOB_SETTINGS = {"contact_term": "paper", "keep_weight": 0.0, "max_steps": 100, "torque_tolerance": None}
+LEGACY_JOB_SETTINGS = {
+    "contact_term": "paper",
+    "keep_weight": 0.0,
+    "max_steps": 100,
+    "torque_tolerance": None,
+    "aim": 0.0,
+}
 """Job settings that records written before they existed ran with."""
 
 
@@ -68,6 +74,7 @@ class JobRecord:
     keep_weight: float
     max_steps: int
     torque_tolerance: float | None
+    aim: float
     device: str
     status: str
     error: str | None
@@ -88,6 +95,7 @@ class JobRecord:
         checks.count(self.particles, "job particles")
         checks.non_negative(self.keep_weight, "job keep_weight")
         checks.count(self.max_steps, "job max_steps")
+        checks.non_negative(self.aim, "job aim")
         if self.torque_tolerance is not None:
             checks.non_negative(self.torque_tolerance, "job torque_tolerance")
         expect("bf16", isinstance(self.bf16, bool), "true or false")

@@ -136,17 +136,32 @@ class CollisionHypotheses:
             warnings.warn(f"{name} at t={event.t:.3f} s: empty collision hypothesis set on this grid", stacklevel=2)
         return chs
 
+    def residuals(self, event: ContactEvent, chs: dict, grids: dict, restrict: bool = True) -> dict[int, torch.Tensor]:
+        """The torque residual r (module docstring) of every CHS voxel of one contact, per object
+        grid with a non-empty CHS (object id → (X, Y, Z) float64, inf outside its CHS; chs: id →
+        (X, Y, Z) bool, grids: id → T_world_grid). Empty when the event has no torques."""
+        if event.tau_ext is None or not np.abs(event.tau_ext).max() > 0:
+            return {}
+        links = self.candidate_links(event, restrict)
+        return {i: self.torque_residuals(event, h, grids[i], links) for i, h in chs.items() if h.any()}
+
     def localize(
-        self, event: ContactEvent, chs: dict, grids: dict, tolerance: float, restrict: bool = True
+        self,
+        event: ContactEvent,
+        chs: dict,
+        grids: dict,
+        tolerance: float,
+        restrict: bool = True,
+        residuals: dict | None = None,
     ) -> dict[int, torch.Tensor]:
         """The CHS of one contact on every object grid (object id → (X, Y, Z) bool, grids: id →
         T_world_grid) cut to the voxels whose torque residual r is at most the least over all the
         grids plus ``tolerance`` (module docstring): a grid that no force explains as well as
-        another loses its whole CHS. Unchanged when the event has no torques."""
-        if event.tau_ext is None or not np.abs(event.tau_ext).max() > 0 or not any(h.any() for h in chs.values()):
+        another loses its whole CHS. Unchanged when the event has no torques. residuals: the
+        contact's :meth:`residuals`, if already computed."""
+        r = self.residuals(event, chs, grids, restrict) if residuals is None else residuals
+        if not r:
             return chs
-        links = self.candidate_links(event, restrict)
-        r = {i: self.torque_residuals(event, h, grids[i], links) for i, h in chs.items() if h.any()}
         least = min(float(v.min()) for v in r.values())
         return {i: h & (r[i] <= least + tolerance) if i in r else h for i, h in chs.items()}
 

@@ -103,6 +103,19 @@ class ObjectSweep:
     chs_measurement: list[int] = field(default_factory=list)
 
 
+@dataclass
+class SweptMeasurement:
+    """One measurement on the object grids (object id → (X, Y, Z) tensor each): swept, the free
+    space swept so far (bool); chs, its contact's CHS (bool; None without contact); residuals,
+    the torque residual r of each CHS voxel (float32, inf outside it; robot.chs.CollisionHypotheses.residuals)
+    where the CHS was localized by torques that the contact had, else None; warnings, one per empty CHS."""
+
+    swept: dict[int, torch.Tensor]
+    chs: dict[int, torch.Tensor] | None = None
+    residuals: dict[int, torch.Tensor] | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
 class GridSweeper:
     """Robot evidence on fixed object grids, one measurement at a time (what a live CLASP update
     consumes). grids: object id → (shape (X, Y, Z), T_world_grid (4, 4)), all at voxel_size. A free
@@ -128,19 +141,17 @@ class GridSweeper:
         self.restrict, self.torque_tolerance = restrict, torque_tolerance
         self.swept = {i: torch.zeros(shape, dtype=torch.bool) for i, (shape, _) in self.grids.items()}
 
-    def add(
-        self, m: Measurement, known_free: dict | None = None
-    ) -> tuple[dict[int, torch.Tensor], dict[int, torch.Tensor] | None, list[str]]:
-        """Adds measurement m: the cumulative swept free space per object (X, Y, Z) bool, the CHS of
-        its contact per object (None without contact) and the warnings (one per empty CHS).
-        known_free: object id → (X, Y, Z) bool other free space (e.g. vision's) the CHS excludes."""
+    def add(self, m: Measurement, known_free: dict | None = None) -> SweptMeasurement:
+        """Adds measurement m (SweptMeasurement: the swept free space so far, its contact's CHS and
+        torque residuals, the warnings). known_free: object id → (X, Y, Z) bool other free space
+        (e.g. vision's) the CHS excludes."""
         pieces = self._pieces(m)
         for i, (shape, T) in self.grids.items():
             for voxelizer, q in pieces:
                 self.swept[i] = self.swept[i] | voxelizer.swept(q, shape, T)
         self.left_contact = None if m.contact is None else np.asarray(m.contact.q, dtype=np.float64)
         if m.contact is None:
-            return dict(self.swept), None, []
+            return SweptMeasurement(dict(self.swept))
         if self.hypotheses is None:
             self.hypotheses = CollisionHypotheses(self.model, self.settings)
         chs = {}
@@ -150,10 +161,13 @@ class GridSweeper:
                 free = self.swept[i] if known_free is None else self.swept[i] | known_free[i].cpu()
                 name = f"contact of measurement {m.index}, object {i}"
                 chs[i] = self.hypotheses.build(m.contact, shape, T, free, self.restrict, name)
+        residuals = None
         if self.torque_tolerance is not None:
             grids = {i: T for i, (_, T) in self.grids.items()}
-            chs = self.hypotheses.localize(m.contact, chs, grids, self.torque_tolerance, self.restrict)
-        return dict(self.swept), chs, [str(w.message) for w in caught]
+            residuals = self.hypotheses.residuals(m.contact, chs, grids, self.restrict)
+            chs = self.hypotheses.localize(m.contact, chs, grids, self.torque_tolerance, self.restrict, residuals)
+            residuals = {i: r.float() for i, r in residuals.items()} or None
+        return SweptMeasurement(dict(self.swept), chs, residuals, [str(w.message) for w in caught])
 
     def _pieces(self, m: Measurement) -> list[tuple[RobotVoxelizer, np.ndarray]]:
         """m's free motion as contiguous runs of samples (K_i, n), each with the voxelizer that sweeps
@@ -195,11 +209,11 @@ def sweep_objects(
     results = {obs.object_id: ObjectSweep(obs.object_id) for obs in observations}
     notes: list[str] = []
     for m in progress(measurements):
-        swept, chs, warned = sweeper.add(m)
-        notes += warned
+        swept = sweeper.add(m)
+        notes += swept.warnings
         for i, result in results.items():
-            result.swept_free.append(swept[i])
-            if chs is not None:
-                result.chs.append(chs[i])
+            result.swept_free.append(swept.swept[i])
+            if swept.chs is not None:
+                result.chs.append(swept.chs[i])
                 result.chs_measurement.append(m.index)
     return results, notes

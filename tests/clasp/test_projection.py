@@ -1,6 +1,8 @@
 """Latent projection against closed-form answers of a differentiable box decoder, and the batched
 projection against the one-row-at-a-time reference."""
 
+from dataclasses import replace
+
 import pytest
 import torch
 from boxprior import BoxPrior, flat_index, logit
@@ -143,6 +145,32 @@ def test_the_log_contact_term_reaches_a_contact_the_paper_term_cannot():
     assert outcomes["log"] == Outcome.SATISFIED
     with pytest.raises(ClaspError, match="contact term"):
         ProjectionConfig(contact_term="bogus")
+
+
+def test_aim_grows_the_box_towards_the_chs_voxel_the_torques_favour():
+    """One CHS of two voxels: A 1.5 voxels beyond the +x face (W ≈ σ(−6) = 2.5e-3), B 2.5 voxels
+    beyond the +z face (W ≈ σ(−10) = 4.5e-5). The plain max explains the contact with A, the voxel
+    the box nearly fills; aimed with log-weights (−5, 0), log W + log a is −11.0 at A and −10.0 at
+    B, so the box grows its +z face to B instead (centre 12.5: hi_z ≥ 12.5) and leaves +x. The
+    batched projection agrees with the sequential reference."""
+    a, b = flat_index(R, 11, 5, 5), flat_index(R, 5, 5, 12)
+    constraints = problem([0], [[True]], [[a, b]])
+    aimed = replace(constraints, aim=[torch.tensor([-5.0, 0.0])])
+    settings = dict(lr=0.05, max_steps=200)
+    plain, _ = run([box(10.0)], constraints, **settings)
+    towards, _ = run([box(10.0)], aimed, **settings)
+    reference, _ = run([box(10.0)], aimed, batched=False, **settings)
+    assert plain.outcome.tolist() == towards.outcome.tolist() == [Outcome.SATISFIED]
+    assert float(plain.occupancy[0, a]) >= 0.5 and float(plain.occupancy[0, b]) < 0.01
+    assert 11.5 - 1e-3 <= float(plain.latents[0, 3]) <= 11.6 and abs(float(plain.latents[0, 5]) - 10.0) < 1e-3
+    assert float(towards.occupancy[0, b]) >= 0.5 and float(towards.occupancy[0, a]) < 0.01
+    assert 12.5 - 1e-3 <= float(towards.latents[0, 5]) <= 12.6 and abs(float(towards.latents[0, 3]) - 10.0) < 1e-3
+    assert towards.steps.tolist() == reference.steps.tolist()
+    torch.testing.assert_close(towards.latents, reference.latents, atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="one log-weight per CHS voxel"):
+        replace(constraints, aim=[torch.zeros(3)])
+    with pytest.raises(ClaspError, match="aim"):
+        ProjectionConfig(aim=-0.01)
 
 
 def test_the_keep_term_holds_the_faces_the_free_space_does_not_ask_to_move():

@@ -275,6 +275,20 @@ def test_a_method_label_can_carry_the_keep_weight_and_step_limit(tmp_path, capfd
     assert (record.keep_weight, record.max_steps) == (0.0, 100)
 
 
+def test_aim_is_off_by_default_a_label_sets_its_scale_and_old_records_read_as_unaimed(tmp_path, capfd):
+    s = settings(tmp_path, methods=("clasp", "clasp:aim=0.01"))
+    plain, aimed = s.jobs()
+    assert s.job_settings(plain)["aim"] == 0.0
+    assert s.job_settings(aimed) == {**s.job_settings(plain), "aim": 0.01}
+    for label, message in [
+        ("clasp:aim=-0.01", "unknown aim scale '-0.01'; valid: a number ≥ 0"),
+        ("clasp:aim=0.01:aim=0.02", "the aim scale is given twice"),
+    ]:
+        code, _, err = run_cli(["eval", "--out", tmp_path / "x", "--methods", label], capfd)
+        assert code == 2 and f"method {label!r}: {message}" in err, err
+    assert record_without(tmp_path, "clasp", "aim").aim == 0.0
+
+
 def test_contacts_are_localized_by_default_a_label_sets_the_tolerance_or_off_and_old_records_read_as_the_papers_chs(
     tmp_path, capfd
 ):

@@ -103,9 +103,15 @@ def test_localize_keeps_the_voxels_on_the_line_of_action_across_grids(model):
     assert cut[1][contact_voxel] and chs[1][contact_voxel]
     assert not (cut[1] & ~chs[1]).any() and cut[1].sum() < 0.5 * chs[1].sum()
     assert not cut[2].any()
-    # without torques (a contact flag alone) nothing is cut
+    # the residuals the cut rests on (what CLASP's aim weighs, clasp.scene) give the same cut
+    residuals = hypotheses.residuals(event, chs, grids)
+    assert set(residuals) == {1, 2} and all(torch.isinf(r[~chs[i]]).all() for i, r in residuals.items())
+    again = hypotheses.localize(event, chs, grids, 0.005, residuals=residuals)
+    assert all(torch.equal(again[i], cut[i]) for i in cut)
+    # without torques (a contact flag alone) nothing is cut and no voxel has a residual
     flagged = ContactEvent(0.0, q, None, None)
     assert all(torch.equal(a, b) for a, b in zip(hypotheses.localize(flagged, chs, grids, 0.05).values(), chs.values()))
+    assert hypotheses.residuals(flagged, chs, grids) == {}
 
 
 def test_the_tolerance_option_reads_a_number_or_off_and_defaults_to_the_documented_value():

@@ -1,0 +1,52 @@
+"""L_occ aimed by the joint torques (beyond the paper): the log-weights the scene gives each CHS
+voxel, against the formula computed by hand on hand-made grids."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from clasp_perception.clasp.run import RunSettings
+from clasp_perception.clasp.scene import ObjectEvidence, Scene
+from clasp_perception.errors import ClaspError
+
+R = 4
+
+
+def evidence(chs: torch.Tensor, residual: torch.Tensor | None, swept: torch.Tensor) -> ObjectEvidence:
+    empty = torch.zeros((R,) * 3, dtype=torch.bool)
+    o = ObjectEvidence(1, np.eye(4), 0.01, empty, empty, empty, empty, swept)
+    o.chs, o.chs_residual = [chs], [residual]
+    return o
+
+
+def test_weights_fall_with_the_residual_above_the_least_over_every_grid_and_skip_swept_voxels():
+    first, second = torch.zeros((R,) * 3, dtype=torch.bool), torch.zeros((R,) * 3, dtype=torch.bool)
+    first[0, 0, :3] = True  # flattened 0, 1, 2
+    second[1, 1, 1:3] = True  # flattened 21, 22
+    r1 = torch.full((R,) * 3, float("inf"))
+    r1[0, 0, :3] = torch.tensor([0.05, 0.03, 0.02])
+    r2 = torch.full((R,) * 3, float("inf"))
+    r2[1, 1, 1:3] = torch.tensor([0.04, 0.01])
+    swept = torch.zeros((R,) * 3, dtype=torch.bool)
+    swept[0, 0, 2] = True  # swept since the contact: no longer a hypothesis
+    scene = Scene.__new__(Scene)  # aim_weights reads the objects' evidence only
+    scene.objects = [evidence(first, r1, swept), evidence(second, r2, torch.zeros_like(swept))]
+    w1, w2 = scene.aim_weights(0, 0.01)
+    # r_min = 0.01 on the second grid; weights −½((r − 0.01)/0.01)²
+    torch.testing.assert_close(w1, torch.tensor([-8.0, -2.0]))
+    torch.testing.assert_close(w2, torch.tensor([-4.5, 0.0]))
+    # a CHS not localized by torques (a contact flag alone, or evidence as points) weighs nothing
+    scene.objects[1].chs_residual = [None]
+    w1, w2 = scene.aim_weights(0, 0.01)
+    torch.testing.assert_close(w1, torch.tensor([-2.0, 0.0]))
+    torch.testing.assert_close(w2, torch.zeros(2))
+
+
+def test_aim_needs_the_localized_chs_and_a_scale_of_at_least_zero():
+    with pytest.raises(ClaspError, match="--aim needs the CHS localized"):
+        RunSettings(aim=0.01, torque_tolerance=None).check()
+    with pytest.raises(ClaspError, match="--aim"):
+        RunSettings(aim=-1.0).check()
+    assert RunSettings(aim=0.01).projection().aim == 0.01
