@@ -22,6 +22,13 @@ LocalizeContactsOption = typer.Option(
     "within TOL (relative residual) of the best voxel; default 0.1 (robot.chs.DEFAULT_TORQUE_TOLERANCE). "
     "off: the paper's CHS.",
 )
+AimOption = typer.Option(
+    0.0,
+    "--aim",
+    metavar="S",
+    help="Beyond the paper: CLASP's contact term aims at the CHS voxels where one force explains the joint "
+    "torques, at this scale of the relative torque residual (0.01 in docs/results/aim; 0: off).",
+)
 PriorTermOption = typer.Option(
     None,
     "--prior-term",

@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from clasp_perception.cli.common import (
+    AimOption,
     ForceOption,
     LocalizeContactsOption,
     PriorTermOption,
@@ -43,6 +44,7 @@ def command(
     method: str = MethodOption,
     localize_contacts: Optional[str] = LocalizeContactsOption,
     prior_term: Optional[str] = PriorTermOption,
+    aim: float = AimOption,
     no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
     mesh: Optional[Path] = typer.Option(None, "--mesh", help="Scene 'mesh': your object (obj/ply/stl, watertight)."),
     scale: str = typer.Option("1,1,1", "--scale", help="Scene 'mesh': scale per axis, sx,sy,sz."),
@@ -73,6 +75,7 @@ def command(
         noise_sigma=None if no_noise else 0.02,
         torque_tolerance=parse_torque_tolerance(localize_contacts),
         prior_term=prior_term or DEFAULT_PRIOR_TERM,
+        aim=aim,
     )
     settings.run_settings().check()
     mesh_file = None if mesh is None else str(mesh)
@@ -115,6 +118,7 @@ def evaluate(
     ),
     localize_contacts: Optional[str] = LocalizeContactsOption,
     prior_term: Optional[str] = PriorTermOption,
+    aim: float = AimOption,
     no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free depth."),
     workers: int = typer.Option(1, "--workers", help="Local worker processes (torch threads are split)."),
     report_only: bool = typer.Option(
@@ -156,6 +160,7 @@ def evaluate(
         noise_sigma=None if no_noise else 0.02,
         torque_tolerance=parse_torque_tolerance(localize_contacts),
         prior_term=prior_term or DEFAULT_PRIOR_TERM,
+        aim=aim,
     )
     own = out.is_dir() and all(entry.name in EXPERIMENT_ENTRIES for entry in out.iterdir())
     inputs = [checkpoint_file(c) for c in settings.checkpoints.values()]

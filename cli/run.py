@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from clasp_perception.cli.common import (
+    AimOption,
     CameraFrameOption,
     CameraInfoTopicOption,
     DepthTopicOption,
@@ -106,12 +107,7 @@ def command(
         0.0, "--keep-weight", help="Weight of L_keep, which keeps a particle's own voxels (0: the paper's loss)."
     ),
     max_steps: int = typer.Option(100, "--max-steps", help="The projection's step limit (the paper: 100)."),
-    aim: float = typer.Option(
-        0.0,
-        "--aim",
-        help="Beyond the paper: L_occ aims at the CHS voxels where one force explains the joint torques, "
-        "at this scale of the relative torque residual (0.01 in docs/results/aim; 0: off).",
-    ),
+    aim: float = AimOption,
     localize_contacts: Optional[str] = LocalizeContactsOption,
     segmenter: Optional[str] = typer.Option(None, "--segmenter", help="Default: masks if the log has them."),
     out: Path = typer.Option(..., "--out", help="Output folder: metrics.csv, run.json, observation_<k>/."),

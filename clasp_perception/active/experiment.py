@@ -44,7 +44,7 @@ EXPERIMENT_ENTRIES = frozenset("runs jobs experiment.json report.md cd_vs_probes
 @dataclass
 class ExperimentSettings:
     """scenes: simulator scene names; policies: names of POLICIES; seeds; probes (K), particles,
-    method, prior, noise_sigma (m), torque_tolerance, prior_term: each run's (ExploreSettings); checkpoints:
+    method, prior, noise_sigma (m), torque_tolerance, prior_term, aim: each run's (ExploreSettings); checkpoints:
     scene → checkpoint name or path (empty: each scene's class prior, experiments.sweep.parse_checkpoints)."""
 
     scenes: list[str]
@@ -58,6 +58,7 @@ class ExperimentSettings:
     noise_sigma: float | None = 0.02
     torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE
     prior_term: str = DEFAULT_PRIOR_TERM
+    aim: float = 0.0
 
     def __post_init__(self):
         check_names(self.scenes, [self.method], {})
@@ -93,6 +94,7 @@ class ExperimentSettings:
             noise_sigma=self.noise_sigma,
             torque_tolerance=self.torque_tolerance,
             prior_term=self.prior_term,
+            aim=self.aim,
         )
 
     def job_settings(self, job: Job) -> dict:

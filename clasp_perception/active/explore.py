@@ -11,10 +11,11 @@ loop stops there with a note, and the output holds the rounds done (run.json's
 ``explore.stopped_after``).
 
 Output folder: ``log/`` (the executed trajectory as an ordinary v1 log: the frame, joints.csv with
-torques and contact flags, ground truth; ``clasp run OUT/log`` with the same prior, method, particles
-and seed replays it to the same metrics) and what ``clasp run`` writes (metrics.csv, run.json with an
-``explore`` section, observation_<k>/). The perception reads the frame and ground truth from a
-log written as the final one is, so the replay sees exactly the loop's inputs.
+torques and contact flags, ground truth; ``clasp run OUT/log`` with the same prior, method,
+particles, seed and projection settings replays it to the same metrics) and what ``clasp run``
+writes (metrics.csv, run.json with an ``explore`` section, observation_<k>/). The perception
+reads the frame and ground truth from a log written as the final one is, so the replay sees
+exactly the loop's inputs.
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ class ExploreSettings:
     rays (None: none); proposal, probing: how probes are proposed and executed; torque_tolerance:
     contacts localized by their joint torques, as ``clasp run --localize-contacts`` (default
     robot.chs.DEFAULT_TORQUE_TOLERANCE; None: the paper's CHS); prior_term: CLASP's L_prior, as
-    ``clasp run --prior-term``."""
+    ``clasp run --prior-term``; aim: CLASP's contact term aimed by the torques, as ``clasp run --aim``."""
 
     policy: str = "ig"
     probes: int = 3
@@ -90,6 +91,7 @@ class ExploreSettings:
     probing: ProbingConfig = field(default_factory=ProbingConfig)
     torque_tolerance: float | None = DEFAULT_TORQUE_TOLERANCE
     prior_term: str = DEFAULT_PRIOR_TERM
+    aim: float = 0.0
 
     def __post_init__(self):
         if self.policy not in POLICIES:
@@ -113,6 +115,7 @@ class ExploreSettings:
             seed=self.seed,
             torque_tolerance=self.torque_tolerance,
             prior_term=self.prior_term,
+            aim=self.aim,
         )
 
     def to_dict(self) -> dict:

@@ -88,10 +88,11 @@ def test_the_executed_log_replays_to_the_same_metrics(ig_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_loop_with_localized_contacts_replays_with_the_same_tolerance(tmp_path):
-    settings = ExploreSettings(policy="ig", torque_tolerance=0.1, **FAST)
+def test_a_loop_with_localized_and_aimed_contacts_replays_with_the_same_settings(tmp_path):
+    settings = ExploreSettings(policy="ig", torque_tolerance=0.1, aim=0.01, **FAST)
     result = explore("shallow_box", tmp_path / "loop", settings)
-    assert result.summary["settings"]["torque_tolerance"] == 0.1
+    assert result.summary["settings"]["torque_tolerance"] == 0.1 and result.summary["settings"]["aim"] == 0.01
+    assert result.estimator.method.config.aim == 0.01
     assert any(r.motion.contact_time is not None for r in result.rounds)
     run_log(tmp_path / "loop" / "log", settings.run_settings(), tmp_path / "replay")
     assert filecmp.cmp(tmp_path / "loop" / "metrics.csv", tmp_path / "replay" / "metrics.csv", shallow=False)
