@@ -40,8 +40,8 @@ class ObjectEvidence:
     and camera free space first seen after the scene was built (Scene.update_view);
     chs: one (R, R, R) bool CHS per contact event of the scene (robot voxels at contact less swept
     and vision free space; empty if this grid cannot explain it); chs_residual: per contact event
-    the (R, R, R) float32 torque residual of each CHS voxel (robot.chs; inf outside the CHS), or
-    None where the CHS was not localized by torques; groundtruth: its true voxels
+    the (K,) float32 torque residuals (robot.chs) of its CHS's K voxels in flattened index order,
+    or None where the CHS was not localized by torques; groundtruth: its true voxels
     where the log has them; true_contacts: per contact event the true voxels the robot touched
     (privileged information for the baselines that may use it); placement: the shift that moved
     perception's grid onto this one (priors.placement); window: the perception voxel where the
@@ -261,17 +261,14 @@ class Scene:
         r_min the least over the contact's voxels on every grid. 0 everywhere where the CHS was
         not localized by torques. CLASP's L_occ aims at the voxel of highest W · exp(weight)
         (clasp.projection, ProjectionConfig.aim)."""
-        voxels = [o.hypotheses(c).reshape(-1) for o in self.objects]
-        residuals = [
-            None if o.chs_residual[c] is None else o.chs_residual[c].reshape(-1)[v]
-            for o, v in zip(self.objects, voxels)
-        ]
+        residuals, counts = [], []
+        for o in self.objects:
+            live = ~o.swept_free.reshape(-1)[o.chs[c].reshape(-1)]  # per CHS voxel: still a hypothesis
+            residuals.append(None if o.chs_residual[c] is None else o.chs_residual[c][live])
+            counts.append(int(live.sum()))
         present = [r for r in residuals if r is not None and len(r)]
         least = min(float(r.min()) for r in present) if present else 0.0
-        return [
-            torch.zeros(int(v.sum())) if r is None else -0.5 * ((r.float() - least) / scale) ** 2
-            for v, r in zip(voxels, residuals)
-        ]
+        return [torch.zeros(n) if r is None else -0.5 * ((r - least) / scale) ** 2 for n, r in zip(counts, residuals)]
 
     @property
     def has_groundtruth(self) -> bool:
@@ -329,7 +326,8 @@ class Scene:
         """Adds one measurement's evidence given as grids: per object the cumulative swept free
         space (R, R, R) bool and, for a contact, its CHS (R, R, R) bool (None: no contact), the
         configuration q (n,) rad it stopped the robot at (None: not known) and per object the
-        torque residuals of its CHS voxels ((R, R, R) float, inf outside; None: not localized)."""
+        torque residual of each voxel ((R, R, R) float, read at the CHS voxels only; None: the CHS
+        was not localized)."""
         self.measurements += 1
         self.last_measurement, self.last_contact = measurement, None
         for o, free in zip(self.objects, swept):
@@ -339,7 +337,7 @@ class Scene:
         residuals = residuals or [None] * len(chs)
         for o, hypotheses, r in zip(self.objects, chs, residuals, strict=True):
             o.chs.append(hypotheses)
-            o.chs_residual.append(r)
+            o.chs_residual.append(None if r is None else r.reshape(-1)[hypotheses.reshape(-1)].float())
             if o.groundtruth is not None:
                 o.true_contacts.append(contacted_voxels(o.groundtruth, hypotheses))
         record = ContactRecord(measurement, t or 0.0, [i for i, h in enumerate(chs) if h.any()], q)

@@ -15,9 +15,12 @@ R = 4
 
 
 def evidence(chs: torch.Tensor, residual: torch.Tensor | None, swept: torch.Tensor) -> ObjectEvidence:
+    """One object's evidence with one contact: its CHS and a residual grid, kept as the scene keeps them."""
     empty = torch.zeros((R,) * 3, dtype=torch.bool)
-    o = ObjectEvidence(1, np.eye(4), 0.01, empty, empty, empty, empty, swept)
-    o.chs, o.chs_residual = [chs], [residual]
+    o = ObjectEvidence(1, np.eye(4), 0.01, empty, empty, empty, empty, empty)
+    scene = Scene.__new__(Scene)  # add_evidence and aim_weights read the objects' evidence only
+    scene.objects, scene.contacts, scene.measurements = [o], [], 0
+    scene.add_evidence([swept], [chs], 0, residuals=[residual])
     return o
 
 
@@ -39,6 +42,7 @@ def test_weights_fall_with_the_residual_above_the_least_over_every_grid_and_skip
     torch.testing.assert_close(w2, torch.tensor([-4.5, 0.0]))
     # a CHS not localized by torques (a contact flag alone, or evidence as points) weighs nothing
     scene.objects[1].chs_residual = [None]
+    assert scene.objects[0].chs_residual[0].tolist() == pytest.approx([0.05, 0.03, 0.02])  # only the CHS voxels
     w1, w2 = scene.aim_weights(0, 0.01)
     torch.testing.assert_close(w1, torch.tensor([-2.0, 0.0]))
     torch.testing.assert_close(w2, torch.zeros(2))
