@@ -26,9 +26,9 @@ residual of robot.chs; clasp.scene.Scene.aim_weights). The CHS is what torques a
 rule out, often a hand's breadth of the gripper; the max over it lets a row explain the contact
 with whichever voxel it nearly fills already, however far from where the torques place the
 contact, and growing there moves the whole shape. L_occ on W · a aims the row at the likely voxels
-instead (the log term as −max(log(W + 10⁻⁶) + log a), so that a voxel the torques favour pulls at
-full strength however empty it is). The verdict is unchanged: any CHS voxel with W ≥ 0.5 explains
-the contact.
+instead (the log term as −max(log max(W, AIM_FLOOR) + log a), so that a voxel the torques favour
+keeps pulling however empty the decoder is sure it is). The verdict is unchanged: any CHS voxel
+with W ≥ 0.5 explains the contact.
 
 A row stops, each on its own, when it is satisfied (max W over known-free ≤ δ and every assigned
 CHS has a voxel with W ≥ 0.5), when its loss stops changing, on NaN, or at the step limit. All
@@ -207,6 +207,11 @@ def hinge_floor(
     return torch.quantile(prior.log_prob(drawn, distribution).float(), quantile, dim=0)
 
 
+AIM_FLOOR = 1e-30
+"""The aimed log term reads log max(W, AIM_FLOOR): a voxel the torques favour can lie where the
+decoder is sure of empty space (W far below 10⁻⁶), and log(W + 10⁻⁶), the plain term's, would
+have no gradient there, so the row would stall."""
+
 KEEP_SLACK = 0.01
 """L_keep lets a kept voxel's occupancy fall by 1 % before it counts."""
 
@@ -247,12 +252,12 @@ def constraint_terms(
     assigned = constraints.row_chs.to(occupancy.dtype)
     if constraints.aim is None:
         miss = -torch.log(chs_max + 1e-6) if contact_term == "log" else 1.0 - chs_max
-    else:  # the same on W · a, the log term as −max(log(W + 1e-6) + log a) so that no weight is too small to pull
-        empty = -math.log(1e-6) if contact_term == "log" else 1.0
+    else:  # the same on W · a, the log term as −max(log W + log a), W floored at AIM_FLOOR only
+        empty = -math.log(AIM_FLOOR) if contact_term == "log" else 1.0
         miss = torch.stack(
             [
                 (
-                    -(torch.log(occupancy[:, idx] + 1e-6) + a).amax(-1)
+                    -(torch.log(occupancy[:, idx].clamp(min=AIM_FLOOR)) + a).amax(-1)
                     if contact_term == "log"
                     else 1.0 - (occupancy[:, idx] * a.exp()).amax(-1)
                 )

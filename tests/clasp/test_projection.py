@@ -173,6 +173,18 @@ def test_aim_grows_the_box_towards_the_chs_voxel_the_torques_favour():
         ProjectionConfig(aim=-0.01)
 
 
+def test_aim_reaches_a_favoured_voxel_the_decoder_is_sure_is_empty():
+    """The favoured voxel lies 8.5 voxels beyond the +z face: W = σ(−34) ≈ 2e-15. Read as
+    log(W + 10⁻⁶), as the plain term reads W, the loss would change by less than its stall
+    tolerance while W grows, and the row would stop as stalled; the aimed term reads
+    log max(W, 10⁻³⁰) and the face advances to the voxel (centre 15.5: hi_z ≥ 15.5)."""
+    near, far = flat_index(R, 11, 5, 5), flat_index(R, 5, 5, 15)
+    aimed = replace(problem([0], [[True]], [[near, far]]), aim=[torch.tensor([-30.0, 0.0])])
+    result, _ = run([[2.0, 2.0, 2.0, 10.0, 10.0, 7.0]], aimed, lr=0.1, max_steps=300)
+    assert result.outcome.tolist() == [Outcome.SATISFIED]
+    assert float(result.occupancy[0, far]) >= 0.5 and float(result.latents[0, 5]) >= 15.5 - 1e-3
+
+
 def test_the_keep_term_holds_the_faces_the_free_space_does_not_ask_to_move():
     # clearing x ≥ 8 moves hi_x behind the bound either way; without L_keep, shrinking y and z
     # lowers the summed L_free too, with it the box keeps its y and z extent
