@@ -127,7 +127,8 @@ def command(
 ) -> None:
     """Perceive LOG, sample each object's shape from the prior, and update the belief at every robot
     measurement with METHOD (clasp, ignore_prior, accept_failed, no_disambiguation, rejection,
-    soft_rejection, direct_edit, ood, and beyond the paper clasp_resample, clasp_jitter, clasp_own_assignment)."""
+    soft_rejection, direct_edit, ood, and beyond the paper clasp_resample, clasp_jitter, clasp_weighted,
+    clasp_own_assignment)."""
     from clasp_perception.clasp.projection import DEFAULT_PRIOR_TERM
     from clasp_perception.clasp.run import RunSettings
     from clasp_perception.robot.chs import parse_torque_tolerance

@@ -372,6 +372,71 @@ class ClaspJitter(ClaspResample):
     jitter = 0.3
 
 
+class ClaspWeighted(ClaspJitter):
+    """Beyond the paper: clasp_jitter that also weighs its particles by the joint torques at each
+    contact and resamples them by weight (a particle filter's measurement update).
+
+    CLASP keeps every particle that explains a contact somewhere in its CHS, and the CHS spans a
+    hand's breadth of the gripper, so a contact that every particle already explains leaves the
+    belief as it was. The torques say more: a particle's weight is max over the CHS voxels of its
+    assigned object of W · a, a = exp(−½ ((r − r_min) / torque_scale)²) from each voxel's relative
+    torque residual r (clasp.scene.Scene.aim_weights). After CLASP's update the P particles are
+    drawn from the accepted ones by weight (systematic resampling), and the copies beyond the
+    first of each are jittered as clasp_jitter's. Free-space updates and contacts without torques
+    (every weight equal) are clasp_jitter's own."""
+
+    name = "clasp_weighted"
+    summary = "beyond the paper: clasp_jitter resampling by the torque likelihood at each contact"
+    torque_scale = 0.01
+
+    def _update(self, belief, scene, generator, report):
+        if not report.contact:
+            return super()._update(belief, scene, generator, report)
+        Clasp._update(self, belief, scene, generator, report)
+        if not belief.accepted.any():
+            self.redraw(belief, scene, generator, report)
+            if not belief.accepted.any():
+                return
+        log_weight = torque_log_likelihood(belief, scene, len(scene.contacts) - 1, self.torque_scale)
+        source = systematic_resample(log_weight.masked_fill(~belief.accepted, -torch.inf), generator)
+        for values in (belief.latents, belief.occupancy, belief.assigned, belief.edited):
+            values[:] = values[source]
+        belief.accepted[:] = True
+        copies = torch.cat([torch.tensor([False]), source[1:] == source[:-1]]).nonzero()[:, 0]
+        report.resampled = int((source != torch.arange(belief.particles)).sum())
+        if len(copies):
+            self._jitter(belief, scene, copies, generator, report)
+
+
+def torque_log_likelihood(belief: Belief, scene: Scene, c: int, scale: float) -> torch.Tensor:
+    """(P,) each particle's log-likelihood of contact c's joint torques: the log of max W · a over
+    the CHS voxels of the objects the particle assigns c to (W its occupancy, a the torque weight
+    of Scene.aim_weights at ``scale``); 0 for a particle that assigns c to no object, and for
+    every particle where the CHS was not localized by torques."""
+    out = torch.full((belief.particles,), -torch.inf)
+    if all(o.chs_residual[c] is None for o in scene.objects):
+        return torch.zeros_like(out)
+    for j, (o, log_a) in enumerate(zip(scene.objects, scene.aim_weights(c, scale))):
+        idx = o.hypotheses(c).reshape(-1).nonzero()[:, 0]
+        if not len(idx):
+            continue
+        score = (belief.occupancy[:, j, idx].clamp(min=1e-30).log() + log_a).amax(-1)
+        out = torch.where(belief.assigned[:, c, j], torch.maximum(out, score), out)
+    return torch.where(belief.assigned[:, c].any(-1), out, torch.zeros_like(out))
+
+
+def systematic_resample(log_weight: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """(P,) sorted indices of P draws by the weights exp(log_weight) (P,) (−inf: never drawn; at
+    least one finite): one uniform offset, then evenly spaced through the weights' cumulative sum,
+    so a particle of weight w is drawn ⌊P·w⌋ or ⌈P·w⌉ times."""
+    P = len(log_weight)
+    weight = torch.softmax(log_weight.double(), 0)
+    edges = torch.cumsum(weight, 0)
+    edges[int(weight.nonzero().max()) :] = 1.0  # rounding cannot reach past the last drawable one
+    positions = (torch.rand((), generator=generator, dtype=torch.float64) + torch.arange(P)) / P
+    return torch.searchsorted(edges, positions, right=True).clamp(max=P - 1)
+
+
 class ClaspIgnorePrior(Clasp):
     name = "ignore_prior"
     summary = "ablation: CLASP without L_prior"
@@ -481,6 +546,7 @@ METHODS: dict[str, type[Method]] = {
         ClaspNoDisambiguation,
         ClaspResample,
         ClaspJitter,
+        ClaspWeighted,
         ClaspOwnAssignment,
     )
 }

@@ -223,6 +223,7 @@ def test_same_seed_same_belief_and_every_method_is_listed():
         "clasp",
         "clasp_resample",
         "clasp_jitter",
+        "clasp_weighted",
         "clasp_own_assignment",
         "ignore_prior",
         "accept_failed",
