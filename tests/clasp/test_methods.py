@@ -3,6 +3,7 @@ where what each method must do is known: faces retreat from swept space, contact
 the objects that can explain them, rejection sampling runs dry, edits land where they should."""
 
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import torch
 from boxprior import BoxPrior
 
 from clasp_perception.clasp.estimator import ShapeEstimator
-from clasp_perception.clasp.methods import METHODS, UpdateReport, make_method
+from clasp_perception.clasp.methods import METHODS, UpdateReport, make_method, systematic_resample
 from clasp_perception.clasp.projection import ProjectionConfig
 from clasp_perception.clasp.scene import Scene
 from clasp_perception.errors import ClaspError
@@ -290,3 +291,64 @@ def test_clasp_resample_redraws_when_no_particle_is_left():
     method.redraw(belief, s, gen, report)
     assert report.redrawn == 8 and belief.accepted.all()
     assert (belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 7:].amax((1, 2, 3)) <= 0.4).all()
+
+
+def test_systematic_resample_draws_each_particle_floor_or_ceil_of_its_share():
+    log_weight = torch.tensor([0.0, -torch.inf, math.log(3.0), -torch.inf, math.log(0.5), math.log(2.5)])
+    share = torch.tensor([1.0, 0.0, 3.0, 0.0, 0.5, 2.5]) / 7.0
+    for seed in range(20):
+        source = systematic_resample(log_weight, torch.Generator().manual_seed(seed))
+        counts = torch.bincount(source, minlength=6).double()
+        assert len(source) == 6 and (source[1:] >= source[:-1]).all()
+        assert ((counts >= (6 * share).floor()) & (counts <= (6 * share).ceil())).all()
+        assert counts[1] == counts[3] == 0
+
+
+def contact_every_particle_explains(residuals: bool):
+    """Boxes ending near i = 7 (σ 1 voxel); a CHS of two voxels, (3, 6, 2) inside every box and
+    (9, 6, 2) beyond most, the torques favouring the far one (residuals 0.05 and 0)."""
+    s, prior = scene(depth_guess=4.0)
+    chs = voxel(3, 6, 2) | voxel(9, 6, 2)
+    r = torch.full((R,) * 3, float("inf"))
+    r[3, 6, 2], r[9, 6, 2] = 0.05, 0.0
+    return s, prior, ([swept_from(14)], [chs], 0, None, None, [r] if residuals else None)
+
+
+def test_clasp_weighted_resamples_towards_the_voxel_the_torques_favour():
+    """Every particle explains the contact with the near voxel, so CLASP moves none. The torque
+    weight of each is max(W(near) · e^−12.5, W(far)); clasp_weighted's particles are drawn by it,
+    so their far faces move out to the weighted mean of the far faces before (up to the jitter)."""
+    s, prior, evidence = contact_every_particle_explains(residuals=True)
+    method, belief, gen = start("clasp", s, prior, particles=64)
+    before = box_hi_x(belief)[:, 0].clone()
+    s.add_evidence(*evidence)
+    report = method.update(belief, s, gen)
+    assert report.satisfied == 64 and report.particle_steps == 0 and torch.equal(box_hi_x(belief)[:, 0], before)
+
+    s, prior, evidence = contact_every_particle_explains(residuals=True)
+    method, belief, gen = start("clasp_weighted", s, prior, particles=64)
+    hi = box_hi_x(belief)[:, 0].clone()
+    near, far = torch.sigmoid(2.0 * (hi - 3.5)), torch.sigmoid(2.0 * (hi - 9.5))  # W there (y, z faces ≈ 1)
+    weight = torch.maximum(near * math.exp(-12.5), far)
+    expected = float((weight * hi).sum() / weight.sum())
+    s.add_evidence(*evidence)
+    report = method.update(belief, s, gen)
+    after = box_hi_x(belief)[:, 0]
+    assert belief.accepted.all() and report.resampled > 0
+    assert float(after.mean()) > float(hi.mean()) + 0.5
+    assert abs(float(after.mean()) - expected) < 0.3
+    assert (belief.occupancy[:, 0].reshape(-1, R, R, R)[:, 3, 6, 2] >= 0.5).all()  # still explained
+
+
+def test_clasp_weighted_without_torques_is_clasp_jitter():
+    """A contact whose CHS was not localized by torques weighs every particle alike: nothing is
+    resampled and the belief is clasp_jitter's."""
+    beliefs = []
+    for name in ("clasp_weighted", "clasp_jitter"):
+        s, prior, evidence = contact_every_particle_explains(residuals=False)
+        method, belief, gen = start(name, s, prior, particles=16)
+        s.add_evidence(*evidence)
+        report = method.update(belief, s, gen)
+        assert report.resampled == 0
+        beliefs.append(belief.latents)
+    assert torch.equal(*beliefs)
