@@ -23,7 +23,7 @@ MethodOption = typer.Option(
     "clasp",
     "--method",
     help="Belief update, as clasp run's: clasp (the paper's), clasp_resample (redraws depleted), "
-    "clasp_jitter (its copies jittered).",
+    "clasp_jitter (its copies jittered), clasp_weighted (clasp_jitter resampled by the torques at each contact).",
 )
 
 
