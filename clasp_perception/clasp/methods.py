@@ -403,7 +403,7 @@ class ClaspWeighted(ClaspJitter):
             values[:] = values[source]
         belief.accepted[:] = True
         copies = torch.cat([torch.tensor([False]), source[1:] == source[:-1]]).nonzero()[:, 0]
-        report.resampled = int((source != torch.arange(belief.particles)).sum())
+        report.resampled = len(copies)  # particles that became a copy of another
         if len(copies):
             self._jitter(belief, scene, copies, generator, report)
 
