@@ -88,12 +88,14 @@ def test_the_executed_log_replays_to_the_same_metrics(ig_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_loop_with_localized_and_aimed_contacts_replays_with_the_same_settings(tmp_path):
-    settings = ExploreSettings(policy="ig", torque_tolerance=0.1, aim=0.01, **FAST)
+def test_a_loop_with_localized_aimed_and_weighted_contacts_replays_with_the_same_settings(tmp_path):
+    """The torque-aimed contact term and clasp_weighted's resampling by the torques replay alike."""
+    settings = ExploreSettings(policy="ig", torque_tolerance=0.1, aim=0.01, method="clasp_weighted", **FAST)
     result = explore("shallow_box", tmp_path / "loop", settings)
     assert result.summary["settings"]["torque_tolerance"] == 0.1 and result.summary["settings"]["aim"] == 0.01
-    assert result.estimator.method.config.aim == 0.01
+    assert result.estimator.method.config.aim == 0.01 and result.estimator.method.name == "clasp_weighted"
     assert any(r.motion.contact_time is not None for r in result.rounds)
+    assert any(o["update"]["contact"] and o["update"]["resampled"] for o in result.summary["observations"][1:])
     run_log(tmp_path / "loop" / "log", settings.run_settings(), tmp_path / "replay")
     assert filecmp.cmp(tmp_path / "loop" / "metrics.csv", tmp_path / "replay" / "metrics.csv", shallow=False)
 
