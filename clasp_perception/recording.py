@@ -55,6 +55,10 @@ CALIBRATION = "world/calibration"
 REPROJECTION_RMS = "calibration/reprojection_rms_px"
 DETECTED_COLOR = (40, 220, 60)
 REPROJECTED_COLOR = (255, 60, 40)
+CHS_COLOR = (255, 80, 40)
+"""A CHS voxel where one force explains the joint torques best (torque weight 1)."""
+CHS_FAINT_COLOR = (70, 30, 25)
+"""A CHS voxel the torques disfavour (torque weight 0)."""
 
 # Distinct colours for object ids (id 0 = nothing: transparent).
 _PALETTE = np.array(
@@ -268,14 +272,19 @@ class Recorder:
         centres = _centres(VoxelGrid(torch.as_tensor(grid), voxel_size, T_world_grid))
         self.stream.log(f"{base}/swept_free", rr.Points3D(centres, radii=voxel_size / 3, colors=(120, 255, 160)))
 
-    def log_chs(self, object_id: int, index: int, chs, voxel_size: float, T_world_grid: np.ndarray) -> None:
+    def log_chs(
+        self, object_id: int, index: int, chs, voxel_size: float, T_world_grid: np.ndarray, weight=None
+    ) -> None:
         """Collision hypothesis set ``index`` (X, Y, Z) bool on an object grid, as boxes (grid
-        frame), at the current time."""
+        frame), at the current time. weight: None, or (K,) in [0, 1] per CHS voxel in flattened
+        index order, how well one force there explains the joint torques (clasp.scene.Scene.
+        aim_weights); the boxes then shade from CHS_FAINT_COLOR (0) to CHS_COLOR (1)."""
         base = self._grid(object_id, T_world_grid)
         centres = _centres(VoxelGrid(torch.as_tensor(chs), voxel_size, T_world_grid))
+        colors = CHS_COLOR if weight is None else chs_colors(weight)
         self.stream.log(
             f"{base}/chs_{index}",
-            rr.Boxes3D(centers=centres, half_sizes=[voxel_size / 2] * 3, colors=(255, 80, 40), fill_mode="solid"),
+            rr.Boxes3D(centers=centres, half_sizes=[voxel_size / 2] * 3, colors=colors, fill_mode="solid"),
         )
 
     def log_particle(self, object_id: int, stage: str, index: int, occupied: VoxelGrid, accepted: bool) -> None:
@@ -329,6 +338,14 @@ class Recorder:
         if self._partial is not None:
             self._partial.unlink(missing_ok=True)
             self._partial = None
+
+
+def chs_colors(weight) -> np.ndarray:
+    """(K, 3) uint8 colours of K CHS voxels by their torque weight (K,) in [0, 1]: linear from
+    CHS_FAINT_COLOR at 0 to CHS_COLOR at 1."""
+    w = np.clip(np.asarray(weight, dtype=np.float64), 0.0, 1.0)[:, None]
+    faint, full = np.asarray(CHS_FAINT_COLOR, dtype=np.float64), np.asarray(CHS_COLOR, dtype=np.float64)
+    return np.round(faint + w * (full - faint)).astype(np.uint8)
 
 
 def _centres(grid: VoxelGrid) -> np.ndarray:

@@ -20,7 +20,7 @@ from clasp_perception.clasp.projection import (
     hinge_floor,
     project,
 )
-from clasp_perception.clasp.scene import Scene
+from clasp_perception.clasp.scene import TORQUE_WEIGHT_SCALE, Scene
 from clasp_perception.errors import ClaspError
 from clasp_perception.priors.interface import LatentDistribution, ShapePrior
 
@@ -387,7 +387,7 @@ class ClaspWeighted(ClaspJitter):
 
     name = "clasp_weighted"
     summary = "beyond the paper: clasp_jitter resampling by the torque likelihood at each contact"
-    torque_scale = 0.01
+    torque_scale = TORQUE_WEIGHT_SCALE
 
     def _update(self, belief, scene, generator, report):
         if not report.contact:

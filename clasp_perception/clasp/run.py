@@ -33,6 +33,7 @@ from clasp_perception.clasp.groundtruth import GroundTruth
 from clasp_perception.clasp.methods import METHODS
 from clasp_perception.clasp.metrics import likelihood
 from clasp_perception.clasp.projection import CONTACT_TERMS, DEFAULT_PRIOR_TERM, PRIOR_TERMS, ProjectionConfig
+from clasp_perception.clasp.scene import TORQUE_WEIGHT_SCALE
 from clasp_perception.errors import ClaspError
 from clasp_perception.io import open_log
 from clasp_perception.io.atomic import atomic_directory, check_output, write_json, write_npz
@@ -326,7 +327,10 @@ def log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: flo
     recorder.set_time(t)
     shapes, accepted = estimator.shapes(), estimator.accepted
     shown = min(settings.logged_particles, len(accepted))
-    for j, o in enumerate(estimator.scene.objects):
+    scene = estimator.scene
+    scale = settings.aim or TORQUE_WEIGHT_SCALE  # the CHS shaded by the torques
+    torque_weights = [scene.aim_weights(c, scale, swept=True) for c in range(len(scene.contacts))]
+    for j, o in enumerate(scene.objects):
         for p in range(shown):
             occupied = VoxelGrid(shapes[p, j] > 0.5, o.voxel_size, o.T_world_grid)
             recorder.log_particle(o.object_id, stage, p, occupied, bool(accepted[p]))
@@ -334,7 +338,8 @@ def log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: flo
             continue
         recorder.log_swept_free(o.object_id, o.swept_free, o.voxel_size, o.T_world_grid)
         for c, chs in enumerate(o.chs):
-            recorder.log_chs(o.object_id, c, chs, o.voxel_size, o.T_world_grid)
+            weight = torque_weights[c][j].exp().numpy() if o.chs_residual[c] is not None else None
+            recorder.log_chs(o.object_id, c, chs, o.voxel_size, o.T_world_grid, weight)
         mean = means[o.object_id]
         recorder.log_mean_occupancy(o.object_id, mean, occupancy_mesh(mean) if mean is not None else None)
 

@@ -29,6 +29,10 @@ from clasp_perception.robot.model import RobotModel
 from clasp_perception.robot.sweep import GridSweeper
 from clasp_perception.types import ObjectObservation, invert_transform, transform_points
 
+TORQUE_WEIGHT_SCALE = 0.01
+"""The torque-residual scale of docs/results/aim (S = 0.01): clasp_weighted's weights, and how rerun
+shades a CHS when the run has no --aim."""
+
 
 @dataclass
 class ObjectEvidence:
@@ -254,16 +258,19 @@ class Scene:
         for o, columns in zip(self.objects, hidden):
             o.view_free = hide_columns(o.view_occupied, o.view_free, columns)
 
-    def aim_weights(self, c: int, scale: float) -> list[torch.Tensor]:
+    def aim_weights(self, c: int, scale: float, swept: bool = False) -> list[torch.Tensor]:
         """Per object, the log-weights (K_j,) float32 of contact c's CHS voxels on its grid (those
-        of hypotheses(c), in flattened index order) by how well one force there explains the joint
-        torques: −½ ((r − r_min) / scale)², r the voxel's relative torque residual (robot.chs) and
-        r_min the least over the contact's voxels on every grid. 0 everywhere where the CHS was
-        not localized by torques. CLASP's L_occ aims at the voxel of highest W · exp(weight)
-        (clasp.projection, ProjectionConfig.aim)."""
+        of hypotheses(c), in flattened index order; with ``swept``, those of chs[c], the voxels
+        swept since included) by how well one force there explains the joint torques:
+        −½ ((r − r_min) / scale)², r the voxel's relative torque residual (robot.chs) and r_min
+        the least over those voxels on every grid. 0 everywhere where the CHS was not localized by
+        torques. CLASP's L_occ aims at the voxel of highest W · exp(weight) (clasp.projection,
+        ProjectionConfig.aim); rerun shades the CHS by exp(weight) (clasp.run.log_scene)."""
         residuals, counts = [], []
         for o in self.objects:
             live = ~o.swept_free.reshape(-1)[o.chs[c].reshape(-1)]  # per CHS voxel: still a hypothesis
+            if swept:
+                live = torch.ones_like(live)
             residuals.append(None if o.chs_residual[c] is None else o.chs_residual[c][live])
             counts.append(int(live.sum()))
         present = [r for r in residuals if r is not None and len(r)]
