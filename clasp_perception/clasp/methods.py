@@ -390,14 +390,15 @@ class ClaspWeighted(ClaspJitter):
     torque_scale = TORQUE_WEIGHT_SCALE
 
     def _update(self, belief, scene, generator, report):
-        if not report.contact:
-            return super()._update(belief, scene, generator, report)
+        c = len(scene.contacts) - 1
+        if not report.contact or all(o.chs_residual[c] is None for o in scene.objects):
+            return super()._update(belief, scene, generator, report)  # no torques to weigh by
         Clasp._update(self, belief, scene, generator, report)
         if not belief.accepted.any():
             self.redraw(belief, scene, generator, report)
             if not belief.accepted.any():
                 return
-        log_weight = torque_log_likelihood(belief, scene, len(scene.contacts) - 1, self.torque_scale)
+        log_weight = torque_log_likelihood(belief, scene, c, self.torque_scale)
         source = systematic_resample(log_weight.masked_fill(~belief.accepted, -torch.inf), generator)
         for values in (belief.latents, belief.occupancy, belief.assigned, belief.edited):
             values[:] = values[source]

@@ -341,14 +341,15 @@ def test_clasp_weighted_resamples_towards_the_voxel_the_torques_favour():
 
 
 def test_clasp_weighted_without_torques_is_clasp_jitter():
-    """A contact whose CHS was not localized by torques weighs every particle alike: nothing is
-    resampled and the belief is clasp_jitter's."""
+    """A contact whose CHS was not localized by torques gives nothing to weigh by: the update is
+    clasp_jitter's, rejected particles replaced and jittered alike."""
+    config = ProjectionConfig(lr=0.05, max_steps=20)  # some particles cannot reach the contact
     beliefs = []
     for name in ("clasp_weighted", "clasp_jitter"):
-        s, prior, evidence = contact_every_particle_explains(residuals=False)
-        method, belief, gen = start(name, s, prior, particles=16)
-        s.add_evidence(*evidence)
+        s, prior = scene(depth_guess=5.0)
+        method, belief, gen = start(name, s, prior, particles=16, config=config)
+        s.add_evidence([swept_from(12)], [voxel(9, 6, 2)], 0)
         report = method.update(belief, s, gen)
-        assert report.resampled == 0
+        assert belief.accepted.all() and 0 < report.resampled < 16
         beliefs.append(belief.latents)
     assert torch.equal(*beliefs)
