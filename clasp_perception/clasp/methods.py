@@ -334,8 +334,14 @@ class ClaspResample(Clasp):
         super()._update(belief, scene, generator, report)
         if not belief.accepted.any():
             self.redraw(belief, scene, generator, report)
+        if belief.accepted.any():
+            self._resample(belief, scene, generator, report)
+
+    def _resample(self, belief, scene, generator, report):
+        """Each rejected particle replaced by a copy of an accepted one (some are accepted), drawn
+        uniformly; the copies jittered when ``jitter`` > 0."""
         rejected, kept = (~belief.accepted).nonzero()[:, 0], belief.accepted.nonzero()[:, 0]
-        if len(rejected) and len(kept):
+        if len(rejected):
             source = kept[torch.randint(len(kept), (len(rejected),), generator=generator)]
             for values in (belief.latents, belief.occupancy, belief.assigned, belief.edited):
                 values[rejected] = values[source]
@@ -389,15 +395,10 @@ class ClaspWeighted(ClaspJitter):
     summary = "beyond the paper: clasp_jitter resampling by the torque likelihood at each contact"
     torque_scale = TORQUE_WEIGHT_SCALE
 
-    def _update(self, belief, scene, generator, report):
+    def _resample(self, belief, scene, generator, report):
         c = len(scene.contacts) - 1
-        if not report.contact or all(o.chs_residual[c] is None for o in scene.objects):
-            return super()._update(belief, scene, generator, report)  # no torques to weigh by
-        Clasp._update(self, belief, scene, generator, report)
-        if not belief.accepted.any():
-            self.redraw(belief, scene, generator, report)
-            if not belief.accepted.any():
-                return
+        if not report.contact or not scene.torque_localized(c):
+            return super()._resample(belief, scene, generator, report)  # no torques to weigh by
         log_weight = torque_log_likelihood(belief, scene, c, self.torque_scale)
         source = systematic_resample(log_weight.masked_fill(~belief.accepted, -torch.inf), generator)
         for values in (belief.latents, belief.occupancy, belief.assigned, belief.edited):
@@ -415,7 +416,7 @@ def torque_log_likelihood(belief: Belief, scene: Scene, c: int, scale: float) ->
     of Scene.aim_weights at ``scale``); 0 for a particle that assigns c to no object, and for
     every particle where the CHS was not localized by torques."""
     out = torch.full((belief.particles,), -torch.inf)
-    if all(o.chs_residual[c] is None for o in scene.objects):
+    if not scene.torque_localized(c):
         return torch.zeros_like(out)
     for j, (o, log_a) in enumerate(zip(scene.objects, scene.aim_weights(c, scale))):
         idx = o.hypotheses(c).reshape(-1).nonzero()[:, 0]

@@ -328,8 +328,9 @@ def log_scene(recorder, estimator: ShapeEstimator, settings: RunSettings, t: flo
     shapes, accepted = estimator.shapes(), estimator.accepted
     shown = min(settings.logged_particles, len(accepted))
     scene = estimator.scene
-    scale = settings.aim or TORQUE_WEIGHT_SCALE  # the CHS shaded by the torques
-    torque_weights = [scene.aim_weights(c, scale, swept=True) for c in range(len(scene.contacts))]
+    if stage == "after":  # the CHS shaded by the torques
+        scale = settings.aim or TORQUE_WEIGHT_SCALE
+        torque_weights = [scene.aim_weights(c, scale, swept=True) for c in range(len(scene.contacts))]
     for j, o in enumerate(scene.objects):
         for p in range(shown):
             occupied = VoxelGrid(shapes[p, j] > 0.5, o.voxel_size, o.T_world_grid)

@@ -258,6 +258,10 @@ class Scene:
         for o, columns in zip(self.objects, hidden):
             o.view_free = hide_columns(o.view_occupied, o.view_free, columns)
 
+    def torque_localized(self, c: int) -> bool:
+        """Whether contact c's CHS was localized by joint torques on some object's grid."""
+        return any(o.chs_residual[c] is not None for o in self.objects)
+
     def aim_weights(self, c: int, scale: float, swept: bool = False) -> list[torch.Tensor]:
         """Per object, the log-weights (K_j,) float32 of contact c's CHS voxels on its grid (those
         of hypotheses(c), in flattened index order; with ``swept``, those of chs[c], the voxels
@@ -269,8 +273,7 @@ class Scene:
         residuals, counts = [], []
         for o in self.objects:
             live = ~o.swept_free.reshape(-1)[o.chs[c].reshape(-1)]  # per CHS voxel: still a hypothesis
-            if swept:
-                live = torch.ones_like(live)
+            live = torch.ones_like(live) if swept else live
             residuals.append(None if o.chs_residual[c] is None else o.chs_residual[c][live])
             counts.append(int(live.sum()))
         present = [r for r in residuals if r is not None and len(r)]
